@@ -1,0 +1,23 @@
+# The two commands a new user needs: `make demo` and `make test`.
+# Both set up ./.venv (and the system library open3d needs) on first use.
+VENV := .venv
+PY := $(VENV)/bin/python
+
+.PHONY: demo test bench setup clean
+
+setup:
+	@bash scripts/bootstrap.sh
+
+demo: setup
+	@mkdir -p out
+	$(VENV)/bin/trilha plan --world indoor-unstructured-3d --planner astar --png out/demo-indoor-unstructured-3d.png
+	@echo "picture: out/demo-indoor-unstructured-3d.png"
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(VENV)/bin/trilha bench planners --runs 5
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

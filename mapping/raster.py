@@ -1,0 +1,171 @@
+"""Worlds to occupancy grids, robot-radius inflation and the risk-zone cost layer.
+
+Conventions, shared by every grid in Trilha:
+- cell `i` along an axis covers `[origin + i*res, origin + (i+1)*res]`; arrays are indexed
+  `[ix, iy]` or `[ix, iy, iz]` (x first), so `grid[tuple(idx)]` matches point order;
+- rasterisation is conservative: a cell is occupied when an obstacle overlaps it at all;
+- inflation is conservative too: a cell is blocked when *any* point of it lies within the
+  robot radius of an occupied cell. So a path whose points all lie in free cells keeps the
+  robot clear of the real obstacles, whatever the resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from mapping.world import Box, Cylinder, Sphere, World
+
+DEFAULT_RISK_WEIGHT = 10.0
+
+
+@dataclass(frozen=True)
+class OccupancyGrid:
+    """A boolean occupancy array with its placement in the ENU world frame."""
+
+    occupied: np.ndarray  # bool, shape (nx, ny[, nz])
+    origin_m: np.ndarray  # world coordinates of the corner of cell 0
+    resolution_m: float
+
+    @property
+    def dims(self) -> int:
+        return self.occupied.ndim
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.occupied.shape
+
+    @property
+    def extent_m(self) -> np.ndarray:
+        return self.origin_m + np.array(self.shape) * self.resolution_m
+
+    def cell_of(self, points: np.ndarray) -> np.ndarray:
+        """Integer cell index of each point (not clipped: may fall outside the grid)."""
+        return np.floor((np.asarray(points, dtype=float) - self.origin_m) / self.resolution_m).astype(np.int64)
+
+    def center_of(self, cells: np.ndarray) -> np.ndarray:
+        return self.origin_m + (np.asarray(cells, dtype=float) + 0.5) * self.resolution_m
+
+
+def grid_shape(bounds_min: np.ndarray, bounds_max: np.ndarray, resolution_m: float) -> tuple[int, ...]:
+    """Cells needed to cover the bounds; exact multiples are not padded by float noise."""
+    cells = (np.asarray(bounds_max) - np.asarray(bounds_min)) / resolution_m
+    return tuple(int(n) for n in np.maximum(np.ceil(cells - 1e-9), 1))
+
+
+def rasterise(world: World, resolution_m: float | None = None) -> OccupancyGrid:
+    """Mark every cell that any static obstacle of `world` overlaps."""
+    res = float(resolution_m or world.resolution_m)
+    if res <= 0:
+        raise ValueError(f"resolution must be positive, got {res}")
+    shape = grid_shape(world.bounds_min, world.bounds_max, res)
+    occupied = np.zeros(shape, dtype=bool)
+    origin = np.asarray(world.bounds_min, dtype=float)
+    for obstacle in world.obstacles:
+        _rasterise_obstacle(obstacle, occupied, origin, res)
+    return OccupancyGrid(occupied, origin, res)
+
+
+def _rasterise_obstacle(obstacle, occupied: np.ndarray, origin: np.ndarray, res: float) -> None:
+    dims = occupied.ndim
+    lo, hi = obstacle.aabb()
+    lo = np.asarray(lo, dtype=float)[:dims]
+    hi = np.asarray(hi, dtype=float)[:dims]
+    # Touching a cell's face is not overlapping it, except for zero-thickness solids.
+    tol = 1e-6 * res
+    thin = (hi - lo) < 2 * tol
+    lo_cells = np.floor((lo - origin) / res + np.where(thin, 0.0, tol / res)).astype(int)
+    hi_cells = np.ceil((hi - origin) / res - np.where(thin, 0.0, tol / res)).astype(int)
+    lo_cells = np.clip(lo_cells, 0, np.array(occupied.shape))
+    hi_cells = np.clip(np.maximum(hi_cells, lo_cells + thin.astype(int)), 0, np.array(occupied.shape))
+    if np.any(hi_cells <= lo_cells):
+        return
+    window = tuple(slice(a, b) for a, b in zip(lo_cells, hi_cells))
+    if isinstance(obstacle, Box):
+        occupied[window] = True
+        return
+    # Round solids: a cell overlaps when its box comes closer to the centre than the radius.
+    axes = [origin[d] + np.arange(lo_cells[d], hi_cells[d]) * res for d in range(dims)]
+    cell_lo = np.meshgrid(*axes, indexing="ij")
+    if isinstance(obstacle, Sphere):
+        centre, n_round = obstacle.center, 3
+    else:
+        centre, n_round = obstacle.center, 2
+    gap_sq = np.zeros(cell_lo[0].shape)
+    for d in range(min(n_round, dims)):
+        nearest = np.clip(centre[d], cell_lo[d], cell_lo[d] + res)
+        gap_sq += (nearest - centre[d]) ** 2
+    radius = obstacle.radius
+    inside = gap_sq < (radius - tol) ** 2 if radius > tol else gap_sq <= radius**2
+    occupied[window] |= inside
+
+
+def clearance_lower_bound(occupied: np.ndarray, resolution_m: float) -> np.ndarray:
+    """Per cell, a lower bound on the distance from any point of the cell to any occupied cell.
+
+    Box-to-box distance between cells offset by k is sqrt(sum(max(|k_i| - 1, 0)^2)) * res;
+    growing the occupied set by one cell (3^d block) turns that into the plain
+    centre-to-centre Euclidean distance that scipy's exact EDT computes.
+    """
+    if not occupied.any():
+        return np.full(occupied.shape, np.inf)
+    grown = ndimage.binary_dilation(occupied, structure=np.ones((3,) * occupied.ndim, dtype=bool))
+    return ndimage.distance_transform_edt(~grown) * resolution_m
+
+
+def _blocked(clearance: np.ndarray, occupied: np.ndarray, robot_radius_m: float) -> np.ndarray:
+    return (clearance <= robot_radius_m + 1e-9) | occupied
+
+
+def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weight: float) -> np.ndarray:
+    cost = np.zeros(clearance.shape, dtype=np.float32)
+    if risk_zone_m > 0 and weight > 0:
+        excess = clearance - robot_radius_m
+        zone = (excess > 1e-9) & (excess <= risk_zone_m)
+        cost[zone] = weight * (1.0 - 0.5 * excess[zone] / risk_zone_m)
+    return cost
+
+
+def inflate(grid: OccupancyGrid, robot_radius_m: float) -> OccupancyGrid:
+    """Configuration-space grid: True where the robot's centre may not be."""
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
+
+
+def risk_cost(
+    grid: OccupancyGrid,
+    robot_radius_m: float,
+    risk_zone_m: float,
+    weight: float = DEFAULT_RISK_WEIGHT,
+) -> np.ndarray:
+    """Extra cost per metre for cells within `risk_zone_m` beyond the robot radius (Sec. 5.6).
+
+    The cost is `weight` at the inflated boundary falling to `weight / 2` at the zone's edge,
+    so a path crosses the zone only when going around costs more than ~`weight/2` times the
+    distance inside it. Zero outside the zone, float32, same shape as the grid.
+    """
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    return _risk(clearance, robot_radius_m, risk_zone_m, weight)
+
+
+@dataclass(frozen=True)
+class PlanningLayers:
+    """What a planner needs from a map: the configuration-space grid and the risk costs."""
+
+    blocked: OccupancyGrid
+    risk_cost: np.ndarray
+
+
+def planning_layers(
+    grid: OccupancyGrid,
+    robot_radius_m: float,
+    risk_zone_m: float = 0.0,
+    risk_weight: float = DEFAULT_RISK_WEIGHT,
+) -> PlanningLayers:
+    """Inflate an occupancy grid and build its risk layer from one distance transform."""
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    blocked = _blocked(clearance, grid.occupied, robot_radius_m)
+    cost = _risk(clearance, robot_radius_m, risk_zone_m, risk_weight)
+    return PlanningLayers(OccupancyGrid(blocked, grid.origin_m, grid.resolution_m), cost)

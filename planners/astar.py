@@ -1,0 +1,52 @@
+"""Grid A* (Eq. 4.1), 8-connected in 2D and 26-connected in 3D, with the risk-zone cost.
+
+The search runs in a compiled kernel in chunks of expansions, so the time budget is
+checked between chunks without a Python loop per node.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planners import kernels
+from planners.base import Deadline, Planner
+from planners.problem import PlanningError, PlanStatus, Problem
+from planners.registry import register
+
+_CHUNK = 200_000
+
+
+@register("astar", "grid A*, 8/26-connected, octile heuristic, risk-zone cost")
+class AStar(Planner):
+    name = "astar"
+
+    def _search(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
+        # Pad by one blocked cell (z only in 3D) so the kernel needs no bounds checks.
+        pad = ((1, 1), (1, 1), (1, 1) if problem.dims == 3 else (0, 0))
+        blocked = np.pad(problem.grid3, pad, constant_values=1)
+        risk = np.pad(problem.risk3, pad, constant_values=0)
+        offset = np.array([1, 1, 1 if problem.dims == 3 else 0])
+        start_cell = np.array(problem.cell_index(problem.start) + ((0,) if problem.dims == 2 else ())) + offset
+        goal_cell = np.array(problem.cell_index(problem.goal) + ((0,) if problem.dims == 2 else ())) + offset
+        start = int(np.ravel_multi_index(tuple(start_cell), blocked.shape))
+        goal = int(np.ravel_multi_index(tuple(goal_cell), blocked.shape))
+        deltas, via, via_count, lengths = kernels.flat_moves(blocked.shape, 26 if problem.dims == 3 else 8)
+        shape = np.array(blocked.shape, dtype=np.int64)
+        flat_blocked, flat_risk = blocked.ravel(), risk.ravel()
+        g, parent, closed, keys, items, size = kernels.astar_init(blocked.size, start)
+        total = 0
+        while True:
+            status, keys, items, size, expanded = kernels.astar_run(
+                flat_blocked, flat_risk, shape, goal, g, parent, closed, keys, items, size, _CHUNK,
+                deltas, via, via_count, lengths,
+            )
+            total += expanded
+            if status == kernels.SEARCH_FOUND:
+                break
+            if status == kernels.SEARCH_EXHAUSTED:
+                raise PlanningError(PlanStatus.NO_PATH, f"astar: goal unreachable ({total} cells explored)")
+            if deadline.expired():
+                raise PlanningError(PlanStatus.TIMEOUT, f"astar: no path within {deadline.seconds} s ({total} cells explored)")
+        flat = kernels.trace_parents(parent, goal)
+        cells = np.column_stack(np.unravel_index(flat, blocked.shape)) - offset
+        return problem.cell_center(cells), total

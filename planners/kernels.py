@@ -1,0 +1,500 @@
+"""Compiled grid loops: ray traversal, a binary heap, A* and potential-field descent.
+
+Every kernel works on 3D arrays (2D problems are passed as (nx, ny, 1)) with coordinates
+in cell units (a point `p` in metres is `(p - origin) / resolution`). numba compiles them
+on first use and caches the machine code next to this file, so later runs start fast.
+Written by hand because no maintained library offers a grid A* or APF with a risk cost
+layer and a resumable time budget; a pure-Python heapq A* takes ~1.7 s on a 1M-cell room.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# The 26 neighbour offsets (the 8 with dz == 0 come first, so 2D grids skip the rest).
+_OFFSETS = np.array(
+    [(dx, dy, dz) for dz in (0, -1, 1) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if (dx, dy, dz) != (0, 0, 0)],
+    dtype=np.int64,
+)
+_OFFSET_LENGTHS = np.sqrt((_OFFSETS**2).sum(axis=1)).astype(np.float64)
+
+
+def _via_offsets():
+    """For each move, the other cells of the box it spans: all must be free (no corner cutting).
+
+    With this rule every grid move is also free by `segment_free`, whose walk checks a side
+    cell where a segment passes exactly through an edge or corner.
+    """
+    via = np.zeros((len(_OFFSETS), 6, 3), dtype=np.int64)
+    count = np.zeros(len(_OFFSETS), dtype=np.int64)
+    for k, off in enumerate(_OFFSETS):
+        nonzero = [i for i in range(3) if off[i] != 0]
+        for mask in range(1, 2 ** len(nonzero) - 1):
+            sub = np.zeros(3, dtype=np.int64)
+            for bit, axis in enumerate(nonzero):
+                if mask >> bit & 1:
+                    sub[axis] = off[axis]
+            via[k, count[k]] = sub
+            count[k] += 1
+    return via, count
+
+
+_VIA, _VIA_COUNT = _via_offsets()
+
+
+@njit(cache=True)
+def move_allowed(grid, x, y, z, k, offsets, via, via_count):
+    """True when the move from (x, y, z) by offsets[k] stays in free cells without corner cutting."""
+    nx, ny, nz = grid.shape
+    xx = x + offsets[k, 0]
+    yy = y + offsets[k, 1]
+    zz = z + offsets[k, 2]
+    if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+        return False
+    if grid[xx, yy, zz]:
+        return False
+    for v in range(via_count[k]):
+        if grid[x + via[k, v, 0], y + via[k, v, 1], z + via[k, v, 2]]:
+            return False
+    return True
+
+SEARCH_RUNNING = 0
+SEARCH_FOUND = 1
+SEARCH_EXHAUSTED = 2
+
+
+_TIE_T = 1e-9  # crossings closer than this (in segment parameter) count as simultaneous
+
+
+@njit(cache=True)
+def _blocked_at(grid, x, y, z):
+    nx, ny, nz = grid.shape
+    if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
+        return True
+    return grid[x, y, z] != 0
+
+
+@njit(cache=True)
+def segment_free(grid, ax, ay, az, bx, by, bz):
+    """True when every cell the segment a-b touches is free (Amanatides-Woo walk).
+
+    Where the segment passes through an edge or a corner (boundary crossings at the same
+    parameter, within `_TIE_T`), every cell meeting there is checked, so the answer does
+    not depend on rounding and any piece of a free segment is free too. Coordinates are in
+    cell units; leaving the grid counts as blocked.
+    """
+    ix = int(math.floor(ax))
+    iy = int(math.floor(ay))
+    iz = int(math.floor(az))
+    ex = int(math.floor(bx))
+    ey = int(math.floor(by))
+    ez = int(math.floor(bz))
+    if _blocked_at(grid, ix, iy, iz) or _blocked_at(grid, ex, ey, ez):
+        return False
+    dx = bx - ax
+    dy = by - ay
+    dz = bz - az
+    inf = np.inf
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    sz = 1 if dz > 0 else -1
+    tmx = ((ix + (1 if dx > 0 else 0)) - ax) / dx if dx != 0.0 else inf
+    tmy = ((iy + (1 if dy > 0 else 0)) - ay) / dy if dy != 0.0 else inf
+    tmz = ((iz + (1 if dz > 0 else 0)) - az) / dz if dz != 0.0 else inf
+    tdx = abs(1.0 / dx) if dx != 0.0 else inf
+    tdy = abs(1.0 / dy) if dy != 0.0 else inf
+    tdz = abs(1.0 / dz) if dz != 0.0 else inf
+    while True:
+        t = min(tmx, tmy, tmz)
+        if t > 1.0:
+            return True
+        step_x = tmx <= t + _TIE_T
+        step_y = tmy <= t + _TIE_T
+        step_z = tmz <= t + _TIE_T
+        # Every cell of the box spanned by the simultaneous steps must be free.
+        for mx in range(2 if step_x else 1):
+            for my in range(2 if step_y else 1):
+                for mz in range(2 if step_z else 1):
+                    if mx + my + mz == 0:
+                        continue
+                    if _blocked_at(grid, ix + mx * sx, iy + my * sy, iz + mz * sz):
+                        return False
+        if step_x:
+            ix += sx
+            tmx += tdx
+        if step_y:
+            iy += sy
+            tmy += tdy
+        if step_z:
+            iz += sz
+            tmz += tdz
+
+
+@njit(cache=True)
+def polyline_free(grid, pts):
+    """True when every segment of the polyline `pts` (M, 3), in cell units, is free."""
+    for i in range(pts.shape[0] - 1):
+        if not segment_free(grid, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def blocked_segments(grid, pts):
+    """Per segment of `pts`, True where it is not free."""
+    out = np.zeros(max(pts.shape[0] - 1, 0), dtype=np.bool_)
+    for i in range(pts.shape[0] - 1):
+        out[i] = not segment_free(grid, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2])
+    return out
+
+
+@njit(cache=True)
+def first_blocked_segment(grid, pts):
+    """Index of the first segment of `pts` that is not free, or -1."""
+    for i in range(pts.shape[0] - 1):
+        if not segment_free(grid, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2]):
+            return i
+    return -1
+
+
+@njit(cache=True)
+def shortcut(grid, pts):
+    """Curve minimisation (Alg. 12): keep a point only where line of sight breaks.
+
+    From each kept anchor, extend to the farthest later point still in line of sight and
+    keep the one before the first point that is not. Returns the indices kept.
+    """
+    n = pts.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    keep[0] = 0
+    count = 1
+    anchor = 0
+    j = 1
+    while j < n:
+        if not segment_free(grid, pts[anchor, 0], pts[anchor, 1], pts[anchor, 2], pts[j, 0], pts[j, 1], pts[j, 2]):
+            # j - 1 is visible from the anchor (it was checked last round, or is adjacent).
+            if j - 1 == anchor:
+                # Even the next raw point is not visible (raw path itself blocked): keep it.
+                anchor = j
+            else:
+                anchor = j - 1
+            keep[count] = anchor
+            count += 1
+            if anchor == j:
+                j += 1
+        else:
+            j += 1
+    if keep[count - 1] != n - 1:
+        keep[count] = n - 1
+        count += 1
+    return keep[:count]
+
+
+# --- a binary min-heap over parallel arrays (key, item), grown on demand -------------
+
+
+@njit(cache=True)
+def _heap_push(keys, items, size, key, item):
+    if size == keys.shape[0]:
+        new_keys = np.empty(keys.shape[0] * 2, dtype=keys.dtype)
+        new_items = np.empty(items.shape[0] * 2, dtype=items.dtype)
+        new_keys[:size] = keys[:size]
+        new_items[:size] = items[:size]
+        keys = new_keys
+        items = new_items
+    i = size
+    keys[i] = key
+    items[i] = item
+    while i > 0:
+        parent = (i - 1) >> 1
+        if keys[parent] <= keys[i]:
+            break
+        keys[parent], keys[i] = keys[i], keys[parent]
+        items[parent], items[i] = items[i], items[parent]
+        i = parent
+    return keys, items, size + 1
+
+
+@njit(cache=True)
+def _heap_pop(keys, items, size):
+    """Remove the minimum; returns (key, item, new_size). The caller checks size > 0."""
+    key = keys[0]
+    item = items[0]
+    size -= 1
+    keys[0] = keys[size]
+    items[0] = items[size]
+    i = 0
+    while True:
+        left = 2 * i + 1
+        if left >= size:
+            break
+        child = left
+        if left + 1 < size and keys[left + 1] < keys[left]:
+            child = left + 1
+        if keys[i] <= keys[child]:
+            break
+        keys[child], keys[i] = keys[i], keys[child]
+        items[child], items[i] = items[i], items[child]
+        i = child
+    return key, item, size
+
+
+# --- A* -------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _octile(dx, dy, dz):
+    """Exact 26-connected grid distance in cells: an admissible, consistent heuristic."""
+    a = abs(dx)
+    b = abs(dy)
+    c = abs(dz)
+    # sort so that a >= b >= c
+    if a < b:
+        a, b = b, a
+    if b < c:
+        b, c = c, b
+    if a < b:
+        a, b = b, a
+    return (math.sqrt(3.0) - math.sqrt(2.0)) * c + (math.sqrt(2.0) - 1.0) * b + a
+
+
+def flat_moves(padded_shape, n_offsets):
+    """Flat-index deltas of the moves and of their via cells, for a C-ordered padded grid."""
+    _, ny, nz = padded_shape
+    stride = np.array([ny * nz, nz, 1], dtype=np.int64)
+    deltas = _OFFSETS[:n_offsets] @ stride
+    via = _VIA[:n_offsets] @ stride
+    return deltas, via, _VIA_COUNT[:n_offsets].copy(), _OFFSET_LENGTHS[:n_offsets].copy()
+
+
+@njit(cache=True)
+def astar_init(n_cells, start):
+    """Allocate A* state over `n_cells` flat cells: g, parent, closed, heap."""
+    g = np.full(n_cells, np.inf, dtype=np.float64)
+    parent = np.full(n_cells, -1, dtype=np.int64)
+    closed = np.zeros(n_cells, dtype=np.uint8)
+    keys = np.empty(4096, dtype=np.float64)
+    items = np.empty(4096, dtype=np.int64)
+    g[start] = 0.0
+    keys, items, size = _heap_push(keys, items, 0, 0.0, start)
+    return g, parent, closed, keys, items, size
+
+
+@njit(cache=True)
+def astar_run(blocked, risk, padded_shape, goal, g, parent, closed, keys, items, size, max_expansions,
+              deltas, via, via_count, lengths):
+    """Expand up to `max_expansions` nodes. Returns (status, keys, items, size, expanded).
+
+    `blocked` and `risk` are the flattened C-ordered grid padded by one blocked cell on
+    every side, so moves need no bounds checks. Edge cost = length * (1 + mean risk of
+    the two cells); a diagonal move needs every cell of the box it spans free. Ties in f
+    prefer the deeper node.
+    """
+    _, ny, nz = padded_shape
+    plane = ny * nz
+    gx = goal // plane
+    gy = (goal // nz) % ny
+    gz = goal % nz
+    n_moves = deltas.shape[0]
+    expanded = 0
+    while size > 0 and expanded < max_expansions:
+        _, cur, size = _heap_pop(keys, items, size)
+        if closed[cur]:
+            continue
+        closed[cur] = 1
+        expanded += 1
+        if cur == goal:
+            return SEARCH_FOUND, keys, items, size, expanded
+        cx = cur // plane
+        cy = (cur // nz) % ny
+        cz = cur % nz
+        gcur = g[cur]
+        rcur = risk[cur]
+        for k in range(n_moves):
+            nb = cur + deltas[k]
+            if blocked[nb] or closed[nb]:
+                continue
+            ok = True
+            for v in range(via_count[k]):
+                if blocked[cur + via[k, v]]:
+                    ok = False
+                    break
+            if not ok:
+                continue
+            cand = gcur + lengths[k] * (1.0 + 0.5 * (rcur + risk[nb]))
+            if cand < g[nb]:
+                g[nb] = cand
+                parent[nb] = cur
+                x = cx + _OFFSETS[k, 0]
+                y = cy + _OFFSETS[k, 1]
+                z = cz + _OFFSETS[k, 2]
+                h = _octile(gx - x, gy - y, gz - z)
+                keys, items, size = _heap_push(keys, items, size, cand + h - 1e-7 * cand, nb)
+    if size == 0:
+        return SEARCH_EXHAUSTED, keys, items, size, expanded
+    return SEARCH_RUNNING, keys, items, size, expanded
+
+
+@njit(cache=True)
+def trace_parents(parent, goal):
+    """Flat cell indices from the start to `goal`, following `parent` links."""
+    count = 1
+    node = goal
+    while parent[node] >= 0:
+        node = parent[node]
+        count += 1
+    out = np.empty(count, dtype=np.int64)
+    node = goal
+    for i in range(count - 1, -1, -1):
+        out[i] = node
+        node = parent[node]
+    return out
+
+
+# --- artificial potential field --------------------------------------------------------
+
+
+@njit(cache=True)
+def _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal):
+    """Attraction (Eq. 4.3) plus the goal-scaled repulsion of the improved APF (Eqs. 4.15-4.17).
+
+    Repulsion 0.5*eta*(1/q - 1/q0)^2 * d_goal^n only inside the influence distance q0; the
+    d_goal^n factor (Lifen et al.) makes the target the global minimum, so obstacles near the
+    goal no longer push the vehicle away from it.
+    """
+    dgx = x - tx
+    dgy = y - ty
+    dgz = z - tz
+    d_goal = math.sqrt(dgx * dgx + dgy * dgy + dgz * dgz)
+    u = k_att * d_goal
+    q = clear[x, y, z]
+    if q < influence:
+        inv = 1.0 / max(q, 1e-3) - 1.0 / influence
+        u += 0.5 * eta * inv * inv * d_goal**n_goal
+    return u
+
+
+@njit(cache=True)
+def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_goal, allow_escape,
+                los_every, max_steps, visit_stamp, parent, offsets, via, via_count):
+    """Steepest descent of the potential from s toward t over free cells.
+
+    At a local minimum, with `allow_escape`, flood the basin best-first by potential until a
+    cell lower than the minimum appears, walk there and keep descending (complete on the
+    grid: the target is the unique global minimum). Every `los_every` steps, finish with a
+    straight line if the target is in line of sight.
+
+    Returns (cells (M, 3) int64, status) with status 1 = reached, 0 = stuck at a local
+    minimum (no escape allowed), 2 = no path (the basin flood exhausted the free space),
+    3 = step budget spent.
+    """
+    nx, ny, nz = grid.shape
+    n_offsets = 8 if nz == 1 else 26
+    cap = 1024
+    path = np.empty((cap, 3), dtype=np.int64)
+    path[0, 0] = sx
+    path[0, 1] = sy
+    path[0, 2] = sz
+    count = 1
+    x, y, z = sx, sy, sz
+    stamp = visit_stamp[0]
+    keys = np.empty(1024, dtype=np.float64)
+    items = np.empty(1024, dtype=np.int64)
+    steps = 0
+    while True:
+        if x == tx and y == ty and z == tz:
+            return path[:count], 1
+        if steps >= max_steps:
+            return path[:count], 3
+        steps += 1
+        if los_every > 0 and steps % los_every == 1:
+            if segment_free(grid, x + 0.5, y + 0.5, z + 0.5, tx + 0.5, ty + 0.5, tz + 0.5):
+                if count + 1 > cap:
+                    cap *= 2
+                    grown = np.empty((cap, 3), dtype=np.int64)
+                    grown[:count] = path[:count]
+                    path = grown
+                path[count, 0] = tx
+                path[count, 1] = ty
+                path[count, 2] = tz
+                count += 1
+                return path[:count], 1
+        u_here = _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal)
+        best = u_here
+        bx, by, bz = -1, -1, -1
+        for k in range(n_offsets):
+            if not move_allowed(grid, x, y, z, k, offsets, via, via_count):
+                continue
+            xx = x + offsets[k, 0]
+            yy = y + offsets[k, 1]
+            zz = z + offsets[k, 2]
+            u = _potential(clear, xx, yy, zz, tx, ty, tz, k_att, eta, influence, n_goal)
+            if u < best:
+                best = u
+                bx, by, bz = xx, yy, zz
+        if bx >= 0:
+            if count + 1 > cap:
+                cap *= 2
+                grown = np.empty((cap, 3), dtype=np.int64)
+                grown[:count] = path[:count]
+                path = grown
+            path[count, 0] = bx
+            path[count, 1] = by
+            path[count, 2] = bz
+            count += 1
+            x, y, z = bx, by, bz
+            continue
+        if not allow_escape:
+            return path[:count], 0
+        # Local minimum: flood the basin best-first until something lower than it.
+        stamp += 1
+        visit_stamp[0] = stamp
+        origin = (x * ny + y) * nz + z
+        size = 0
+        keys, items, size = _heap_push(keys, items, size, u_here, origin)
+        visit_stamp[1 + origin] = stamp
+        parent[origin] = -1
+        found = -1
+        while size > 0:
+            u_cell, cell, size = _heap_pop(keys, items, size)
+            if u_cell < u_here:
+                found = cell
+                break
+            cz_ = cell % nz
+            cy_ = (cell // nz) % ny
+            cx_ = cell // (ny * nz)
+            for k in range(n_offsets):
+                if not move_allowed(grid, cx_, cy_, cz_, k, offsets, via, via_count):
+                    continue
+                xx = cx_ + offsets[k, 0]
+                yy = cy_ + offsets[k, 1]
+                zz = cz_ + offsets[k, 2]
+                nb = (xx * ny + yy) * nz + zz
+                if visit_stamp[1 + nb] == stamp:
+                    continue
+                visit_stamp[1 + nb] = stamp
+                parent[nb] = cell
+                u = _potential(clear, xx, yy, zz, tx, ty, tz, k_att, eta, influence, n_goal)
+                keys, items, size = _heap_push(keys, items, size, u, nb)
+        if found < 0:
+            return path[:count], 2
+        chain = trace_parents(parent, found)  # from the minimum (excluded) to `found`
+        need = count + chain.shape[0]
+        if need > cap:
+            while cap < need:
+                cap *= 2
+            grown = np.empty((cap, 3), dtype=np.int64)
+            grown[:count] = path[:count]
+            path = grown
+        for i in range(1, chain.shape[0]):
+            c = chain[i]
+            path[count, 0] = c // (ny * nz)
+            path[count, 1] = (c // nz) % ny
+            path[count, 2] = c % nz
+            count += 1
+        x = path[count - 1, 0]
+        y = path[count - 1, 1]
+        z = path[count - 1, 2]

@@ -1,0 +1,105 @@
+"""Path post-processing shared by every planner (as in OMPL, kept out of the planners).
+
+1. Curve minimisation (the dissertation's Alg. 12): line-of-sight shortcutting.
+2. B-spline smoothing (Sec. 5.9): the kept points become control points of a clamped
+   cubic B-spline whose corners are rounded within `corner_radius_m`; the curve is
+   checked against the grid and corners that cut an obstacle are tightened until it is
+   free, falling back to the shortcut polyline (always free) if needed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+from planners import kernels
+from planners.problem import Problem
+
+DEFAULT_CORNER_RADIUS_M = 1.0
+_MAX_REPAIRS = 10
+
+
+def shortcut(problem: Problem, points: np.ndarray) -> np.ndarray:
+    """Drop every point that line of sight makes unnecessary (Alg. 12)."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) <= 2:
+        return pts.copy()
+    keep = kernels.shortcut(problem.grid3, problem.to_cells3(pts))
+    return pts[keep]
+
+
+def _control_polygon(waypoints: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Waypoints with a point inserted before and after every interior corner."""
+    ctrl = [waypoints[0]]
+    for i in range(1, len(waypoints) - 1):
+        prev_seg = waypoints[i] - waypoints[i - 1]
+        next_seg = waypoints[i + 1] - waypoints[i]
+        lp, ln = np.linalg.norm(prev_seg), np.linalg.norm(next_seg)
+        c = min(radii[i], 0.45 * lp, 0.45 * ln)
+        if c <= 1e-9:
+            ctrl.append(waypoints[i])
+            continue
+        ctrl.append(waypoints[i] - prev_seg / lp * c)
+        ctrl.append(waypoints[i])
+        ctrl.append(waypoints[i] + next_seg / ln * c)
+    ctrl.append(waypoints[-1])
+    return np.array(ctrl)
+
+
+def _evaluate_bspline(ctrl: np.ndarray, samples: int) -> np.ndarray:
+    n = len(ctrl)
+    k = min(3, n - 1)
+    interior = np.linspace(0.0, 1.0, n - k + 1)[1:-1]
+    knots = np.concatenate([np.zeros(k + 1), interior, np.ones(k + 1)])
+    spline = BSpline(knots, ctrl, k)
+    return spline(np.linspace(0.0, 1.0, samples))
+
+
+def resample(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Points at equal arc-length spacing along a polyline, endpoints kept exactly."""
+    pts = np.asarray(points, dtype=float)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        return pts[:1].copy()
+    n = max(int(np.ceil(total / spacing_m)), 1)
+    targets = np.linspace(0.0, total, n + 1)
+    return np.column_stack([np.interp(targets, s, pts[:, d]) for d in range(pts.shape[1])])
+
+
+def smooth(
+    problem: Problem,
+    waypoints: np.ndarray,
+    corner_radius_m: float = DEFAULT_CORNER_RADIUS_M,
+    spacing_m: float | None = None,
+) -> np.ndarray:
+    """A collision-free smooth curve through the ends of `waypoints`, densely sampled.
+
+    `waypoints` must itself be a free polyline (the shortcut output). Returns points spaced
+    by `spacing_m` (default: half a cell, at most 0.25 m).
+    """
+    wps = np.asarray(waypoints, dtype=float)
+    spacing = spacing_m or min(problem.resolution_m / 2, 0.25)
+    if len(wps) <= 2:
+        return resample(wps, spacing)
+    radii = np.full(len(wps), float(corner_radius_m))
+    for _ in range(_MAX_REPAIRS):
+        ctrl = _control_polygon(wps, radii)
+        curve = _evaluate_bspline(ctrl, samples=max(40 * len(ctrl), 200))
+        curve = resample(curve, spacing)
+        curve[0], curve[-1] = wps[0], wps[-1]
+        bad = kernels.blocked_segments(problem.grid3, problem.to_cells3(curve))
+        if not bad.any():
+            return curve
+        # Tighten every corner nearest to a place where the curve left free space.
+        where = curve[:-1][bad]
+        dist = np.linalg.norm(where[:, None, :] - wps[None, 1:-1, :], axis=2)
+        corners = 1 + np.unique(np.argmin(dist, axis=1))
+        radii[corners] *= 0.4
+    return wps.copy()  # the shortcut polyline: free by construction
+
+
+def refine(problem: Problem, raw_path: np.ndarray, corner_radius_m: float = DEFAULT_CORNER_RADIUS_M) -> np.ndarray:
+    """Shortcut then smooth: the default post-processing of every planner's raw path."""
+    return smooth(problem, shortcut(problem, raw_path), corner_radius_m)
