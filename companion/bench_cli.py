@@ -1,0 +1,115 @@
+"""`trilha bench planners`: median planning time and path length per world and planner.
+
+Every run is seeded (seed = run index) on the world as a known map. Timings are wall
+clock for the whole `plan()` call (search plus post-processing), after one warm-up run
+per planner so numba's cached machine code is loaded before anything is timed.
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from companion.cli import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks (see `trilha bench planners -h`)")
+    bsub = p.add_subparsers(dest="bench_command", metavar="SUITE", required=True)
+    pl = bsub.add_parser("planners", help="planning time and path length per world x planner")
+    pl.add_argument("--scenarios", default="indoor-unstructured-3d,large-unstructured-2d-2",
+                    help="comma-separated built-in world names or globs (default: the two in the foundation issue)")
+    pl.add_argument("--planners", default="all", help="comma-separated planner names, or all")
+    pl.add_argument("--runs", type=int, default=5)
+    pl.add_argument("--time-limit", type=float, default=10.0, metavar="S")
+    pl.add_argument("--risk-zone", type=float, default=0.0, metavar="M")
+    pl.add_argument("--out", default="out/bench", metavar="DIR", help="where runs.csv and summary.md go")
+    pl.set_defaults(handler=run_planners)
+
+
+def _select(spec: str, names: list[str], what: str) -> list[str]:
+    chosen: list[str] = []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        matches = [n for n in names if fnmatch.fnmatch(n, part)]
+        if not matches:
+            raise UserError(f"no {what} matches {part!r}; known: {', '.join(names)}")
+        chosen += [m for m in matches if m not in chosen]
+    return chosen
+
+
+def _progress(done: int, total: int, label: str) -> None:
+    if not sys.stderr.isatty():
+        return
+    width = 30
+    filled = int(width * done / max(total, 1))
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {label:40.40s}")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def run_planners(args) -> int:
+    from mapping import resolve_world, scenarios
+    from planners import PlanningError, available, create
+
+    from companion.planning import problem_from_world
+
+    if args.runs < 1:
+        raise UserError("--runs must be at least 1")
+    worlds = _select(args.scenarios, scenarios.names(), "built-in world")
+    names = available() if args.planners == "all" else _select(args.planners, available(), "planner")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    total = len(worlds) * len(names) * args.runs
+    done = 0
+    for world_name in worlds:
+        world = resolve_world(world_name)
+        for name in names:
+            warm = problem_from_world(world, seed=10_000, time_limit_s=args.time_limit, risk_zone_m=args.risk_zone)
+            try:
+                create(name).plan(warm)
+            except PlanningError:
+                pass
+            for run in range(args.runs):
+                problem = problem_from_world(world, seed=run, time_limit_s=args.time_limit, risk_zone_m=args.risk_zone)
+                t0 = time.perf_counter()
+                try:
+                    result = create(name).plan(problem)
+                    status, length, raw = "ok", result.length_m, result.raw_length_m
+                except PlanningError as exc:
+                    status, length, raw = exc.status.value, float("nan"), float("nan")
+                elapsed = time.perf_counter() - t0
+                rows.append(dict(world=world_name, planner=name, run=run, status=status,
+                                 plan_time_s=elapsed, length_m=length, raw_length_m=raw))
+                done += 1
+                _progress(done, total, f"{world_name} {name}")
+
+    with open(out / "runs.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = [
+        f"runs per cell: {args.runs}, time limit {args.time_limit} s, risk zone {args.risk_zone} m",
+        "",
+        "| world | planner | found | median time ms | min ms | max ms | median length m | median raw length m |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for world_name in worlds:
+        for name in names:
+            cell = [r for r in rows if r["world"] == world_name and r["planner"] == name]
+            ok = [r for r in cell if r["status"] == "ok"]
+            times = [r["plan_time_s"] * 1000 for r in cell]
+            med_len = f"{statistics.median(r['length_m'] for r in ok):.2f}" if ok else "-"
+            med_raw = f"{statistics.median(r['raw_length_m'] for r in ok):.2f}" if ok else "-"
+            lines.append(f"| {world_name} | {name} | {len(ok)}/{len(cell)} | {statistics.median(times):.1f} | "
+                         f"{min(times):.1f} | {max(times):.1f} | {med_len} | {med_raw} |")
+    summary = "\n".join(lines)
+    (out / "summary.md").write_text(summary + "\n")
+    print(summary)
+    print(f"\nwritten: {out / 'runs.csv'}, {out / 'summary.md'}")
+    return 0

@@ -1,0 +1,56 @@
+"""Glue from maps to planners: a world (or occupancy grid) becomes a planning `Problem`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping import OccupancyGrid, World, planning_layers, rasterise
+from planners import Problem
+
+
+def problem_from_grid(
+    grid: OccupancyGrid,
+    start: np.ndarray,
+    goal: np.ndarray,
+    robot_radius_m: float,
+    risk_zone_m: float = 0.0,
+    seed: int = 0,
+    time_limit_s: float = 10.0,
+    name: str = "",
+) -> Problem:
+    layers = planning_layers(grid, robot_radius_m, risk_zone_m)
+    return Problem(
+        occupied=layers.blocked.occupied,
+        origin_m=layers.blocked.origin_m,
+        resolution_m=layers.blocked.resolution_m,
+        start=np.asarray(start, dtype=float),
+        goal=np.asarray(goal, dtype=float),
+        robot_radius_m=robot_radius_m,
+        risk_cost=layers.risk_cost if risk_zone_m > 0 else None,
+        seed=seed,
+        time_limit_s=time_limit_s,
+        name=name,
+    )
+
+
+def problem_from_world(
+    world: World,
+    resolution_m: float | None = None,
+    risk_zone_m: float = 0.0,
+    seed: int = 0,
+    time_limit_s: float = 10.0,
+    start: np.ndarray | None = None,
+    goal: np.ndarray | None = None,
+) -> Problem:
+    """The world as a known map: rasterised, inflated by its robot radius, with a risk layer."""
+    grid = rasterise(world, resolution_m)
+    return problem_from_grid(
+        grid,
+        world.start if start is None else start,
+        world.goal if goal is None else goal,
+        world.robot_radius_m,
+        risk_zone_m,
+        seed,
+        time_limit_s,
+        world.name,
+    )

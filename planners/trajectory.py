@@ -1,0 +1,106 @@
+"""Time parametrisation: a path in metres becomes a trajectory a vehicle can follow.
+
+Speed along the path is limited by the cruise speed, by the tangential acceleration
+(forward and backward passes, so the vehicle starts and stops at rest) and by the
+lateral acceleration in curves (v <= sqrt(a_lat / curvature)). This is what lets the
+companion stream continuous setpoints instead of stopping at every waypoint, the weak
+point of the dissertation's real flights (Sec. 6, Tables 6.12-6.13).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+DEFAULT_SPEED_M_S = 1.0
+DEFAULT_ACCEL_M_S2 = 0.5
+DEFAULT_LATERAL_ACCEL_M_S2 = 0.5
+
+
+@dataclass(frozen=True)
+class TrajectorySample:
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    yaw_deg: float  # ENU heading of the velocity: 0 = east, 90 = north
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Positions and velocities at increasing times; linear interpolation between them."""
+
+    times_s: np.ndarray  # (N,)
+    positions_m: np.ndarray  # (N, dims)
+    velocities_m_s: np.ndarray  # (N, dims)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1])
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        t = float(np.clip(t_s, 0.0, self.duration_s))
+        i = int(np.clip(np.searchsorted(self.times_s, t, side="right") - 1, 0, len(self.times_s) - 2)) \
+            if len(self.times_s) > 1 else 0
+        if len(self.times_s) == 1:
+            pos, vel = self.positions_m[0], self.velocities_m_s[0]
+        else:
+            t0, t1 = self.times_s[i], self.times_s[i + 1]
+            a = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
+            pos = (1 - a) * self.positions_m[i] + a * self.positions_m[i + 1]
+            vel = (1 - a) * self.velocities_m_s[i] + a * self.velocities_m_s[i + 1]
+        # Heading from the path direction, so it stays defined while starting or stopping.
+        j = min(i + 1, len(self.positions_m) - 1)
+        direction = self.positions_m[j] - self.positions_m[max(j - 1, 0)]
+        yaw = float(np.degrees(np.arctan2(direction[1], direction[0]))) if np.linalg.norm(direction[:2]) > 1e-9 else 0.0
+        return TrajectorySample(np.array(pos), np.array(vel), yaw)
+
+
+def _curvature(points: np.ndarray) -> np.ndarray:
+    """Discrete curvature at each point (1/m) from the circle through its neighbours."""
+    n = len(points)
+    kappa = np.zeros(n)
+    if n < 3:
+        return kappa
+    a = points[1:-1] - points[:-2]
+    b = points[2:] - points[1:-1]
+    c = points[2:] - points[:-2]
+    la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+    if points.shape[1] == 2:
+        cross = np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    else:
+        cross = np.linalg.norm(np.cross(a, b), axis=1)
+    denom = la * lb * lc
+    kappa[1:-1] = np.where(denom > 1e-12, 2.0 * cross / np.maximum(denom, 1e-12), 0.0)
+    return kappa
+
+
+def time_parametrise(
+    path_m: np.ndarray,
+    speed_m_s: float = DEFAULT_SPEED_M_S,
+    accel_m_s2: float = DEFAULT_ACCEL_M_S2,
+    lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
+) -> Trajectory:
+    """A rest-to-rest trajectory along `path_m` within the speed and acceleration limits."""
+    if speed_m_s <= 0 or accel_m_s2 <= 0 or lateral_accel_m_s2 <= 0:
+        raise ValueError("speed and acceleration limits must be positive")
+    pts = np.asarray(path_m, dtype=float)
+    if len(pts) > 1:  # drop repeated points, which have no direction
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
+        pts = pts[keep]
+    if len(pts) == 1:
+        return Trajectory(np.zeros(1), pts.copy(), np.zeros_like(pts))
+    ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    kappa = _curvature(pts)
+    v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))
+    v = v_max.copy()
+    v[0] = v[-1] = 0.0
+    for i in range(1, len(v)):  # accelerate
+        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * accel_m_s2 * ds[i - 1]))
+    for i in range(len(v) - 2, -1, -1):  # brake
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * accel_m_s2 * ds[i]))
+    dt = 2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9)
+    times = np.concatenate([[0.0], np.cumsum(dt)])
+    tangents = np.gradient(pts, axis=0)
+    norms = np.linalg.norm(tangents, axis=1, keepdims=True)
+    tangents = np.where(norms > 1e-12, tangents / np.maximum(norms, 1e-12), 0.0)
+    return Trajectory(times, pts, tangents * v[:, None])
