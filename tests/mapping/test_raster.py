@@ -1,0 +1,75 @@
+"""Rasterisation and inflation are conservative: a free cell is free in every point."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping import inflate, parse_world, planning_layers, rasterise, risk_cost
+from tests.conftest import world
+
+
+def _random_points_in_cells(grid, cells, rng, per_cell=8):
+    offsets = rng.random((len(cells), per_cell, grid.dims))
+    pts = grid.origin_m + (cells[:, None, :] + offsets) * grid.resolution_m
+    return pts.reshape(-1, grid.dims)
+
+
+@pytest.mark.parametrize("name", ["small-unstructured-2d", "indoor-unstructured-3d", "forest-3d"])
+def test_free_cells_keep_the_robot_clear(name):
+    w = world(name)
+    grid = inflate(rasterise(w), w.robot_radius_m)
+    rng = np.random.default_rng(0)
+    free = np.argwhere(~grid.occupied)
+    sample = free[rng.choice(len(free), size=min(4000, len(free)), replace=False)]
+    pts = _random_points_in_cells(grid, sample, rng)
+    assert (w.clearance(pts) > w.robot_radius_m).all()
+
+
+@pytest.mark.parametrize("name", ["small-unstructured-2d", "indoor-unstructured-3d"])
+def test_every_obstacle_point_is_occupied(name):
+    w = world(name)
+    grid = rasterise(w)
+    rng = np.random.default_rng(1)
+    lo, hi = w.bounds_min, w.bounds_max
+    pts = lo + rng.random((200_000, w.dims)) * (hi - lo)
+    inside = pts[w.clearance(pts) < 0]
+    assert len(inside) > 100
+    cells = grid.cell_of(inside)
+    assert grid.occupied[tuple(cells.T)].all()
+
+
+def test_grid_shape_and_origin_follow_bounds():
+    w = world("indoor-simple-3d")
+    grid = rasterise(w)
+    assert grid.shape == (200, 100, 50)
+    np.testing.assert_allclose(grid.origin_m, w.bounds_min)
+    assert rasterise(w, 0.25).shape == (80, 40, 20)
+
+
+def test_inflation_grows_by_the_radius():
+    w = parse_world({
+        "format": "trilha-world/1", "dims": 2, "bounds": {"min": [0, 0], "max": [10, 10]},
+        "resolution": 0.1, "robot_radius": 0.5, "start": [1, 1], "goal": [9, 9],
+        "obstacles": [{"type": "box", "min": [4, 4], "max": [6, 6]}],
+    })
+    grid = rasterise(w)
+    blocked = inflate(grid, 0.5).occupied
+    row = blocked[:, 50]  # y = 5.05
+    xs = grid.origin_m[0] + (np.nonzero(row)[0] + 0.5) * grid.resolution_m
+    # The box spans x 4..6; cells whose any point is within 0.5 m are blocked: x in (3.5, 6.5)
+    assert xs.min() == pytest.approx(3.45) and xs.max() == pytest.approx(6.55)
+
+
+def test_risk_zone_costs_more_near_obstacles_and_nothing_far():
+    w = world("small-simple-2d")
+    grid = rasterise(w)
+    layers = planning_layers(grid, w.robot_radius_m, risk_zone_m=2.0)
+    cost = layers.risk_cost
+    assert (cost[layers.blocked.occupied] == 0).all()
+    zone = cost > 0
+    assert zone.any()
+    free_far = ~layers.blocked.occupied & ~zone
+    assert free_far.any()
+    np.testing.assert_array_equal(cost, risk_cost(grid, w.robot_radius_m, 2.0))
+    assert (risk_cost(grid, w.robot_radius_m, 0.0) == 0).all()
