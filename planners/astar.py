@@ -30,15 +30,20 @@ class AStar(Planner):
         goal_cell = np.array(problem.cell_index(problem.goal) + ((0,) if problem.dims == 2 else ())) + offset
         start = int(np.ravel_multi_index(tuple(start_cell), blocked.shape))
         goal = int(np.ravel_multi_index(tuple(goal_cell), blocked.shape))
-        deltas, via, via_count, lengths = kernels.flat_moves(blocked.shape, 26 if problem.dims == 3 else 8)
+        deltas, via_mask, step_cost = kernels.flat_moves(blocked.shape, 26 if problem.dims == 3 else 8)
         shape = np.array(blocked.shape, dtype=np.int64)
-        flat_blocked, flat_risk = blocked.ravel(), risk.ravel()
-        g, parent, closed, keys, items, size = kernels.astar_init(blocked.size, start)
+        use_risk = problem.has_risk
+        max_risk = float(problem.risk_cost.max()) if use_risk else 0.0
+        n_buckets = kernels.bucket_count(int(step_cost.max() * (1.0 + max_risk)) + 2)
+        start_h = int(kernels._octile_milli(*(goal_cell - start_cell)))
+        flags, g, parent, heads, pool_cell, pool_next, state = kernels.astar_init(
+            blocked.ravel(), start, start_h, n_buckets)
+        flat_risk = risk.ravel()
         total = 0
         while True:
-            status, keys, items, size, expanded = kernels.astar_run(
-                flat_blocked, flat_risk, shape, goal, g, parent, closed, keys, items, size, _CHUNK,
-                deltas, via, via_count, lengths,
+            status, pool_cell, pool_next, expanded = kernels.astar_run(
+                flags, flat_risk, use_risk, shape, goal, g, parent, heads, pool_cell, pool_next, state,
+                _CHUNK, deltas, via_mask, step_cost,
             )
             total += expanded
             if status == kernels.SEARCH_FOUND:
@@ -47,6 +52,6 @@ class AStar(Planner):
                 raise PlanningError(PlanStatus.NO_PATH, f"astar: goal unreachable ({total} cells explored)")
             if deadline.expired():
                 raise PlanningError(PlanStatus.TIMEOUT, f"astar: no path within {deadline.seconds} s ({total} cells explored)")
-        flat = kernels.trace_parents(parent, goal)
+        flat = kernels.trace_moves(parent, deltas, goal)
         cells = np.column_stack(np.unravel_index(flat, blocked.shape)) - offset
         return problem.cell_center(cells), total

@@ -78,8 +78,9 @@ def _blocked_at(grid, x, y, z):
 
 
 @njit(cache=True)
-def segment_free(grid, ax, ay, az, bx, by, bz):
-    """True when every cell the segment a-b touches is free (Amanatides-Woo walk).
+def segment_risk(grid, risk, use_risk, ax, ay, az, bx, by, bz):
+    """Walk the cells the segment a-b touches (Amanatides-Woo): -1 if one is blocked,
+    else the largest risk cost among them (0 without `use_risk`).
 
     Where the segment passes through an edge or a corner (boundary crossings at the same
     parameter, within `_TIE_T`), every cell meeting there is checked, so the answer does
@@ -93,7 +94,10 @@ def segment_free(grid, ax, ay, az, bx, by, bz):
     ey = int(math.floor(by))
     ez = int(math.floor(bz))
     if _blocked_at(grid, ix, iy, iz) or _blocked_at(grid, ex, ey, ez):
-        return False
+        return -1.0
+    worst = 0.0
+    if use_risk:
+        worst = max(risk[ix, iy, iz], risk[ex, ey, ez])
     dx = bx - ax
     dy = by - ay
     dz = bz - az
@@ -110,7 +114,7 @@ def segment_free(grid, ax, ay, az, bx, by, bz):
     while True:
         t = min(tmx, tmy, tmz)
         if t > 1.0:
-            return True
+            return worst
         step_x = tmx <= t + _TIE_T
         step_y = tmy <= t + _TIE_T
         step_z = tmz <= t + _TIE_T
@@ -121,7 +125,9 @@ def segment_free(grid, ax, ay, az, bx, by, bz):
                     if mx + my + mz == 0:
                         continue
                     if _blocked_at(grid, ix + mx * sx, iy + my * sy, iz + mz * sz):
-                        return False
+                        return -1.0
+                    if use_risk:
+                        worst = max(worst, risk[ix + mx * sx, iy + my * sy, iz + mz * sz])
         if step_x:
             ix += sx
             tmx += tdx
@@ -131,6 +137,15 @@ def segment_free(grid, ax, ay, az, bx, by, bz):
         if step_z:
             iz += sz
             tmz += tdz
+
+
+_NO_RISK = np.zeros((1, 1, 1), dtype=np.float32)
+
+
+@njit(cache=True)
+def segment_free(grid, ax, ay, az, bx, by, bz):
+    """True when every cell the segment a-b touches is free (see `segment_risk`)."""
+    return segment_risk(grid, _NO_RISK, False, ax, ay, az, bx, by, bz) >= 0.0
 
 
 @njit(cache=True)
@@ -143,29 +158,19 @@ def polyline_free(grid, pts):
 
 
 @njit(cache=True)
-def blocked_segments(grid, pts):
-    """Per segment of `pts`, True where it is not free."""
-    out = np.zeros(max(pts.shape[0] - 1, 0), dtype=np.bool_)
-    for i in range(pts.shape[0] - 1):
-        out[i] = not segment_free(grid, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2])
-    return out
+def _visible(grid, risk, use_risk, p, q, allowed_risk):
+    r = segment_risk(grid, risk, use_risk, p[0], p[1], p[2], q[0], q[1], q[2])
+    return r >= 0.0 and r <= allowed_risk + 1e-6
 
 
 @njit(cache=True)
-def first_blocked_segment(grid, pts):
-    """Index of the first segment of `pts` that is not free, or -1."""
-    for i in range(pts.shape[0] - 1):
-        if not segment_free(grid, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2]):
-            return i
-    return -1
-
-
-@njit(cache=True)
-def shortcut(grid, pts):
+def shortcut(grid, risk, use_risk, pts):
     """Curve minimisation (Alg. 12): keep a point only where line of sight breaks.
 
     From each kept anchor, extend to the farthest later point still in line of sight and
-    keep the one before the first point that is not. Returns the indices kept.
+    keep the one before the first point that is not. With a risk layer, a shortcut may
+    not go deeper into the risk zone than the path it replaces, so the zone keeps its
+    meaning after post-processing. Returns the indices kept.
     """
     n = pts.shape[0]
     keep = np.empty(n, dtype=np.int64)
@@ -173,24 +178,42 @@ def shortcut(grid, pts):
     count = 1
     anchor = 0
     j = 1
+    # the raw path's own risk over [anchor, j], grown as j advances
+    path_risk = 0.0
+    if use_risk:
+        path_risk = max(0.0, segment_risk(grid, risk, True, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1], pts[1, 2]))
     while j < n:
-        if not segment_free(grid, pts[anchor, 0], pts[anchor, 1], pts[anchor, 2], pts[j, 0], pts[j, 1], pts[j, 2]):
-            # j - 1 is visible from the anchor (it was checked last round, or is adjacent).
+        if not _visible(grid, risk, use_risk, pts[anchor], pts[j], path_risk):
             if j - 1 == anchor:
-                # Even the next raw point is not visible (raw path itself blocked): keep it.
-                anchor = j
+                anchor = j  # not even the next raw point is visible: keep it
             else:
                 anchor = j - 1
             keep[count] = anchor
             count += 1
             if anchor == j:
                 j += 1
+            path_risk = 0.0
+            if use_risk and j < n:
+                path_risk = max(0.0, segment_risk(grid, risk, True, pts[anchor, 0], pts[anchor, 1], pts[anchor, 2],
+                                                  pts[anchor + 1, 0], pts[anchor + 1, 1], pts[anchor + 1, 2]))
         else:
             j += 1
+            if use_risk and j < n:
+                path_risk = max(path_risk, segment_risk(grid, risk, True, pts[j - 1, 0], pts[j - 1, 1], pts[j - 1, 2],
+                                                        pts[j, 0], pts[j, 1], pts[j, 2]))
     if keep[count - 1] != n - 1:
         keep[count] = n - 1
         count += 1
     return keep[:count]
+
+
+@njit(cache=True)
+def segment_risks(grid, risk, use_risk, pts):
+    """Per segment of `pts`: -1 where blocked, else the largest risk cost it touches."""
+    out = np.zeros(max(pts.shape[0] - 1, 0), dtype=np.float64)
+    for i in range(pts.shape[0] - 1):
+        out[i] = segment_risk(grid, risk, use_risk, pts[i, 0], pts[i, 1], pts[i, 2], pts[i + 1, 0], pts[i + 1, 1], pts[i + 1, 2])
+    return out
 
 
 # --- a binary min-heap over parallel arrays (key, item), grown on demand -------------
@@ -262,80 +285,193 @@ def _octile(dx, dy, dz):
 
 
 def flat_moves(padded_shape, n_offsets):
-    """Flat-index deltas of the moves and of their via cells, for a C-ordered padded grid."""
+    """Flat-index deltas of the moves, and per move a bitmask of the moves it passes beside.
+
+    Bit j of `via_mask[k]` is set when move j's cell is part of the box move k spans; a
+    move is allowed only if none of those cells is blocked (no corner cutting).
+    """
     _, ny, nz = padded_shape
     stride = np.array([ny * nz, nz, 1], dtype=np.int64)
     deltas = _OFFSETS[:n_offsets] @ stride
-    via = _VIA[:n_offsets] @ stride
-    return deltas, via, _VIA_COUNT[:n_offsets].copy(), _OFFSET_LENGTHS[:n_offsets].copy()
+    index = {tuple(o): j for j, o in enumerate(_OFFSETS[:n_offsets])}
+    via_mask = np.zeros(n_offsets, dtype=np.int64)
+    for k in range(n_offsets):
+        for v in range(_VIA_COUNT[k]):
+            via_mask[k] |= np.int64(1) << index[tuple(_VIA[k, v])]
+    return deltas, via_mask, _STEP_COST[:n_offsets].copy()
+
+
+_BLOCKED = np.uint8(1)
+_CLOSED = np.uint8(2)
+
+
+# A* costs are integers in milli-cells: 1, sqrt(2), sqrt(3) become 1000, 1414, 1732, so
+# sums are exact (ties stay ties) and g fits in 4 bytes a cell. The heuristic uses the
+# same rounded lengths, so it stays consistent with the costs.
+COST_SCALE = 1000
+_STEP_COST = np.round(_OFFSET_LENGTHS * COST_SCALE).astype(np.int64)
+_NO_G = np.int32(2**31 - 1)
+_NO_MOVE = np.uint8(255)
 
 
 @njit(cache=True)
-def astar_init(n_cells, start):
-    """Allocate A* state over `n_cells` flat cells: g, parent, closed, heap."""
-    g = np.full(n_cells, np.inf, dtype=np.float64)
-    parent = np.full(n_cells, -1, dtype=np.int64)
-    closed = np.zeros(n_cells, dtype=np.uint8)
-    keys = np.empty(4096, dtype=np.float64)
-    items = np.empty(4096, dtype=np.int64)
-    g[start] = 0.0
-    keys, items, size = _heap_push(keys, items, 0, 0.0, start)
-    return g, parent, closed, keys, items, size
+def _octile_milli(dx, dy, dz):
+    """Exact 26-connected grid distance in milli-cells with the rounded step costs."""
+    a = abs(dx)
+    b = abs(dy)
+    c = abs(dz)
+    if a < b:
+        a, b = b, a
+    if b < c:
+        b, c = c, b
+    if a < b:
+        a, b = b, a
+    return 1732 * c + 1414 * (b - c) + 1000 * (a - b)
+
+
+# The open list is a bucket queue keyed by the integer f (Dial's idea). With a consistent
+# heuristic, every open node's f lies within [f_min, f_min + 2 * max step cost], so a
+# circular array of buckets covers it; push and pop are O(1) instead of a heap's
+# O(log n) sift with unpredictable branches, which dominated the 26-connected search.
+# Within a bucket the newest entry comes out first, which favours deeper nodes among
+# equal f (the usual tie-break). Stale entries (a cell later reached more cheaply) are
+# skipped when popped.
+
+
+def bucket_count(max_step_cost: int) -> int:
+    """Power-of-two bucket count covering every f an open node can have."""
+    n = 1
+    while n <= 2 * max_step_cost + 1:
+        n *= 2
+    return n
 
 
 @njit(cache=True)
-def astar_run(blocked, risk, padded_shape, goal, g, parent, closed, keys, items, size, max_expansions,
-              deltas, via, via_count, lengths):
-    """Expand up to `max_expansions` nodes. Returns (status, keys, items, size, expanded).
+def astar_init(blocked, start, start_h, n_buckets):
+    """A* state over a flat padded grid: flags, g, the move into each cell, the bucket queue.
 
-    `blocked` and `risk` are the flattened C-ordered grid padded by one blocked cell on
-    every side, so moves need no bounds checks. Edge cost = length * (1 + mean risk of
-    the two cells); a diagonal move needs every cell of the box it spans free. Ties in f
-    prefer the deeper node.
+    Compact types (uint8 flags and moves, int32 g) keep a million-cell room's working set
+    near the caches.
+    """
+    n_cells = blocked.shape[0]
+    flags = blocked.astype(np.uint8)
+    g = np.full(n_cells, _NO_G, dtype=np.int32)
+    parent = np.full(n_cells, _NO_MOVE, dtype=np.uint8)
+    heads = np.full(n_buckets, -1, dtype=np.int32)
+    pool_cell = np.empty(1 << 16, dtype=np.int32)
+    pool_next = np.empty(1 << 16, dtype=np.int32)
+    g[start] = 0
+    pool_cell[0] = start
+    pool_next[0] = -1
+    heads[start_h & (n_buckets - 1)] = 0
+    # queue state: [pool_size, f_min, live_entries]
+    state = np.array([1, start_h, 1], dtype=np.int64)
+    return flags, g, parent, heads, pool_cell, pool_next, state
+
+
+@njit(cache=True)
+def astar_run(flags, risk, use_risk, padded_shape, goal, g, parent, heads, pool_cell, pool_next, state,
+              max_expansions, deltas, via_mask, step_cost):
+    """Expand up to `max_expansions` nodes. Returns (status, pool_cell, pool_next, expanded).
+
+    `flags` and `risk` are the flattened C-ordered grid padded by one blocked cell on
+    every side, so moves need no bounds checks. Edge cost = step * (1 + mean risk of the
+    two cells), in milli-cells; a diagonal move needs every cell of the box it spans free
+    (no corner cutting). `parent[c]` is the index of the move that reached c.
     """
     _, ny, nz = padded_shape
     plane = ny * nz
     gx = goal // plane
     gy = (goal // nz) % ny
     gz = goal % nz
+    mask = heads.shape[0] - 1
     n_moves = deltas.shape[0]
+    pool_size = state[0]
+    f_min = state[1]
+    live = state[2]
     expanded = 0
-    while size > 0 and expanded < max_expansions:
-        _, cur, size = _heap_pop(keys, items, size)
-        if closed[cur]:
+    status = SEARCH_RUNNING
+    while expanded < max_expansions:
+        if live == 0:
+            status = SEARCH_EXHAUSTED
+            break
+        b = f_min & mask
+        while heads[b] < 0:
+            f_min += 1
+            b = f_min & mask
+        entry = heads[b]
+        heads[b] = pool_next[entry]
+        live -= 1
+        cur = pool_cell[entry]
+        if flags[cur]:  # closed already (blocked cells are never queued)
             continue
-        closed[cur] = 1
-        expanded += 1
-        if cur == goal:
-            return SEARCH_FOUND, keys, items, size, expanded
         cx = cur // plane
         cy = (cur // nz) % ny
         cz = cur % nz
-        gcur = g[cur]
-        rcur = risk[cur]
+        gcur = np.int64(g[cur])
+        if gcur + _octile_milli(gx - cx, gy - cy, gz - cz) != f_min:
+            continue  # stale: the cell was re-queued with a smaller f
+        flags[cur] = _CLOSED
+        expanded += 1
+        if cur == goal:
+            status = SEARCH_FOUND
+            break
+        rcur = risk[cur] if use_risk else 0.0
+        blocked_bits = np.int64(0)
+        closed_bits = np.int64(0)
         for k in range(n_moves):
+            f = flags[cur + deltas[k]]
+            if f & _BLOCKED:
+                blocked_bits |= np.int64(1) << k
+            elif f & _CLOSED:
+                closed_bits |= np.int64(1) << k
+        skip = blocked_bits | closed_bits
+        for k in range(n_moves):
+            if (skip >> k) & 1 or via_mask[k] & blocked_bits:
+                continue
             nb = cur + deltas[k]
-            if blocked[nb] or closed[nb]:
-                continue
-            ok = True
-            for v in range(via_count[k]):
-                if blocked[cur + via[k, v]]:
-                    ok = False
-                    break
-            if not ok:
-                continue
-            cand = gcur + lengths[k] * (1.0 + 0.5 * (rcur + risk[nb]))
+            if use_risk:
+                cand = gcur + np.int64(step_cost[k] * (1.0 + 0.5 * (rcur + risk[nb])) + 0.5)
+            else:
+                cand = gcur + step_cost[k]
             if cand < g[nb]:
                 g[nb] = cand
-                parent[nb] = cur
-                x = cx + _OFFSETS[k, 0]
-                y = cy + _OFFSETS[k, 1]
-                z = cz + _OFFSETS[k, 2]
-                h = _octile(gx - x, gy - y, gz - z)
-                keys, items, size = _heap_push(keys, items, size, cand + h - 1e-7 * cand, nb)
-    if size == 0:
-        return SEARCH_EXHAUSTED, keys, items, size, expanded
-    return SEARCH_RUNNING, keys, items, size, expanded
+                parent[nb] = k
+                h = _octile_milli(gx - cx - _OFFSETS[k, 0], gy - cy - _OFFSETS[k, 1], gz - cz - _OFFSETS[k, 2])
+                if pool_size == pool_cell.shape[0]:
+                    grown_cell = np.empty(pool_size * 2, dtype=np.int32)
+                    grown_next = np.empty(pool_size * 2, dtype=np.int32)
+                    grown_cell[:pool_size] = pool_cell
+                    grown_next[:pool_size] = pool_next
+                    pool_cell = grown_cell
+                    pool_next = grown_next
+                bucket = (cand + h) & mask
+                pool_cell[pool_size] = nb
+                pool_next[pool_size] = heads[bucket]
+                heads[bucket] = pool_size
+                pool_size += 1
+                live += 1
+    state[0] = pool_size
+    state[1] = f_min
+    state[2] = live
+    return status, pool_cell, pool_next, expanded
+
+
+@njit(cache=True)
+def trace_moves(parent, deltas, goal):
+    """Flat cell indices from the start to `goal`, walking back the recorded moves."""
+    count = 1
+    node = goal
+    while parent[node] != _NO_MOVE:
+        node = node - deltas[parent[node]]
+        count += 1
+    out = np.empty(count, dtype=np.int64)
+    node = goal
+    for i in range(count - 1, -1, -1):
+        out[i] = node
+        if i > 0:
+            node = node - deltas[parent[node]]
+    return out
 
 
 @njit(cache=True)

@@ -5,6 +5,8 @@
    cubic B-spline whose corners are rounded within `corner_radius_m`; the curve is
    checked against the grid and corners that cut an obstacle are tightened until it is
    free, falling back to the shortcut polyline (always free) if needed.
+With a risk layer, neither step goes deeper into the risk zone than the path it
+replaces: the zone is entered only where the planner had to.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ def shortcut(problem: Problem, points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
     if len(pts) <= 2:
         return pts.copy()
-    keep = kernels.shortcut(problem.grid3, problem.to_cells3(pts))
+    keep = kernels.shortcut(problem.grid3, problem.risk3, problem.has_risk, problem.to_cells3(pts))
     return pts[keep]
 
 
@@ -84,18 +86,23 @@ def smooth(
     if len(wps) <= 2:
         return resample(wps, spacing)
     radii = np.full(len(wps), float(corner_radius_m))
+    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
+    # Risk the polyline takes on each side of each corner: the curve may not exceed it.
+    leg_risk = np.maximum(kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(wps)), 0.0)
+    corner_risk = np.maximum(np.concatenate([[leg_risk[0]], leg_risk]), np.concatenate([leg_risk, [leg_risk[-1]]]))
     for _ in range(_MAX_REPAIRS):
         ctrl = _control_polygon(wps, radii)
         curve = _evaluate_bspline(ctrl, samples=max(40 * len(ctrl), 200))
         curve = resample(curve, spacing)
         curve[0], curve[-1] = wps[0], wps[-1]
-        bad = kernels.blocked_segments(problem.grid3, problem.to_cells3(curve))
+        seg_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(curve))
+        mid = 0.5 * (curve[:-1] + curve[1:])
+        nearest = np.argmin(np.linalg.norm(mid[:, None, :] - wps[None, :, :], axis=2), axis=1)
+        bad = (seg_risk < 0) | (seg_risk > corner_risk[nearest] + 1e-6)
         if not bad.any():
             return curve
-        # Tighten every corner nearest to a place where the curve left free space.
-        where = curve[:-1][bad]
-        dist = np.linalg.norm(where[:, None, :] - wps[None, 1:-1, :], axis=2)
-        corners = 1 + np.unique(np.argmin(dist, axis=1))
+        # Tighten every interior corner nearest to where the curve went wrong.
+        corners = np.unique(np.clip(nearest[bad], 1, len(wps) - 2))
         radii[corners] *= 0.4
     return wps.copy()  # the shortcut polyline: free by construction
 

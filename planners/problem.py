@@ -102,6 +102,10 @@ class Problem:
         return np.ascontiguousarray(occ, dtype=np.uint8)
 
     @cached_property
+    def has_risk(self) -> bool:
+        return self.risk_cost is not None and bool(self.risk_cost.any())
+
+    @cached_property
     def risk3(self) -> np.ndarray:
         if self.risk_cost is None:
             return np.zeros(self.grid3.shape, dtype=np.float32)
