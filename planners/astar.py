@@ -19,6 +19,7 @@ _CHUNK = 200_000
 @register("astar", "grid A*, 8/26-connected, octile heuristic, risk-zone cost")
 class AStar(Planner):
     name = "astar"
+    handles_risk = True
 
     def _search(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
         # Pad by one blocked cell (z only in 3D) so the kernel needs no bounds checks.

@@ -40,8 +40,9 @@ class Planner(ABC):
     """A path planner. Parameters are keyword arguments given to `planners.create`."""
 
     name: str = ""
-    #: False for planners whose result depends on thread timing (documented per planner).
-    deterministic: bool = True
+    #: True when the search itself weighs `Problem.risk_cost` (A*). Other planners get
+    #: the risk zone as a hard constraint first and as free space only if that fails.
+    handles_risk: bool = False
 
     #: Post-processing settings common to every planner (set through `planners.create`).
     smooth: bool = True
@@ -54,10 +55,29 @@ class Planner(ABC):
         Raise `PlanningError(NO_PATH | TIMEOUT, ...)` when there is none.
         """
 
+    def _search_with_risk(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
+        """Enter the risk zone only when nothing else works (Sec. 5.6).
+
+        For planners blind to costs, first search with the zone blocked, on half the
+        budget; if that finds nothing (or the start or goal lies in the zone), search the
+        plain grid with the time that is left.
+        """
+        if self.handles_risk or not problem.has_risk:
+            return self._search(problem, deadline)
+        strict = problem.with_risk_zone_blocked()
+        if strict is not None:
+            half = Deadline(problem.time_limit_s / 2)
+            try:
+                return self._search(strict, half)
+            except PlanningError as exc:
+                if exc.status not in (PlanStatus.NO_PATH, PlanStatus.TIMEOUT):
+                    raise
+        return self._search(problem, deadline)
+
     def plan(self, problem: Problem) -> PlanResult:
         deadline = Deadline(problem.time_limit_s)
         problem.check_endpoints()
-        raw, iterations = self._search(problem, deadline)
+        raw, iterations = self._search_with_risk(problem, deadline)
         raw = np.asarray(raw, dtype=float)
         raw[0], raw[-1] = problem.start, problem.goal
         if not problem.path_free(raw):

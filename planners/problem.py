@@ -8,7 +8,7 @@ Planners import nothing else of Trilha's, so the grid is plain numpy.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -148,6 +148,14 @@ class Problem:
         if len(pts) == 1:
             return bool(self.points_free(pts)[0])
         return bool(kernels.polyline_free(self.grid3, self.to_cells3(pts)))
+
+    def with_risk_zone_blocked(self) -> "Problem | None":
+        """This problem with every risk-zone cell blocked, or None if start or goal is in the zone."""
+        strict = self.occupied | (self.risk_cost > 0) if self.risk_cost is not None else self.occupied
+        for point in (self.start, self.goal):
+            if strict[self.cell_index(point)]:
+                return None
+        return replace(self, occupied=strict, risk_cost=None)
 
     def check_endpoints(self) -> None:
         """Raise `PlanningError` for a start or goal outside the grid or in a blocked cell."""

@@ -125,7 +125,7 @@ class _OmplSetup:
         """Drop the OMPL objects now (nanobind warns about objects alive at exit)."""
         for attr in ("pdef", "motion_validator", "si", "space", "start", "goal"):
             self.__dict__.pop(attr, None)
-        gc.collect()
+        gc.collect(0)  # young generation only: a full collection costs ~50 ms here
 
 
 def _count_condition(limit: int, deadline: Deadline):

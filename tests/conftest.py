@@ -11,11 +11,22 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_SCENARIOS = REPO.parent / "shared" / "scenarios"
 
 
+def scenario_names() -> list[str]:
+    """The worlds to test on: ../shared/scenarios when it is beside the checkout (it may hold
+    worlds the package does not ship), else the built-in copies."""
+    from mapping import scenarios
+
+    if SHARED_SCENARIOS.is_dir():
+        return sorted(p.stem for p in SHARED_SCENARIOS.glob("*.json"))
+    return scenarios.names()
+
+
 @lru_cache(maxsize=None)
 def world(name: str):
-    from mapping import resolve_world
+    from mapping import load_world, resolve_world
 
-    return resolve_world(name)
+    shared = SHARED_SCENARIOS / f"{name}.json"
+    return load_world(shared) if shared.is_file() else resolve_world(name)
 
 
 @lru_cache(maxsize=None)

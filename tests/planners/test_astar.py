@@ -108,3 +108,14 @@ def _raw(w):
         "start": w.start.tolist(), "goal": w.goal.tolist(),
         "obstacles": [{"type": "box", "min": o.min.tolist(), "max": o.max.tolist()} for o in w.obstacles],
     }
+
+
+@pytest.mark.parametrize("planner", ["apf", "rrtconnect", "prm", "rrtstar"])
+def test_planners_blind_to_costs_avoid_the_zone_when_they_can(planner):
+    w = _two_routes_world()
+    result = create(planner).plan(problem_from_world(w, risk_zone_m=1.0))
+    assert w.clearance(result.path).min() > 1.2  # never through the gap's zone
+    sealed = parse_world({**_raw(w), "obstacles": _raw(w)["obstacles"] + [
+        {"type": "box", "min": [14, 17], "max": [16, 20]}]}, "sealed-top")
+    forced = create(planner).plan(problem_from_world(sealed, risk_zone_m=1.0, time_limit_s=4.0))
+    assert sealed.clearance(forced.path).min() > sealed.robot_radius_m

@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 from companion.planning import problem_from_world
-from mapping import parse_world, scenarios
+from mapping import parse_world
 from planners import PlanningError, PlanStatus, available, create
-from tests.conftest import problem, world
+from tests.conftest import problem, scenario_names, world
 
-STATIC = [n for n in scenarios.names() if not world(n).dynamic_obstacles] + ["dynamic-up-2d"]
+# Static worlds, plus one open field from the dynamic set (its static part).
+_ALL = scenario_names()
+STATIC = [n for n in _ALL if not world(n).dynamic_obstacles] + [n for n in _ALL if world(n).dynamic_obstacles][:1]
 PLANNERS = available()
 
 
