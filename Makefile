@@ -11,7 +11,6 @@ setup:
 demo: setup
 	@mkdir -p out
 	$(VENV)/bin/trilha plan --world indoor-unstructured-3d --planner astar --png out/demo-indoor-unstructured-3d.png
-	@echo "picture: out/demo-indoor-unstructured-3d.png"
 
 test: setup
 	$(PY) -m pytest -q

@@ -18,6 +18,14 @@ import numpy as np
 WORLD_FORMAT = "trilha-world/1"
 OBSTACLE_TYPES = ("box", "cylinder", "sphere")
 MOTIONS = ("linear", "bounce")
+TOP_LEVEL_KEYS = ("format", "name", "description", "source", "dims", "bounds", "resolution",
+                  "robot_radius", "start", "goal", "obstacles", "dynamic_obstacles")
+OBSTACLE_KEYS = {
+    "box": ("type", "min", "max", "tag"),
+    "cylinder": ("type", "center", "radius", "z", "tag"),
+    "sphere": ("type", "center", "radius", "tag"),
+}
+DYNAMIC_KEYS = ("id", "type", "radius", "position", "velocity", "start_time", "motion", "z", "tag")
 
 
 class WorldError(ValueError):
@@ -164,6 +172,7 @@ def parse_world(data: Any, source: str = "<world>") -> World:
     v = _Validator(source)
     if not isinstance(data, dict):
         v.fail("", "the top level must be a JSON object")
+    v.known_keys(data, TOP_LEVEL_KEYS, "")
     fmt = data.get("format")
     if fmt != WORLD_FORMAT:
         v.fail("format", f"must be {WORLD_FORMAT!r}, got {fmt!r}")
@@ -172,6 +181,7 @@ def parse_world(data: Any, source: str = "<world>") -> World:
         v.fail("dims", f"must be 2 or 3, got {dims!r}")
 
     bounds = v.require(data, "bounds", dict)
+    v.known_keys(bounds, ("min", "max"), "bounds")
     bmin = v.point(bounds, "min", dims, "bounds.min")
     bmax = v.point(bounds, "max", dims, "bounds.max")
     if np.any(bmin >= bmax):
@@ -228,6 +238,13 @@ class _Validator:
     def fail(self, field_path: str, problem: str):
         raise WorldError(self.source, field_path, problem)
 
+    def known_keys(self, obj: dict, known: tuple[str, ...], path: str) -> None:
+        """Unknown keys are errors: a misspelt `obstacles` must not load as an empty world."""
+        for key in obj:
+            if key not in known:
+                where = f"{path}.{key}" if path else str(key)
+                self.fail(where, f"unknown field (expected one of: {', '.join(known)})")
+
     def require(self, obj: dict, key: str, kind: type, path: str | None = None):
         path = path or key
         if key not in obj:
@@ -275,6 +292,8 @@ class _Validator:
         tag = obj.get("tag", "")
         if not isinstance(tag, str):
             self.fail(f"{path}.tag", "must be a string")
+        if kind in OBSTACLE_KEYS:
+            self.known_keys(obj, OBSTACLE_KEYS[kind], path)
         if kind == "box":
             lo = self.point(obj, "min", dims, f"{path}.min")
             hi = self.point(obj, "max", dims, f"{path}.max")
@@ -304,6 +323,7 @@ class _Validator:
         if not isinstance(obj, dict):
             self.fail(path, "must be an object")
         kind = obj.get("type")
+        self.known_keys(obj, DYNAMIC_KEYS, path)
         radius = self.non_negative(obj, "radius", f"{path}.radius")
         position = self.point(obj, "position", dims, f"{path}.position")
         velocity = self.point(obj, "velocity", dims, f"{path}.velocity")

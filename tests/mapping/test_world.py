@@ -74,6 +74,9 @@ def test_builtin_worlds_load(name):
         ("obstacles.2.center", [2, 8], "obstacles[2].center", "3 numbers"),
         ("obstacles", {"type": "box"}, "obstacles", "list"),
         ("bounds", _DELETE, "bounds", "missing"),
+        ("obstacle", [], "obstacle", "unknown field"),
+        ("obstacles.0.radius", 1.0, "obstacles[0].radius", "unknown field"),
+        ("bounds.centre", [1, 1, 1], "bounds.centre", "unknown field"),
     ],
 )
 def test_malformed_world_names_file_and_field(tmp_world, path, value, field, words):
