@@ -25,7 +25,8 @@ class AStar(Planner):
         # Pad by one blocked cell (z only in 3D) so the kernel needs no bounds checks.
         pad = ((1, 1), (1, 1), (1, 1) if problem.dims == 3 else (0, 0))
         blocked = np.pad(problem.grid3, pad, constant_values=1)
-        risk = np.pad(problem.risk3, pad, constant_values=0)
+        use_risk = problem.has_risk
+        risk = np.pad(problem.risk3, pad, constant_values=0) if use_risk else np.zeros((1, 1, 1), np.float32)
         offset = np.array([1, 1, 1 if problem.dims == 3 else 0])
         start_cell = np.array(problem.cell_index(problem.start) + ((0,) if problem.dims == 2 else ())) + offset
         goal_cell = np.array(problem.cell_index(problem.goal) + ((0,) if problem.dims == 2 else ())) + offset
@@ -33,10 +34,10 @@ class AStar(Planner):
         goal = int(np.ravel_multi_index(tuple(goal_cell), blocked.shape))
         deltas, via_mask, step_cost = kernels.flat_moves(blocked.shape, 26 if problem.dims == 3 else 8)
         shape = np.array(blocked.shape, dtype=np.int64)
-        use_risk = problem.has_risk
         max_risk = float(problem.risk_cost.max()) if use_risk else 0.0
         n_buckets = kernels.bucket_count(int(step_cost.max() * (1.0 + max_risk)) + 2)
         start_h = int(kernels._octile_milli(*(goal_cell - start_cell)))
+        # the padded copy becomes the kernel's flags array in place (no second copy)
         flags, g, parent, heads, pool_cell, pool_next, state = kernels.astar_init(
             blocked.ravel(), start, start_h, n_buckets)
         flat_risk = risk.ravel()

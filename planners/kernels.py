@@ -354,7 +354,7 @@ def astar_init(blocked, start, start_h, n_buckets):
     near the caches.
     """
     n_cells = blocked.shape[0]
-    flags = blocked.astype(np.uint8)
+    flags = blocked  # uint8, taken over (the caller passes a fresh padded copy)
     g = np.full(n_cells, _NO_G, dtype=np.int32)
     parent = np.full(n_cells, _NO_MOVE, dtype=np.uint8)
     heads = np.full(n_buckets, -1, dtype=np.int32)
