@@ -39,6 +39,13 @@ class WorldError(ValueError):
         super().__init__(f"{where}: {problem}")
 
 
+def _box_distance(d: np.ndarray) -> np.ndarray:
+    """Signed distance from per-axis excesses `d` (positive outside a slab, last axis)."""
+    outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
+    inside = np.minimum(d.max(axis=-1), 0.0)
+    return outside + inside
+
+
 @dataclass(frozen=True)
 class Box:
     min: np.ndarray
@@ -51,10 +58,7 @@ class Box:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance from each point to the box surface (negative inside)."""
-        d = np.maximum(self.min - points, points - self.max)
-        outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
-        inside = np.minimum(d.max(axis=-1), 0.0)
-        return outside + inside
+        return _box_distance(np.maximum(self.min - points, points - self.max))
 
 
 @dataclass(frozen=True)
@@ -80,10 +84,7 @@ class Cylinder:
             return radial
         z = points[..., 2]
         axial = np.maximum(self.z[0] - z, z - self.z[1])
-        d = np.stack([radial, axial], axis=-1)
-        outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
-        inside = np.minimum(d.max(axis=-1), 0.0)
-        return outside + inside
+        return _box_distance(np.stack([radial, axial], axis=-1))
 
 
 @dataclass(frozen=True)

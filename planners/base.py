@@ -75,6 +75,9 @@ class Planner(ABC):
         return self._search(problem, deadline)
 
     def plan(self, problem: Problem) -> PlanResult:
+        from planners.warmup import warm_up
+
+        warm_up()  # compiled kernels ready before the budget starts
         deadline = Deadline(problem.time_limit_s)
         problem.check_endpoints()
         raw, iterations = self._search_with_risk(problem, deadline)

@@ -268,22 +268,6 @@ def _heap_pop(keys, items, size):
 # --- A* -------------------------------------------------------------------------------
 
 
-@njit(cache=True)
-def _octile(dx, dy, dz):
-    """Exact 26-connected grid distance in cells: an admissible, consistent heuristic."""
-    a = abs(dx)
-    b = abs(dy)
-    c = abs(dz)
-    # sort so that a >= b >= c
-    if a < b:
-        a, b = b, a
-    if b < c:
-        b, c = c, b
-    if a < b:
-        a, b = b, a
-    return (math.sqrt(3.0) - math.sqrt(2.0)) * c + (math.sqrt(2.0) - 1.0) * b + a
-
-
 def flat_moves(padded_shape, n_offsets):
     """Flat-index deltas of the moves, and per move a bitmask of the moves it passes beside.
 

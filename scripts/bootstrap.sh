@@ -26,5 +26,7 @@ stamp=.venv/.trilha-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[test]'
+  # Compile the numba kernels now (seconds, once) so that no first plan pays for it.
+  .venv/bin/python -c "from planners.warmup import warm_up; warm_up()"
   touch "$stamp"
 fi
