@@ -9,6 +9,7 @@ importing `sitl`, which it may reach only over the network.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib.metadata import entry_points
 
@@ -42,3 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"trilha {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug of ours: one line, the details on request
+        if os.environ.get("TRILHA_DEBUG"):
+            raise
+        print(f"trilha {args.command}: internal error: {type(exc).__name__}: {exc} "
+              f"(set TRILHA_DEBUG=1 for the traceback, and please report it)", file=sys.stderr)
+        return 1

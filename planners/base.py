@@ -80,7 +80,12 @@ class Planner(ABC):
         warm_up()  # compiled kernels ready before the budget starts
         deadline = Deadline(problem.time_limit_s)
         problem.check_endpoints()
-        raw, iterations = self._search_with_risk(problem, deadline)
+        if problem.cell_index(problem.start) == problem.cell_index(problem.goal) \
+                and problem.segment_free(problem.start, problem.goal):
+            # Already there (same cell): some planners (OMPL's informed samplers) fail on it.
+            raw, iterations = np.vstack([problem.start, problem.goal]), 0
+        else:
+            raw, iterations = self._search_with_risk(problem, deadline)
         raw = np.asarray(raw, dtype=float)
         raw[0], raw[-1] = problem.start, problem.goal
         if not problem.path_free(raw):

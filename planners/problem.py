@@ -167,8 +167,9 @@ class Problem:
                 raise PlanningError(status, f"{label} {point.tolist()} is outside the map "
                                             f"{self.bounds_min.tolist()}..{self.bounds_max.tolist()}")
             if not self.points_free(point)[0]:
-                raise PlanningError(status, f"{label} {point.tolist()} is in an obstacle "
-                                            f"(or within the robot radius {self.robot_radius_m} m of one)")
+                raise PlanningError(status, f"{label} {point.tolist()} is in an obstacle or too close to one: "
+                                            f"its {self.resolution_m:g} m cell comes within the robot radius "
+                                            f"({self.robot_radius_m:g} m) of an occupied cell")
 
 
 def path_length(points: np.ndarray) -> float:

@@ -139,6 +139,14 @@ def _count_condition(limit: int, deadline: Deadline):
     return ob.PlannerTerminationCondition(done), count
 
 
+def _solve(name: str, planner, ptc):
+    """OMPL's solve, with its C++ exceptions turned into a planning error."""
+    try:
+        return planner.solve(ptc)
+    except RuntimeError as exc:
+        raise PlanningError(PlanStatus.NO_PATH, f"{name}: OMPL failed: {exc}") from None
+
+
 class _OmplTreePlanner(Planner):
     """A planner OMPL runs start to finish: stop at the first exact solution, or optimise."""
 
@@ -170,14 +178,14 @@ class _OmplTreePlanner(Planner):
             # at their first exact solution, optimising planners go on for a fixed number of
             # iterations after it. All stop at the deadline.
             ptc, count = _count_condition(self.max_iterations, deadline)
-            status = planner.solve(ptc)
+            status = _solve(self.name, planner, ptc)
             exact = setup.pdef.hasExactSolution()
             iterations = count[0]
             if exact and objective is not None:
                 # Phase 2: keep improving the same tree for a fixed number of iterations.
                 objective.setCostThreshold(ob.Cost(0.0))
                 ptc, count = _count_condition(self.optimise_iterations, deadline)
-                planner.solve(ptc)
+                _solve(self.name, planner, ptc)
                 iterations += count[0]
             if not exact:
                 if deadline.expired():

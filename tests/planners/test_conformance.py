@@ -132,3 +132,11 @@ def test_apf_escapes_the_concave_trap():
     plain = create("apf", bidirectional=False)
     result = plain.plan(p)
     assert_collision_free(world("large-unstructured-2d-2"), result.path)
+
+
+@pytest.mark.parametrize("planner", PLANNERS)
+def test_start_at_the_goal(planner):
+    w = world("indoor-simple-3d")
+    result = create(planner).plan(problem_from_world(w, goal=w.start + 0.02))
+    assert result.length_m < 0.05
+    np.testing.assert_allclose(result.path[-1], w.start + 0.02)
