@@ -17,6 +17,7 @@ test: setup
 
 bench: setup
 	$(VENV)/bin/trilha bench planners --runs 5
+	$(VENV)/bin/trilha bench mapping
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

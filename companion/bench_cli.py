@@ -1,4 +1,6 @@
-"""`trilha bench planners`: median planning time and path length per world and planner.
+"""`trilha bench planners` (and `trilha bench mapping`, see bench_mapping.py).
+
+Planners: median planning time and path length per world and planner.
 
 Every run is seeded (seed = run index) on the world as a known map. Timings are wall
 clock for the whole `plan()` call (search plus post-processing), after one warm-up run
@@ -29,6 +31,9 @@ def register(sub) -> None:
     pl.add_argument("--risk-zone", type=float, default=0.0, metavar="M")
     pl.add_argument("--out", default="out/bench", metavar="DIR", help="where runs.csv and summary.md go")
     pl.set_defaults(handler=run_planners)
+    from companion.bench_mapping import register_into
+
+    register_into(bsub)
 
 
 def _select(spec: str, names: list[str], what: str) -> list[str]:

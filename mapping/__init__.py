@@ -1,4 +1,5 @@
-"""Geometry and maps: world files, rasterisation, inflation and risk layers.
+"""Geometry and maps: world files, rasterisation, inflation, risk layers, depth cameras and
+the occupancy voxel map.
 
 Imports nothing else of Trilha's (see tests/test_layering.py).
 """
@@ -12,10 +13,22 @@ from mapping.raster import (
     rasterise,
     risk_cost,
 )
-from mapping.world import World, WorldError, load_world, parse_world
+from mapping.depth import Intrinsics, look_at, render_depth
 from mapping.resolve import resolve_world
+from mapping.voxel_map import FREE, OCCUPIED, UNKNOWN, InsertStats, VoxelMap, VoxelMapParams, load_cloud
+from mapping.world import World, WorldError, load_world, parse_world
 
 __all__ = [
+    "FREE",
+    "OCCUPIED",
+    "UNKNOWN",
+    "InsertStats",
+    "Intrinsics",
+    "VoxelMap",
+    "VoxelMapParams",
+    "load_cloud",
+    "look_at",
+    "render_depth",
     "OccupancyGrid",
     "PlanningLayers",
     "World",

@@ -113,6 +113,29 @@ class DynamicObstacle:
     velocity_m_s: np.ndarray
     start_time_s: float
     motion: str
+    position_m: np.ndarray  # at start_time_s, with as many coordinates as the world has dims
+
+    def position_at(self, time_s: float, bounds_min: np.ndarray, bounds_max: np.ndarray) -> np.ndarray:
+        """Centre at `time_s` (it waits at its start position until `start_time_s`).
+
+        `linear` keeps going; `bounce` reflects off the bounds, its radius kept inside.
+        """
+        dt = max(time_s - self.start_time_s, 0.0)
+        p = self.position_m + self.velocity_m_s * dt
+        if self.motion != "bounce":
+            return p
+        lo = np.asarray(bounds_min, dtype=float)[: len(p)] + self.shape.radius
+        hi = np.asarray(bounds_max, dtype=float)[: len(p)] - self.shape.radius
+        span = np.maximum(hi - lo, 1e-12)
+        # a triangle wave between lo and hi
+        phase = np.mod(p - lo, 2 * span)
+        return lo + np.where(phase <= span, phase, 2 * span - phase)
+
+    def shape_at(self, time_s: float, bounds_min: np.ndarray, bounds_max: np.ndarray) -> Cylinder | Sphere:
+        p = self.position_at(time_s, bounds_min, bounds_max)
+        if isinstance(self.shape, Sphere):
+            return Sphere(p, self.shape.radius, self.shape.tag)
+        return Cylinder(p[:2], self.shape.radius, self.shape.z, self.shape.tag)
 
 
 @dataclass(frozen=True)
@@ -345,4 +368,4 @@ class _Validator:
         ident = obj.get("id", path)
         if not isinstance(ident, (int, str)) or isinstance(ident, bool):
             self.fail(f"{path}.id", "must be an integer or a string")
-        return DynamicObstacle(ident, shape, velocity, start_time, motion)
+        return DynamicObstacle(ident, shape, velocity, start_time, motion, position)

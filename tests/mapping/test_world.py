@@ -123,3 +123,19 @@ def test_clearance_matches_geometry():
 def test_unknown_world_name_lists_builtins():
     with pytest.raises(WorldError, match="indoor-unstructured-3d"):
         resolve_world("no-such-world")
+
+
+def test_dynamic_obstacles_move_and_bounce():
+    w = resolve_world("indoor-dynamic-3d")
+    dyn = w.dynamic_obstacles[0]
+    np.testing.assert_allclose(dyn.position_at(0.0, w.bounds_min, w.bounds_max), dyn.position_m)
+    p1 = dyn.position_at(1.0, w.bounds_min, w.bounds_max)
+    np.testing.assert_allclose(p1, dyn.position_m + dyn.velocity_m_s)
+    # after long enough it has bounced and stays inside the bounds by its radius
+    for t in np.linspace(0, 60, 241):
+        p = dyn.position_at(t, w.bounds_min, w.bounds_max)
+        assert np.all(p >= w.bounds_min + dyn.shape.radius - 1e-9)
+        assert np.all(p <= w.bounds_max - dyn.shape.radius + 1e-9)
+    linear = resolve_world("dynamic-up-2d").dynamic_obstacles[0]
+    np.testing.assert_allclose(linear.position_at(100.0, np.zeros(2), np.full(2, 50.0)),
+                               linear.position_m + 100 * linear.velocity_m_s)

@@ -1,0 +1,314 @@
+"""An occupancy voxel map built from depth frames and point clouds.
+
+Each voxel holds a log-odds occupancy (OctoMap's update rule): a voxel with a return in
+it is raised, every voxel a ray crosses on its way is lowered, both clamped; a voxel
+never touched stays *unknown*. Per frame (or cloud):
+
+1. depth frames: edge-preserving smoothing over 3x3 pixels (returns within 5% of each
+   other), which cuts depth noise about threefold, and removal of speckle (returns with
+   fewer than two such neighbours, which is what random outlier pixels are); then
+   back-projection (Open3D's legacy `PointCloud.create_from_depth_image`, several times
+   faster here than numpy);
+2. points binned into map voxels (compiled loop); voxels with fewer than
+   `min_points_per_voxel` returns can be dropped (off by default: with the speckle filter
+   it only cost far, sparse surfaces, measured by `trilha bench mapping`);
+3. statistical outlier removal (Open3D) on the centroids of the hit voxels, which drops
+   isolated clumps of returns, the main filter for clouds (no image to despeckle). Run on
+   the full cloud it costs tens of ms a frame, and after a coarse downsample it keeps
+   most outlier voxels (each outlier is its own voxel there); on voxel centroids, after
+   the speckle filter, it is cheap;
+4. rays from the sensor to each kept voxel, and to max range for returns beyond it, lower
+   the voxels they cross (free-space clearing), so a moving obstacle leaves no trail.
+
+`InsertStats` reports what each stage removed. Bad input raises `ValueError` before the
+map is touched; normal oddities (no-return pixels, points out of range or outside the
+bounds) are skipped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from mapping import voxel_kernels
+from mapping.depth import Intrinsics, check_pose
+from mapping.raster import OccupancyGrid, grid_shape
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+@dataclass(frozen=True)
+class VoxelMapParams:
+    """Update and filter settings. Defaults: OctoMap's hit/miss/min, a lower upper clamp.
+
+    OctoMap clamps at p = 0.97 (log-odds 3.5), which takes nine misses to clear; clamping
+    at 0.75 lets three frames that see through a voxel a moving obstacle left clear it,
+    while a surface voxel seen in most frames stays occupied.
+    """
+
+    prob_hit: float = 0.7
+    prob_miss: float = 0.4
+    prob_min: float = 0.12
+    prob_max: float = 0.75
+    min_points_per_voxel: int = 1
+    sor_neighbors: int = 6
+    sor_std_ratio: float = 3.0
+    # depth frames only: edge-preserving smoothing and speckle removal (0 turns it off)
+    denoise_radius_px: int = 1
+    denoise_rel_tol: float = 0.05
+    denoise_min_support: int = 2
+
+    def __post_init__(self):
+        for name in ("prob_hit", "prob_miss", "prob_min", "prob_max"):
+            p = getattr(self, name)
+            if not 0.0 < p < 1.0:
+                raise ValueError(f"{name} must be a probability strictly between 0 and 1, got {p}")
+        if not (self.prob_min < 0.5 < self.prob_max and self.prob_miss < 0.5 < self.prob_hit):
+            raise ValueError("need prob_min < 0.5 < prob_max and prob_miss < 0.5 < prob_hit")
+        if self.min_points_per_voxel < 1 or self.sor_neighbors < 0 or self.sor_std_ratio <= 0:
+            raise ValueError("min_points_per_voxel >= 1, sor_neighbors >= 0 and sor_std_ratio > 0 are required")
+        if self.denoise_radius_px < 0 or self.denoise_rel_tol <= 0 or self.denoise_min_support < 0:
+            raise ValueError("denoise_radius_px >= 0, denoise_rel_tol > 0 and denoise_min_support >= 0 are required")
+
+
+@dataclass
+class InsertStats:
+    """What one insert saw and what each stage kept or dropped."""
+
+    points_in: int = 0
+    no_return: int = 0
+    dropped_speckle: int = 0
+    non_finite: int = 0
+    beyond_range: int = 0
+    outside_bounds: int = 0
+    hit_voxels_in: int = 0
+    dropped_sparse_voxels: int = 0
+    dropped_sparse_points: int = 0
+    dropped_sor_voxels: int = 0
+    hit_voxels_kept: int = 0
+    rays: int = 0
+    voxels_cleared: int = 0
+    dropped_voxel_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
+
+
+class VoxelMap:
+    """Log-odds occupancy over a box in the world's ENU frame, voxels of `resolution_m`."""
+
+    def __init__(self, bounds_min, bounds_max, resolution_m: float, params: VoxelMapParams | None = None):
+        lo = np.asarray(bounds_min, dtype=float).reshape(-1)
+        hi = np.asarray(bounds_max, dtype=float).reshape(-1)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError(f"bounds must be two finite 3D points, got {lo.tolist()} and {hi.tolist()}")
+        if np.any(hi <= lo):
+            raise ValueError(f"bounds_min {lo.tolist()} must be below bounds_max {hi.tolist()} on every axis")
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise ValueError(f"resolution_m must be positive, got {resolution_m}")
+        self.params = params or VoxelMapParams()
+        self.origin_m = lo
+        self.resolution_m = float(resolution_m)
+        self.shape = grid_shape(lo, hi, self.resolution_m)
+        cells = int(np.prod(self.shape))
+        if cells > 400_000_000:
+            raise ValueError(f"{self.shape} voxels is too many; use a coarser resolution or smaller bounds")
+        self.bounds_max_m = lo + np.array(self.shape) * self.resolution_m
+        self._shape_arr = np.array(self.shape, dtype=np.int64)
+        self._logodds = np.zeros(cells, dtype=np.float32)
+        # Per-voxel frame stamps: `_stamp` records the last hit/miss update (non-zero means
+        # observed), `_scratch` marks voxels while binning a frame; `_slot` goes with it.
+        self._stamp = np.zeros(cells, dtype=np.int32)
+        self._scratch = np.zeros(cells, dtype=np.int32)
+        self._slot = np.zeros(cells, dtype=np.int32)
+        self._frame = 0
+        p = self.params
+        self._l_hit, self._l_miss = _logit(p.prob_hit), _logit(p.prob_miss)
+        self._l_min, self._l_max = _logit(p.prob_min), _logit(p.prob_max)
+        self._rays_cache: dict = {}
+
+    # --- queries ---------------------------------------------------------------------
+
+    def state(self, points_world) -> np.ndarray:
+        """int8 per point: -1 unknown (or outside the map), 0 free, 1 occupied."""
+        pts = np.atleast_2d(np.asarray(points_world, dtype=float))
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got shape {pts.shape}")
+        out = np.full(len(pts), UNKNOWN, dtype=np.int8)
+        idx = np.floor((pts - self.origin_m) / self.resolution_m)
+        inside = np.all(np.isfinite(idx), axis=1)
+        inside[inside] = np.all((idx[inside] >= 0) & (idx[inside] < self._shape_arr), axis=1)
+        flat = np.ravel_multi_index(tuple(idx[inside].astype(np.int64).T), self.shape)
+        seen = self._stamp[flat] != 0
+        occupied = self._logodds[flat] > 0
+        out[inside] = np.where(seen, np.where(occupied, OCCUPIED, FREE), UNKNOWN)
+        return out
+
+    def occupied_grid(self) -> OccupancyGrid:
+        """Occupied voxels as a boolean grid for planning (unknown counts as free there)."""
+        occupied = (self._logodds > 0).reshape(self.shape)
+        return OccupancyGrid(occupied, self.origin_m.copy(), self.resolution_m)
+
+    def known_grid(self) -> np.ndarray:
+        """True where the voxel has been observed (free or occupied)."""
+        return (self._stamp != 0).reshape(self.shape)
+
+    def occupancy_probability(self) -> np.ndarray:
+        return (1.0 / (1.0 + np.exp(-self._logodds))).reshape(self.shape)
+
+    # --- updates ---------------------------------------------------------------------
+
+    def insert_depth(self, depth_m, intrinsics, T_world_camera, max_range_m: float = 8.0) -> InsertStats:
+        """Integrate one depth frame (z-depth in metres; 0 or NaN = no return)."""
+        depth = np.asarray(depth_m)
+        if depth.ndim != 2 or depth.shape[0] < 1 or depth.shape[1] < 1:
+            raise ValueError(f"depth_m must be an (H, W) array, got shape {depth.shape}")
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise ValueError(f"depth_m must hold floats in metres, got dtype {depth.dtype}")
+        K = Intrinsics.parse(intrinsics)
+        T = check_pose(T_world_camera)
+        max_range = self._check_range(max_range_m)
+        h, w = depth.shape
+        near, far, no_return, infinite = voxel_kernels.split_depth(
+            np.ascontiguousarray(depth, dtype=np.float32), self._ray_lengths(K, w, h), max_range)
+        if infinite:
+            raise ValueError(f"depth_m holds {infinite} +inf pixels; use 0 or NaN for no return")
+        stats = InsertStats(points_in=int(depth.size), no_return=int(no_return), beyond_range=len(far))
+        p = self.params
+        if p.denoise_radius_px > 0:
+            near, speckle = voxel_kernels.denoise_depth(near, p.denoise_radius_px, p.denoise_rel_tol,
+                                                        p.denoise_min_support)
+            stats.dropped_speckle = int(speckle)
+        intr = o3d.camera.PinholeCameraIntrinsic(w, h, K.fx, K.fy, K.cx, K.cy)
+        cloud = o3d.geometry.PointCloud.create_from_depth_image(
+            o3d.geometry.Image(near), intr, np.linalg.inv(T), depth_scale=1.0, depth_trunc=np.inf,
+            stride=1, project_valid_depth_only=True)
+        points = np.asarray(cloud.points)
+        origin = T[:3, 3]
+        # Returns beyond range clear free space up to the range limit.
+        clear_pts = np.zeros((0, 3))
+        if stats.beyond_range:
+            rays_cam = self._rays(K, w, h).reshape(-1, 3)[far]
+            dirs = rays_cam @ T[:3, :3].T
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+            clear_pts = origin + dirs * max_range
+        self._integrate(points, origin, clear_pts, stats, max_range=None)
+        return stats
+
+    def insert_points(self, points_world, origin_world, max_range_m: float | None = None) -> InsertStats:
+        """Integrate a cloud (N, 3) seen from `origin_world`; non-finite points are skipped."""
+        pts = np.asarray(points_world, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points_world must be (N, 3), got shape {pts.shape}")
+        origin = np.asarray(origin_world, dtype=float).reshape(-1)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"origin_world must be a finite 3D point, got {origin.tolist()}")
+        max_range = None if max_range_m is None else self._check_range(max_range_m)
+        finite = np.all(np.isfinite(pts), axis=1)
+        stats = InsertStats(points_in=len(pts), non_finite=int((~finite).sum()))
+        pts = pts[finite]
+        clear_pts = np.zeros((0, 3))
+        if max_range is not None and len(pts):
+            rng = np.linalg.norm(pts - origin, axis=1)
+            far = rng > max_range
+            stats.beyond_range = int(far.sum())
+            if far.any():
+                clear_pts = origin + (pts[far] - origin) * (max_range / rng[far])[:, None]
+                pts = pts[~far]
+        self._integrate(pts, origin, clear_pts, stats, max_range)
+        return stats
+
+    def clear(self) -> None:
+        """Forget everything (all voxels unknown)."""
+        self._logodds[:] = 0
+        self._stamp[:] = 0
+
+    # --- internals -------------------------------------------------------------------
+
+    @staticmethod
+    def _check_range(max_range_m) -> float:
+        r = float(max_range_m)
+        if not (np.isfinite(r) and r > 0):
+            raise ValueError(f"max_range_m must be positive, got {max_range_m}")
+        return r
+
+    def _rays(self, K: Intrinsics, w: int, h: int) -> np.ndarray:
+        key = ("rays", K, w, h)
+        if key not in self._rays_cache:
+            self._rays_cache[key] = K.rays(w, h)
+        return self._rays_cache[key]
+
+    def _ray_lengths(self, K: Intrinsics, w: int, h: int) -> np.ndarray:
+        key = ("len", K, w, h)
+        if key not in self._rays_cache:
+            self._rays_cache[key] = np.linalg.norm(self._rays(K, w, h), axis=2).astype(np.float32)
+        return self._rays_cache[key]
+
+    def _to_cells(self, pts: np.ndarray) -> np.ndarray:
+        return (pts - self.origin_m) / self.resolution_m
+
+    def _integrate(self, points: np.ndarray, origin: np.ndarray, clear_pts: np.ndarray,
+                   stats: InsertStats, max_range: float | None) -> None:
+        p = self.params
+        self._frame += 1
+        if self._frame >= 2**30 - 1:  # int32 stamps: renumber, keeping "observed"
+            self._stamp[self._stamp != 0] = 1
+            self._frame = 1
+        hit_mark, miss_mark = 2 * self._frame, 2 * self._frame + 1
+        bin_mark, clear_mark = hit_mark, miss_mark  # on the scratch stamps
+        sensor = self._to_cells(origin)
+        voxels, counts, centroids, outside = voxel_kernels.bin_points(
+            np.ascontiguousarray(points), self.origin_m, self.resolution_m, self._shape_arr,
+            self._scratch, bin_mark, self._slot)
+        stats.outside_bounds = len(outside)
+        # Returns beyond range: free all the way to the range limit (end voxel included).
+        clear_ends = voxel_kernels.clear_ends(
+            np.ascontiguousarray(clear_pts, dtype=float), self.origin_m, self.resolution_m, sensor,
+            self._shape_arr, self._scratch, clear_mark)
+        # Returns outside the map: free up to its edge, but not the edge voxel itself, which
+        # may hold the same surface (a floor at the map's bottom face, say).
+        edge_ends = voxel_kernels.clear_ends(
+            np.ascontiguousarray(points[outside]), self.origin_m, self.resolution_m, sensor,
+            self._shape_arr, self._scratch, clear_mark)
+        stats.hit_voxels_in = len(voxels)
+        dense = counts >= p.min_points_per_voxel
+        stats.dropped_sparse_voxels = int((~dense).sum())
+        stats.dropped_sparse_points = int(counts[~dense].sum())
+        dropped = [voxels[~dense]]
+        voxels, centroids = voxels[dense], centroids[dense]
+        if p.sor_neighbors and len(voxels) > p.sor_neighbors:
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroids))
+            _, keep = cloud.remove_statistical_outlier(p.sor_neighbors, p.sor_std_ratio)
+            mask = np.zeros(len(voxels), dtype=bool)
+            mask[np.asarray(keep, dtype=np.int64)] = True
+            stats.dropped_sor_voxels = int((~mask).sum())
+            dropped.append(voxels[~mask])
+            voxels, centroids = voxels[mask], centroids[mask]
+        stats.hit_voxels_kept = len(voxels)
+        stats.dropped_voxel_ids = np.concatenate(dropped)
+        stats.rays = len(centroids) + len(clear_ends) + len(edge_ends)
+        stats.voxels_cleared = int(voxel_kernels.integrate(
+            self._logodds, self._stamp, hit_mark, miss_mark, self._shape_arr,
+            sensor, voxels, np.ascontiguousarray(centroids), clear_ends, edge_ends,
+            self._l_hit, self._l_miss, self._l_min, self._l_max))
+
+
+def load_cloud(path: str | Path) -> np.ndarray:
+    """Points (N, 3) of a `.pcd` or `.ply` file, through Open3D; ValueError if unreadable."""
+    p = Path(path)
+    if p.suffix.lower() not in (".pcd", ".ply"):
+        raise ValueError(f"{p}: point clouds must be .pcd or .ply files")
+    if not p.is_file():
+        raise ValueError(f"{p}: no such file")
+    cloud = o3d.io.read_point_cloud(str(p))
+    points = np.asarray(cloud.points, dtype=float)
+    if len(points) == 0:
+        raise ValueError(f"{p}: no points could be read (empty or not a valid {p.suffix} file)")
+    return points
