@@ -312,3 +312,14 @@ def load_cloud(path: str | Path) -> np.ndarray:
     if len(points) == 0:
         raise ValueError(f"{p}: no points could be read (empty or not a valid {p.suffix} file)")
     return points
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the map's kernels with a tiny frame."""
+    vmap = VoxelMap([0, 0, 0], [2, 2, 2], 0.5)
+    depth = np.full((4, 4), 1.0, dtype=np.float32)
+    depth[0, 0] = 9.0  # one return beyond range
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 1.0, 0.2]
+    vmap.insert_depth(depth, (2.0, 2.0, 1.5, 1.5), T, max_range_m=3.0)
+    vmap.insert_points(np.array([[1.0, 1.0, 1.5], [5.0, 1.0, 1.0]]), [1.0, 1.0, 0.2], max_range_m=3.0)

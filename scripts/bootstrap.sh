@@ -27,6 +27,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[test]'
   # Compile the numba kernels now (seconds, once) so that no first plan pays for it.
-  .venv/bin/python -c "from planners.warmup import warm_up; warm_up()"
+  .venv/bin/python -c "from planners.warmup import warm_up; warm_up(); from mapping.voxel_map import warm_up as w; w()"
   touch "$stamp"
 fi
