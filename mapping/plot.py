@@ -82,3 +82,44 @@ def plot_world(world: World, paths: dict[str, np.ndarray], out_png: str | Path, 
 
 def _length(pts: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(pts) > 1 else 0.0
+
+
+def plot_voxel_map(vmap, out_png: str | Path, world: World | None = None, path: np.ndarray | None = None,
+                   title: str = "", floor_m: float = 0.15) -> Path:
+    """Top view: occupied columns coloured by their highest voxel (the floor, below
+    `floor_m`, left out so it does not hide everything), observed space in grey, unknown
+    white; the world's obstacles outlined and a flown path, for context."""
+    occupied = vmap.occupied_grid().occupied.copy()
+    z_centres = vmap.origin_m[2] + (np.arange(occupied.shape[2]) + 0.5) * vmap.resolution_m
+    occupied[:, :, z_centres < floor_m] = False
+    known = vmap.known_grid()
+    res = vmap.resolution_m
+    top = np.where(occupied.any(axis=2), (occupied.shape[2] - 1 - np.argmax(occupied[:, :, ::-1], axis=2)) * res
+                   + vmap.origin_m[2], np.nan)
+    seen = known.any(axis=2)
+    lo, hi = vmap.origin_m, vmap.bounds_max_m
+    extent = (lo[0], hi[0], lo[1], hi[1])
+    width = 10.0
+    fig, ax = plt.subplots(figsize=(width, width * (hi[1] - lo[1]) / (hi[0] - lo[0]) + 1.0))
+    ax.imshow(np.where(seen, 1.0, 0.0).T, origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=4, alpha=0.6)
+    im = ax.imshow(top.T, origin="lower", extent=extent, cmap="viridis", interpolation="nearest")
+    fig.colorbar(im, ax=ax, shrink=0.8, label="highest occupied voxel [m]")
+    if world is not None:
+        style = dict(fill=False, edgecolor="tab:red", lw=0.8, alpha=0.8)
+        for o in world.obstacles:
+            if isinstance(o, Box):
+                ax.add_patch(Rectangle((o.min[0], o.min[1]), o.max[0] - o.min[0], o.max[1] - o.min[1], **style))
+            elif isinstance(o, (Cylinder, Sphere)):
+                ax.add_patch(Circle((o.center[0], o.center[1]), o.radius, **style))
+    if path is not None and len(path):
+        ax.plot(path[:, 0], path[:, 1], color="white", lw=1.5, label="camera path")
+        ax.legend(loc="upper left", fontsize=8)
+    ax.set_xlabel("x (east) [m]")
+    ax.set_ylabel("y (north) [m]")
+    ax.set_title(title or "voxel map: occupied (colour), observed (grey), unknown (white)")
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
