@@ -187,15 +187,21 @@ def register_into(bsub) -> None:
     m.set_defaults(handler=run_mapping)
 
 
-def run_mapping(args) -> int:
+def resolve_3d_world(spec: str):
+    """A world for depth cameras, or a UserError saying why not."""
     from mapping import WorldError, resolve_world
 
     try:
-        world = resolve_world(args.world)
+        world = resolve_world(spec)
     except WorldError as exc:
         raise UserError(str(exc)) from None
     if world.dims != 3:
-        raise UserError(f"{world.name} is a 2D world; the mapping benchmark needs a 3D one")
+        raise UserError(f"{world.name} is a 2D world; depth frames need a 3D one")
+    return world
+
+
+def run_mapping(args) -> int:
+    world = resolve_3d_world(args.world)
     sizes = [s.strip() for s in args.sizes.split(",") if s.strip()]
     for s in sizes:
         if s not in RESOLUTIONS:

@@ -72,16 +72,11 @@ def run_cloud(args) -> int:
 
 
 def run_fly(args) -> int:
-    from mapping import Intrinsics, VoxelMap, WorldError, resolve_world
+    from mapping import Intrinsics, VoxelMap
 
-    from companion.bench_mapping import RESOLUTIONS, camera_path, make_frames
+    from companion.bench_mapping import RESOLUTIONS, camera_path, make_frames, resolve_3d_world
 
-    try:
-        world = resolve_world(args.world)
-    except WorldError as exc:
-        raise UserError(str(exc)) from None
-    if world.dims != 3:
-        raise UserError(f"{world.name} is 2D; depth frames need a 3D world")
+    world = resolve_3d_world(args.world)
     width, height = RESOLUTIONS[args.size]
     K = Intrinsics.from_fov(width, height, 90.0)
     poses = camera_path(world, args.spacing)

@@ -72,6 +72,10 @@ def plot_world(world: World, paths: dict[str, np.ndarray], out_png: str | Path, 
     axs[0, 0].legend(loc="upper left", fontsize=8, framealpha=0.8)
     if title:
         axs[0, 0].set_title(title)
+    return _save(fig, out_png)
+
+
+def _save(fig, out_png: str | Path) -> Path:
     fig.tight_layout()
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -117,9 +121,4 @@ def plot_voxel_map(vmap, out_png: str | Path, world: World | None = None, path: 
     ax.set_xlabel("x (east) [m]")
     ax.set_ylabel("y (north) [m]")
     ax.set_title(title or "voxel map: occupied (colour), observed (grey), unknown (white)")
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out_png)

@@ -498,6 +498,19 @@ def _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal):
 
 
 @njit(cache=True)
+def _append_cell(path, count, x, y, z):
+    """Append a cell to a growable (cap, 3) path; returns (path, count)."""
+    if count + 1 > path.shape[0]:
+        grown = np.empty((path.shape[0] * 2, 3), dtype=np.int64)
+        grown[:count] = path[:count]
+        path = grown
+    path[count, 0] = x
+    path[count, 1] = y
+    path[count, 2] = z
+    return path, count + 1
+
+
+@njit(cache=True)
 def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_goal, allow_escape,
                 los_every, max_steps, visit_stamp, parent, offsets, via, via_count):
     """Steepest descent of the potential from s toward t over free cells.
@@ -513,8 +526,7 @@ def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_go
     """
     nx, ny, nz = grid.shape
     n_offsets = 8 if nz == 1 else 26
-    cap = 1024
-    path = np.empty((cap, 3), dtype=np.int64)
+    path = np.empty((1024, 3), dtype=np.int64)
     path[0, 0] = sx
     path[0, 1] = sy
     path[0, 2] = sz
@@ -532,15 +544,7 @@ def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_go
         steps += 1
         if los_every > 0 and steps % los_every == 1:
             if segment_free(grid, x + 0.5, y + 0.5, z + 0.5, tx + 0.5, ty + 0.5, tz + 0.5):
-                if count + 1 > cap:
-                    cap *= 2
-                    grown = np.empty((cap, 3), dtype=np.int64)
-                    grown[:count] = path[:count]
-                    path = grown
-                path[count, 0] = tx
-                path[count, 1] = ty
-                path[count, 2] = tz
-                count += 1
+                path, count = _append_cell(path, count, tx, ty, tz)
                 return path[:count], 1
         u_here = _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal)
         best = u_here
@@ -556,15 +560,7 @@ def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_go
                 best = u
                 bx, by, bz = xx, yy, zz
         if bx >= 0:
-            if count + 1 > cap:
-                cap *= 2
-                grown = np.empty((cap, 3), dtype=np.int64)
-                grown[:count] = path[:count]
-                path = grown
-            path[count, 0] = bx
-            path[count, 1] = by
-            path[count, 2] = bz
-            count += 1
+            path, count = _append_cell(path, count, bx, by, bz)
             x, y, z = bx, by, bz
             continue
         if not allow_escape:
@@ -602,19 +598,9 @@ def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_go
         if found < 0:
             return path[:count], 2
         chain = trace_parents(parent, found)  # from the minimum (excluded) to `found`
-        need = count + chain.shape[0]
-        if need > cap:
-            while cap < need:
-                cap *= 2
-            grown = np.empty((cap, 3), dtype=np.int64)
-            grown[:count] = path[:count]
-            path = grown
         for i in range(1, chain.shape[0]):
             c = chain[i]
-            path[count, 0] = c // (ny * nz)
-            path[count, 1] = (c // nz) % ny
-            path[count, 2] = c % nz
-            count += 1
+            path, count = _append_cell(path, count, c // (ny * nz), (c // nz) % ny, c % nz)
         x = path[count - 1, 0]
         y = path[count - 1, 1]
         z = path[count - 1, 2]
