@@ -1,0 +1,71 @@
+"""`trilha sitl`: a PX4-flavoured simulated quadrotor on MAVLink, with a depth camera."""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sitl", help="run the simulated vehicle (MAVLink like PX4's SITL)")
+    p.add_argument("--world", required=True, help="3D world file or built-in name")
+    p.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="companion link (PX4's offboard port)")
+    p.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground station link; 'none' to disable")
+    p.add_argument("--sensors", default="tcp:127.0.0.1:5600", help="sensor stream server; 'none' to disable")
+    p.add_argument("--no-camera", action="store_true", help="do not render depth frames")
+    p.add_argument("--speed", type=float, default=1.0, metavar="K", help="simulated seconds per wall second")
+    p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report", default=None, metavar="FILE", help="write the referee's JSON report here at exit")
+    p.add_argument("--log", default=None, metavar="FILE", help="JSON-lines ground-truth log (10 Hz)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    p.set_defaults(handler=run)
+
+
+def _fail(text: str) -> int:
+    print(f"trilha sitl: {text}", file=sys.stderr)
+    return 2
+
+
+def run(args) -> int:
+    import asyncio
+    import json
+    import math
+
+    from mapping.resolve import resolve_world
+    from mapping.world import WorldError
+    from sitl.sensor_server import parse_tcp
+    from sitl.server import Sitl, SitlConfig, parse_udp
+
+    try:
+        world = resolve_world(args.world)
+    except WorldError as exc:
+        return _fail(str(exc))
+    if world.dims != 3:
+        return _fail(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
+    try:
+        home = tuple(float(v) for v in args.home.split(","))
+        if len(home) != 3 or not all(math.isfinite(v) for v in home) or abs(home[0]) > 90 or abs(home[1]) > 180:
+            raise ValueError
+    except ValueError:
+        return _fail(f"--home expects LAT,LON,ALT (degrees, degrees, metres), got {args.home!r}")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        return _fail(f"--speed must be positive, got {args.speed}")
+    gcs = None if args.gcs.lower() == "none" else args.gcs
+    sensors = None if args.sensors.lower() == "none" else args.sensors
+    try:
+        parse_udp(args.mavlink)
+        if gcs:
+            parse_udp(gcs)
+        if sensors:
+            parse_tcp(sensors)
+    except ValueError as exc:
+        return _fail(str(exc))
+    config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
+                        seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera,
+                        duration_s=args.duration)
+    try:
+        report = asyncio.run(Sitl(world, config).run())
+    except OSError as exc:
+        return _fail(f"cannot open a socket: {exc.strerror or exc}")
+    print(json.dumps({k: report[k] for k in ("sim_time_s", "real_time_factor", "collisions", "crashed")}))
+    return 0

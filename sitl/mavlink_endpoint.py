@@ -1,0 +1,372 @@
+"""The SITL's MAVLink side: PX4's identity, messages and command answers (pymavlink).
+
+This module turns MAVLink bytes into autopilot calls and autopilot state into MAVLink
+bytes. It does no socket I/O itself: `server.py` feeds it datagrams and sends what it
+returns. The ENU <-> NED conversion of the simulator lives here, at its MAVLink edge.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.autopilot import (ACCEPTED, DENIED, HOLD, LAND, MAIN_AUTO, MAIN_OFFBOARD, OFFBOARD, RTL, SUB_LAND,
+                            SUB_LOITER, SUB_RTL, SUB_TAKEOFF, TAKEOFF, UNSUPPORTED, Autopilot, Mode)
+from sitl.vehicle import Setpoint
+
+SYSTEM_ID, COMPONENT_ID = 1, 1
+EARTH_RADIUS_M = 6_378_137.0
+PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0, official release
+
+# type_mask bits of SET_POSITION_TARGET_LOCAL_NED
+_IGNORE_POS = 0b111
+_IGNORE_VEL = 0b111 << 3
+_IGNORE_ACC = 0b111 << 6
+_IGNORE_YAW = 1 << 10
+_IGNORE_YAW_RATE = 1 << 11
+
+DEFAULT_RATES_HZ = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 2.0,
+    "BATTERY_STATUS": 1.0,
+    "ATTITUDE": 20.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "HOME_POSITION": 0.5,
+    "EXTENDED_SYS_STATE": 2.0,
+}
+_MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+_MESSAGE_IDS["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+_NAME_OF_ID = {v: k for k, v in _MESSAGE_IDS.items()}
+
+PARAMS_DEFAULT = {
+    "MIS_TAKEOFF_ALT": 2.5,
+    "MPC_XY_VEL_MAX": 3.0,
+    "COM_OF_LOSS_T": 0.5,
+    "NAV_RCL_ACT": 0.0,
+    "COM_RC_IN_MODE": 4.0,  # no RC needed
+    "SYS_AUTOSTART": 4001.0,
+}
+
+
+def enu_to_ned(v: np.ndarray) -> np.ndarray:
+    return np.array([v[1], v[0], -v[2]])
+
+
+def ned_to_enu(v: np.ndarray) -> np.ndarray:
+    return np.array([v[1], v[0], -v[2]])
+
+
+def yaw_enu_to_ned(yaw_rad: float) -> float:
+    return (math.pi / 2 - yaw_rad + math.pi) % (2 * math.pi) - math.pi
+
+
+yaw_ned_to_enu = yaw_enu_to_ned  # the map is its own inverse
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    bad_data: int = 0
+    unknown: int = 0
+    ignored: int = 0
+
+
+@dataclass
+class Schedule:
+    period_s: dict = field(default_factory=lambda: {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()})
+    next_s: dict = field(default_factory=dict)
+
+    def due(self, now_s: float) -> list[str]:
+        out = []
+        for name, period in self.period_s.items():
+            if period <= 0:
+                continue
+            if self.next_s.get(name, 0.0) <= now_s:
+                out.append(name)
+                self.next_s[name] = now_s + period
+        return out
+
+
+class MavlinkEndpoint:
+    """Answers one or more MAVLink peers on behalf of an `Autopilot`."""
+
+    def __init__(self, autopilot: Autopilot, home_lat_lon_alt: tuple[float, float, float],
+                 on_log: Callable[[str], None] | None = None):
+        self.ap = autopilot
+        self.home = home_lat_lon_alt
+        self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.parsers: dict = {}
+        self.counters = LinkCounters()
+        self.schedule = Schedule()
+        self.params = dict(PARAMS_DEFAULT)
+        self._sent_events = 0
+        self.on_log = on_log or (lambda text: None)
+        self.peers_seen: set = set()
+
+    # --- incoming --------------------------------------------------------------------
+
+    def receive(self, data: bytes, peer) -> list[bytes]:
+        """Parse a datagram from `peer`; return the replies for it. Never raises on input."""
+        parser = self.parsers.get(peer)
+        if parser is None:
+            parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+            parser.robust_parsing = True
+            self.parsers[peer] = parser
+        replies: list[bytes] = []
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.counters.bad_data += 1
+            return replies
+        for msg in messages:
+            self.counters.received += 1
+            try:
+                replies += self._dispatch(msg)
+            except Exception as exc:  # a message we could decode but not use: count it, go on
+                self.counters.ignored += 1
+                self.on_log(f"ignored {msg.get_type()}: {exc}")
+        self.peers_seen.add(peer)
+        return replies
+
+    def _dispatch(self, msg) -> list[bytes]:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.counters.bad_data += 1
+            return []
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return self._command(msg)
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint(msg)
+            return []
+        if kind == "HEARTBEAT":
+            return []
+        if kind == "PING":
+            return [self._pack(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))]
+        if kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                return [self._pack(self.mav.timesync_encode(int(self.ap.time_s * 1e9), msg.ts1))]
+            return []
+        if kind == "PARAM_REQUEST_LIST":
+            return [self._param_value(name) for name in self.params]
+        if kind == "PARAM_REQUEST_READ":
+            name = msg.param_id if msg.param_index < 0 else list(self.params)[msg.param_index] \
+                if msg.param_index < len(self.params) else None
+            return [self._param_value(name)] if name in self.params else []
+        if kind == "PARAM_SET":
+            if msg.param_id in self.params and math.isfinite(msg.param_value):
+                self.params[msg.param_id] = float(msg.param_value)
+                self._apply_param(msg.param_id)
+                return [self._param_value(msg.param_id)]
+            return []
+        if kind == "MISSION_REQUEST_LIST":
+            return [self._pack(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                             getattr(msg, "mission_type", 0)))]
+        if kind in ("SYSTEM_TIME", "REQUEST_DATA_STREAM", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+            return []
+        self.counters.unknown += 1
+        return []
+
+    def _apply_param(self, name: str) -> None:
+        if name == "MIS_TAKEOFF_ALT":
+            self.ap.default_takeoff_m = max(self.params[name], 0.5)
+
+    def _param_value(self, name: str) -> bytes:
+        names = list(self.params)
+        return self._pack(self.mav.param_value_encode(name.encode(), float(self.params[name]),
+                                                      mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)))
+
+    def _ack(self, msg, result: int) -> bytes:
+        return self._pack(self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                      msg.get_srcComponent()))
+
+    def _command(self, msg) -> list[bytes]:
+        if msg.target_system not in (0, SYSTEM_ID):
+            return []
+        cmd = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        extra: list[bytes] = []
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            result = self.ap.arm(p[0] >= 0.5, force=abs(p[1] - 21196) < 0.5)
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt_amsl = msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z
+            rel = alt_amsl - self.home[2] if alt_amsl is not None and math.isfinite(alt_amsl) else None
+            result = self.ap.takeoff(rel)
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            result = self.ap.land()
+        elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = self.ap.return_to_launch()
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            result = self._set_mode(p[0], p[1], p[2])
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            name = _NAME_OF_ID.get(int(p[0]))
+            result = ACCEPTED if name else UNSUPPORTED
+            if name:
+                extra.append(self.message(name))
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = ACCEPTED
+            extra.append(self.message("AUTOPILOT_VERSION"))
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = _NAME_OF_ID.get(int(p[0]))
+            if name is None or name == "AUTOPILOT_VERSION":
+                result = UNSUPPORTED
+            else:
+                interval_us = p[1]
+                if interval_us < 0:
+                    self.schedule.period_s[name] = 0.0
+                elif interval_us == 0:
+                    self.schedule.period_s[name] = 1.0 / DEFAULT_RATES_HZ[name]
+                else:
+                    self.schedule.period_s[name] = max(interval_us / 1e6, 0.001)
+                result = ACCEPTED
+        elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            if p[1] > 0 and math.isfinite(p[1]):
+                self.ap.params = _replace_speed(self.ap.params, float(p[1]))
+                result = ACCEPTED
+            else:
+                result = DENIED
+        else:
+            result = UNSUPPORTED
+        return [self._ack(msg, result), *extra]
+
+    def _set_mode(self, base: float, main: float, sub: float) -> int:
+        if not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return UNSUPPORTED
+        main_i, sub_i = int(main), int(sub)
+        if main_i == MAIN_OFFBOARD:
+            return self.ap.set_mode(OFFBOARD)
+        if main_i == MAIN_AUTO:
+            mode = {SUB_LOITER: HOLD, SUB_TAKEOFF: TAKEOFF, SUB_LAND: LAND, SUB_RTL: RTL}.get(sub_i)
+            return self.ap.set_mode(mode) if mode else UNSUPPORTED
+        return self.ap.set_mode(Mode(main_i, sub_i))
+
+    def _setpoint(self, msg) -> None:
+        if msg.target_system not in (0, SYSTEM_ID):
+            return
+        if msg.coordinate_frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
+            self.counters.ignored += 1
+            return
+        mask = msg.type_mask
+        body = msg.coordinate_frame == mavlink.MAV_FRAME_BODY_NED
+        values = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate]
+        if not all(math.isfinite(v) for v in values if v is not None) and not (mask & (_IGNORE_POS | _IGNORE_VEL)):
+            self.counters.ignored += 1
+            return
+
+        def vec(bits, a, b, c):
+            if mask & bits == bits:
+                return None
+            v = ned_to_enu(np.array([a, b, c], dtype=float))
+            if body:  # BODY_NED: axes turned by the vehicle's yaw (x forward, y right, z down)
+                yaw = self.ap.state.yaw_rad
+                fwd, right, down = a, b, c
+                v = np.array([fwd * math.cos(yaw) + right * math.sin(yaw),
+                              fwd * math.sin(yaw) - right * math.cos(yaw), -down])
+            return v
+
+        pos = vec(_IGNORE_POS, msg.x, msg.y, msg.z)
+        if body and pos is not None:
+            pos = pos + self.ap.state.position_m
+        sp = Setpoint(
+            position_m=pos,
+            velocity_m_s=vec(_IGNORE_VEL, msg.vx, msg.vy, msg.vz),
+            acceleration_m_s2=vec(_IGNORE_ACC, msg.afx, msg.afy, msg.afz),
+            yaw_rad=None if mask & _IGNORE_YAW else yaw_ned_to_enu(msg.yaw),
+            yaw_rate_rad_s=None if mask & _IGNORE_YAW_RATE else -msg.yaw_rate,
+        )
+        self.ap.offboard_setpoint(sp)
+
+    # --- outgoing --------------------------------------------------------------------
+
+    def _pack(self, message) -> bytes:
+        return message.pack(self.mav)
+
+    def pending(self, now_s: float) -> list[bytes]:
+        """Telemetry due at `now_s`, and STATUSTEXT for new autopilot events."""
+        out = [self.message(name) for name in self.schedule.due(now_s)]
+        while self._sent_events < len(self.ap.events):
+            event = self.ap.events[self._sent_events]
+            self._sent_events += 1
+            out.append(self._pack(self.mav.statustext_encode(event.severity, event.text[:50].encode())))
+        return out
+
+    def _global(self) -> tuple[int, int, int]:
+        lat0, lon0, alt0 = self.home
+        p = self.ap.state.position_m
+        lat = lat0 + math.degrees(p[1] / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(p[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        return int(lat * 1e7), int(lon * 1e7), int((alt0 + p[2]) * 1000)
+
+    def message(self, name: str) -> bytes:
+        ap, s = self.ap, self.ap.state
+        t_ms = int(ap.time_s * 1000) & 0xFFFFFFFF
+        m = self.mav
+        if name == "HEARTBEAT":
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if ap.armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            if ap.mode.main in (MAIN_AUTO, MAIN_OFFBOARD):
+                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+            status = mavlink.MAV_STATE_EMERGENCY if ap.crashed else (
+                mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY)
+            return self._pack(m.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                                                 ap.mode.custom_mode, status))
+        if name == "ATTITUDE":
+            return self._pack(m.attitude_encode(t_ms, s.roll_rad, -s.pitch_rad, yaw_enu_to_ned(s.yaw_rad), 0, 0, 0))
+        if name == "LOCAL_POSITION_NED":
+            pn, vn = enu_to_ned(s.position_m), enu_to_ned(s.velocity_m_s)
+            return self._pack(m.local_position_ned_encode(t_ms, *pn, *vn))
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = self._global()
+            vn = enu_to_ned(s.velocity_m_s) * 100
+            hdg = int(math.degrees(yaw_enu_to_ned(s.yaw_rad)) % 360 * 100)
+            return self._pack(m.global_position_int_encode(t_ms, lat, lon, alt, int(s.position_m[2] * 1000),
+                                                           int(vn[0]), int(vn[1]), int(vn[2]), hdg))
+        if name == "HOME_POSITION":
+            lat0, lon0, alt0 = self.home
+            h = enu_to_ned(ap.home)
+            return self._pack(m.home_position_encode(int(lat0 * 1e7), int(lon0 * 1e7), int(alt0 * 1000),
+                                                     *h, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))
+        if name == "EXTENDED_SYS_STATE":
+            if s.on_ground:
+                landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+            elif ap.mode == TAKEOFF:
+                landed = mavlink.MAV_LANDED_STATE_TAKEOFF
+            elif ap.mode == LAND:
+                landed = mavlink.MAV_LANDED_STATE_LANDING
+            else:
+                landed = mavlink.MAV_LANDED_STATE_IN_AIR
+            return self._pack(m.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
+        if name == "SYS_STATUS":
+            sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                       | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+            b = ap.battery
+            return self._pack(m.sys_status_encode(sensors, sensors, sensors, 200, int(b.voltage_v * 1000),
+                                                  int(b.current_a * 100), int(round(b.remaining * 100)),
+                                                  0, 0, 0, 0, 0, 0))
+        if name == "BATTERY_STATUS":
+            b = ap.battery
+            voltages = [int(b.voltage_v * 1000)] + [65535] * 9
+            return self._pack(m.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL,
+                                                      mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
+                                                      int(b.current_a * 100), int(b.used_mah),
+                                                      int(b.used_mah * b.params.nominal_v * 36 / 100),
+                                                      int(round(b.remaining * 100))))
+        if name == "AUTOPILOT_VERSION":
+            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+            return self._pack(m.autopilot_version_encode(caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                         0, 0, 0x7452494C4841))  # uid: "tRILHA"
+        raise KeyError(name)
+
+
+def _replace_speed(params, speed_m_s: float):
+    from dataclasses import replace
+
+    return replace(params, max_speed_m_s=speed_m_s)

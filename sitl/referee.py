@@ -1,0 +1,88 @@
+"""Ground truth of a flight, independent of what any companion believes (pure)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapping.world import Sphere, World
+from sitl.autopilot import Autopilot
+
+
+class Referee:
+    """Watches the true vehicle: collisions, clearance, path length, airborne time, modes."""
+
+    def __init__(self, world: World, autopilot: Autopilot):
+        self.world = world
+        self.ap = autopilot
+        self.collisions: list[dict] = []
+        self.min_clearance_m = math.inf
+        self.path_length_m = 0.0
+        self.airborne_s = 0.0
+        self.modes: list[dict] = []
+        self._last_pos = autopilot.state.position_m.copy()
+        self._last_t = 0.0
+        self._last_mode = None
+        self._start_mah = autopilot.battery.used_mah
+
+    def _dynamic_clearance(self, p: np.ndarray, t: float) -> tuple[float, object]:
+        best, who = math.inf, None
+        for dyn in self.world.dynamic_obstacles:
+            shape = dyn.shape_at(t, self.world.bounds_min, self.world.bounds_max)
+            d = float(shape.distance(p[None, :])[0]) if isinstance(shape, Sphere) else \
+                float(np.linalg.norm(p[:2] - shape.center) - shape.radius)
+            if d < best:
+                best, who = d, dyn.id
+        return best, who
+
+    def check(self, t: float) -> None:
+        s = self.ap.state
+        p = s.position_m
+        dt = t - self._last_t
+        self._last_t = t
+        if not s.on_ground:
+            self.airborne_s += dt
+        self.path_length_m += float(np.linalg.norm(p - self._last_pos))
+        self._last_pos = p.copy()
+        if self.ap.mode != self._last_mode:
+            self._last_mode = self.ap.mode
+            self.modes.append({"t_s": round(t, 3), "mode": self.ap.mode.name})
+        if s.on_ground and not self.ap.armed:
+            return  # parked: its clearance is not a flight's
+        static = float(self.world.clearance(p)[0]) if self.world.obstacles else math.inf
+        dynamic, who = self._dynamic_clearance(p, t)
+        radius = self.world.robot_radius_m
+        clearance = min(static, dynamic) - radius
+        self.min_clearance_m = min(self.min_clearance_m, clearance)
+        if clearance <= 0 and not self.ap.crashed:
+            kind = "moving obstacle " + str(who) if dynamic < static else "obstacle"
+            self.collisions.append({"t_s": round(t, 3), "position": np.round(p, 3).tolist(), "with": kind})
+            self.ap.crash(f"COLLISION with {kind} at {np.round(p, 2).tolist()}")
+
+    def log_record(self) -> dict:
+        s = self.ap.state
+        return {
+            "t_s": round(self.ap.time_s, 3),
+            "position": np.round(s.position_m, 4).tolist(),
+            "velocity": np.round(s.velocity_m_s, 4).tolist(),
+            "attitude_deg": [round(math.degrees(a), 2) for a in (s.roll_rad, s.pitch_rad, s.yaw_rad)],
+            "mode": self.ap.mode.name,
+            "armed": self.ap.armed,
+            "battery": round(self.ap.battery.remaining, 4),
+        }
+
+    def report(self) -> dict:
+        return {
+            "world": self.world.name,
+            "sim_time_s": round(self.ap.time_s, 3),
+            "collisions": self.collisions,
+            "min_clearance_m": None if math.isinf(self.min_clearance_m) else round(self.min_clearance_m, 4),
+            "path_length_m": round(self.path_length_m, 3),
+            "airborne_s": round(self.airborne_s, 3),
+            "battery_used_mah": round(self.ap.battery.used_mah - self._start_mah, 2),
+            "battery_remaining": round(self.ap.battery.remaining, 4),
+            "modes": self.modes,
+            "crashed": self.ap.crashed,
+            "final_position": np.round(self.ap.state.position_m, 3).tolist(),
+        }

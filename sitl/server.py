@@ -1,0 +1,201 @@
+"""The SITL process: simulated clock, UDP MAVLink links, sensor stream, referee (asyncio edge).
+
+The physics, autopilot, camera and referee are synchronous and take time as an argument;
+this module owns the clock and the sockets. The simulated clock runs `speed` times the
+wall clock (as fast as the machine allows when that is too fast).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mapping.world import World
+from sitl.autopilot import Autopilot
+from sitl.mavlink_endpoint import MavlinkEndpoint
+from sitl.referee import Referee
+
+PHYSICS_DT_S = 0.004
+
+
+@dataclass
+class SitlConfig:
+    mavlink: str = "udpout:127.0.0.1:14540"
+    gcs: str | None = "udpout:127.0.0.1:14550"
+    sensors: str | None = "tcp:127.0.0.1:5600"
+    speed: float = 1.0
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)  # PX4's default home (Zurich)
+    seed: int = 0
+    report: str | None = None
+    log: str | None = None
+    camera: bool = True
+    camera_rate_hz: float = 15.0
+    camera_size: tuple[int, int] = (320, 240)
+    duration_s: float | None = None  # simulated seconds, then exit (tests, benchmarks)
+
+
+def parse_udp(url: str) -> tuple[str, str, int]:
+    """`udpout:HOST:PORT` (we send there) or `udpin:HOST:PORT` (we listen there)."""
+    try:
+        kind, host, port = url.split(":")
+        port_i = int(port)
+    except ValueError:
+        raise ValueError(f"expected udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}") from None
+    if kind not in ("udpout", "udpin") or not 0 < port_i < 65536:
+        raise ValueError(f"expected udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
+    return kind, host, port_i
+
+
+class _UdpLink(asyncio.DatagramProtocol):
+    def __init__(self, sim: "Sitl", remote):
+        self.sim = sim
+        self.remote = remote  # where telemetry goes; learned from the first packet for udpin
+        self.transport = None
+
+    def connection_made(self, transport):
+        self.transport = transport
+
+    def datagram_received(self, data, addr):
+        if self.remote is None:
+            self.remote = addr
+        for reply in self.sim.endpoint.receive(data, addr):
+            self.transport.sendto(reply, addr)
+
+    def send(self, data: bytes):
+        if self.transport is not None and self.remote is not None:
+            try:
+                self.transport.sendto(data, self.remote)
+            except OSError:
+                pass  # nobody listening yet: UDP, like PX4, just keeps sending
+
+    def error_received(self, exc):
+        pass  # ICMP port unreachable while the peer is not up: harmless
+
+
+class Sitl:
+    def __init__(self, world: World, config: SitlConfig):
+        if world.dims != 3:
+            raise ValueError(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
+        self.world = world
+        self.config = config
+        self.rng = np.random.default_rng(config.seed)
+        self.autopilot = Autopilot(world.start)
+        self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line)
+        self.referee = Referee(world, self.autopilot)
+        self.links: list[_UdpLink] = []
+        self.camera = None
+        self.sensor_server = None
+        self._stop = asyncio.Event() if False else None
+        self.wall_started = 0.0
+        self.frames_rendered = 0
+
+    def _log_line(self, text: str) -> None:
+        print(f"sitl: {text}", file=sys.stderr)
+
+    async def _open_links(self) -> None:
+        loop = asyncio.get_running_loop()
+        for url in (self.config.mavlink, self.config.gcs):
+            if not url:
+                continue
+            kind, host, port = parse_udp(url)
+            if kind == "udpout":
+                transport, link = await loop.create_datagram_endpoint(
+                    lambda: _UdpLink(self, (host, port)), local_addr=("0.0.0.0" if host != "127.0.0.1" else host, 0))
+            else:
+                transport, link = await loop.create_datagram_endpoint(lambda: _UdpLink(self, None),
+                                                                      local_addr=(host, port))
+            self.links.append(link)
+
+    def _broadcast(self, packets: list[bytes]) -> None:
+        for data in packets:
+            for link in self.links:
+                link.send(data)
+
+    async def run(self) -> dict:
+        self._stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        await self._open_links()
+        if self.config.camera or self.config.sensors:
+            from sitl.camera import DepthCamera
+
+            self.camera = DepthCamera(self.world, size=self.config.camera_size, rng=self.rng) \
+                if self.config.camera else None
+        if self.config.sensors:
+            from sitl.sensor_server import SensorServer
+
+            self.sensor_server = SensorServer(self.config.sensors)
+            await self.sensor_server.start()
+        self._log_line(f"flying {self.world.name}; MAVLink {self.config.mavlink}"
+                       f"{', GCS ' + self.config.gcs if self.config.gcs else ''}"
+                       f"{', sensors ' + self.config.sensors if self.config.sensors else ''}, speed x{self.config.speed:g}")
+        log_file = open(self.config.log, "w") if self.config.log else None
+        try:
+            await self._loop(log_file)
+        finally:
+            if log_file:
+                log_file.close()
+            if self.sensor_server:
+                await self.sensor_server.stop()
+            for link in self.links:
+                if link.transport:
+                    link.transport.close()
+        report = self.report()
+        if self.config.report:
+            Path(self.config.report).write_text(json.dumps(report, indent=1))
+        return report
+
+    async def _loop(self, log_file) -> None:
+        ap = self.autopilot
+        speed = self.config.speed
+        self.wall_started = time.monotonic()
+        sim_at_start = ap.time_s
+        next_frame = 0.0
+        next_log = 0.0
+        camera_period = 1.0 / self.config.camera_rate_hz if self.config.camera_rate_hz > 0 else float("inf")
+        while not self._stop.is_set():
+            wall = time.monotonic() - self.wall_started
+            target = sim_at_start + wall * speed
+            budget_end = time.monotonic() + 0.02  # keep the sockets served
+            while ap.time_s < target and time.monotonic() < budget_end:
+                ap.update(PHYSICS_DT_S)
+                self.referee.check(ap.time_s)
+                self._broadcast(self.endpoint.pending(ap.time_s))
+                if ap.time_s >= next_log:
+                    next_log = ap.time_s + 0.1
+                    if log_file:
+                        log_file.write(json.dumps(self.referee.log_record()) + "\n")
+                if ap.time_s >= next_frame:
+                    next_frame = ap.time_s + camera_period
+                    await self._sensor_frame()
+                if self.config.duration_s is not None and ap.time_s >= self.config.duration_s:
+                    self._stop.set()
+                    break
+            await asyncio.sleep(0.001 if ap.time_s >= target else 0)
+
+    async def _sensor_frame(self) -> None:
+        if self.camera is None or self.sensor_server is None or not self.sensor_server.has_clients():
+            return
+        frame = self.camera.capture(self.autopilot.state, self.autopilot.time_s)
+        self.frames_rendered += 1
+        await self.sensor_server.publish(frame)
+
+    def report(self) -> dict:
+        wall = max(time.monotonic() - self.wall_started, 1e-9)
+        out = self.referee.report()
+        out["real_time_factor"] = round(self.autopilot.time_s / wall, 2)
+        out["depth_frames_sent"] = self.frames_rendered
+        c = self.endpoint.counters
+        out["mavlink"] = {"received": c.received, "bad_data": c.bad_data, "unknown": c.unknown, "ignored": c.ignored}
+        return out
