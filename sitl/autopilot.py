@@ -107,6 +107,7 @@ class Autopilot:
         self._hold_point = self.home.copy()
         self._hold_yaw = 0.0
         self._target_alt = self.default_takeoff_m
+        self._integral = np.zeros(3)
         self._offboard_sp: Setpoint | None = None
         self._offboard_sp_time = -math.inf
         self.time_s = 0.0
@@ -186,6 +187,7 @@ class Autopilot:
         if self.crashed:
             return
         self.crashed = True
+        self.state.velocity_m_s[:] = 0.0  # the impact stops it; then it falls
         self._event(text, severity=2)  # MAV_SEVERITY_CRITICAL
 
     # --- time ------------------------------------------------------------------------
@@ -200,7 +202,7 @@ class Autopilot:
             self.battery.update(0.0, False, dt)
             return
         sp = self._current_setpoint()
-        acc = controller_acceleration(self.state, sp, self.params)
+        acc = controller_acceleration(self.state, sp, self.params, self._integral, dt)
         self.state = step(self.state, acc, sp.yaw_rad, sp.yaw_rate_rad_s, dt, self.params, self.armed, wind_m_s)
         self.battery.update(self.state.thrust_fraction, self.armed, dt)
         self._transitions()

@@ -52,7 +52,8 @@ def _mesh(obstacle) -> o3d.geometry.TriangleMesh:
 
 class DepthCamera:
     def __init__(self, world: World, size=(320, 240), hfov_deg=87.0, vfov_deg=58.0, min_range_m=0.3,
-                 max_range_m=8.0, outlier_share=0.005, noise=(0.005, 0.001), rng=None, threads=1):
+                 max_range_m=8.0, outlier_share=0.005, noise=(0.005, 0.001), rng=None, threads=1,
+                 mount_m=(0.1, 0.0, 0.05)):
         self.world = world
         self.width, self.height = size
         fx = (self.width / 2) / math.tan(math.radians(hfov_deg) / 2)
@@ -63,6 +64,7 @@ class DepthCamera:
         self.noise = noise  # sigma = a * z + b * z^2
         self.rng = rng or np.random.default_rng(0)
         self.threads = threads
+        self.mount_m = np.asarray(mount_m, dtype=float)  # camera position in the body frame (FLU)
         self.scene = o3d.t.geometry.RaycastingScene()
         for obstacle in world.obstacles:
             self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_mesh(obstacle)))
@@ -73,9 +75,10 @@ class DepthCamera:
         self._rays_cam = self.K.rays(self.width, self.height).reshape(-1, 3)
 
     def pose(self, state: VehicleState) -> np.ndarray:
+        R = body_rotation(state)
         T = np.eye(4)
-        T[:3, :3] = body_rotation(state) @ R_BODY_CAMERA
-        T[:3, 3] = state.position_m
+        T[:3, :3] = R @ R_BODY_CAMERA
+        T[:3, 3] = state.position_m + R @ self.mount_m
         return T
 
     def render(self, T: np.ndarray, time_s: float) -> np.ndarray:

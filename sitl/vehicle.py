@@ -30,6 +30,8 @@ class VehicleParams:
     max_descent_m_s: float = 1.0
     position_gain: float = 1.0  # 1/s, position error -> velocity
     velocity_gain: float = 2.5  # 1/s, velocity error -> acceleration
+    velocity_integral_gain: float = 1.0  # 1/s^2, removes the steady error drag and wind leave
+    integral_limit_m_s2: float = 2.0
 
 
 @dataclass
@@ -66,11 +68,13 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
-def controller_acceleration(state: VehicleState, sp: Setpoint, p: VehicleParams) -> np.ndarray:
-    """Cascaded P position / P velocity loop with feed-forward, as PX4's multicopter controller.
+def controller_acceleration(state: VehicleState, sp: Setpoint, p: VehicleParams,
+                            integral: np.ndarray | None = None, dt: float = 0.0) -> np.ndarray:
+    """Cascaded P position / PI velocity loop with feed-forward, as PX4's multicopter controller.
 
     Axes without a position setpoint use the velocity setpoint (0 if none), so a
     velocity-only setpoint flies at that velocity and a position-only one stops there.
+    `integral` (3,) is the velocity loop's integrator, updated in place over `dt`.
     """
     vel_sp = np.zeros(3) if sp.velocity_m_s is None else np.where(np.isnan(sp.velocity_m_s), 0.0, sp.velocity_m_s)
     if sp.position_m is not None:
@@ -80,7 +84,15 @@ def controller_acceleration(state: VehicleState, sp: Setpoint, p: VehicleParams)
     if horizontal > p.max_speed_m_s:
         vel_sp[:2] *= p.max_speed_m_s / horizontal
     vel_sp[2] = float(np.clip(vel_sp[2], -p.max_descent_m_s, p.max_climb_m_s))
-    acc = p.velocity_gain * (vel_sp - state.velocity_m_s)
+    err_v = vel_sp - state.velocity_m_s
+    acc = p.velocity_gain * err_v
+    if integral is not None:
+        if not state.on_ground:
+            integral += p.velocity_integral_gain * err_v * dt
+            np.clip(integral, -p.integral_limit_m_s2, p.integral_limit_m_s2, out=integral)
+        else:
+            integral[:] = 0.0
+        acc = acc + integral
     if sp.acceleration_m_s2 is not None:
         acc = acc + np.where(np.isnan(sp.acceleration_m_s2), 0.0, sp.acceleration_m_s2)
     return acc

@@ -1,0 +1,161 @@
+"""The SITL's pure parts: dynamics, modes, camera, referee, and the sensor wire format."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mapping import parse_world
+from mapping.sensor_wire import (DepthFrame, Detection, Detections, WireError, decode_payload, encode_depth,
+                                 encode_detections, parse_header)
+from sitl.autopilot import ACCEPTED, DENIED, HOLD, OFFBOARD, Autopilot
+from sitl.camera import DepthCamera
+from sitl.referee import Referee
+from sitl.vehicle import Setpoint, VehicleState
+
+DT = 0.004
+
+
+def wall_world(dynamic=()):
+    return parse_world({
+        "format": "trilha-world/1", "name": "wall", "dims": 3,
+        "bounds": {"min": [0, 0, 0], "max": [20, 10, 5]}, "resolution": 0.1, "robot_radius": 0.3,
+        "start": [2, 5, 1.5], "goal": [18, 5, 1.5],
+        "obstacles": [{"type": "box", "min": [10, 0, 0], "max": [10.5, 10, 5]}],
+        "dynamic_obstacles": list(dynamic),
+    }, "wall")
+
+
+def fly(ap, seconds, sp=None):
+    for i in range(int(seconds / DT)):
+        if sp is not None and i % 10 == 0:
+            ap.offboard_setpoint(sp)
+        ap.update(DT)
+
+
+def test_takeoff_hover_and_tracking_limits():
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    assert ap.takeoff() == DENIED  # not armed
+    assert ap.arm(True) == ACCEPTED and ap.takeoff() == ACCEPTED
+    fly(ap, 6)
+    assert ap.mode == HOLD and abs(ap.state.position_m[2] - 1.5) < 0.1
+    assert ap.arm(False) == DENIED  # flying
+    sp = Setpoint(position_m=np.array([8.0, 5.0, 1.5]))
+    ap.offboard_setpoint(sp)
+    assert ap.set_mode(OFFBOARD) == ACCEPTED
+    speeds, tilts = [], []
+    for i in range(int(8 / DT)):
+        if i % 10 == 0:
+            ap.offboard_setpoint(sp)
+        ap.update(DT)
+        speeds.append(np.linalg.norm(ap.state.velocity_m_s[:2]))
+        tilts.append(max(abs(ap.state.roll_rad), abs(ap.state.pitch_rad)))
+    assert np.linalg.norm(ap.state.position_m - sp.position_m) < 0.1
+    assert max(speeds) <= ap.params.max_speed_m_s * 1.1  # speed limit, not a teleport
+    assert math.degrees(max(tilts)) <= ap.params.max_tilt_deg + 1e-6
+    assert 0.05 < speeds[int(0.2 / DT)] < max(speeds)  # accelerates over time
+
+
+def test_velocity_setpoint_and_offboard_loss_falls_back_to_hold():
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 5)
+    sp = Setpoint(velocity_m_s=np.array([1.0, 0.0, 0.0]), yaw_rad=0.0)
+    ap.offboard_setpoint(sp)
+    ap.set_mode(OFFBOARD)
+    fly(ap, 4, sp)
+    assert abs(ap.state.velocity_m_s[0] - 1.0) < 0.05
+    x_before = ap.state.position_m[0]
+    fly(ap, 1)  # no more setpoints: PX4 falls back to hold after its timeout
+    assert ap.mode == HOLD
+    fly(ap, 5)
+    assert np.linalg.norm(ap.state.velocity_m_s) < 0.1  # stopped near where the stream ended
+    assert abs(ap.state.position_m[0] - x_before) < 1.0
+    assert any("lost" in e.text for e in ap.events)
+
+
+def test_battery_drains_with_flight():
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    fly(ap, 10)
+    idle = ap.battery.used_mah
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 10)
+    assert ap.battery.used_mah - idle > 5 * idle
+    assert ap.battery.voltage_v < ap.battery.params.voltage_full_v
+
+
+def test_depth_camera_sees_the_wall_at_its_distance():
+    cam = DepthCamera(wall_world(), rng=np.random.default_rng(0), outlier_share=0.0, noise=(0.0, 0.0))
+    state = VehicleState(position_m=np.array([4.0, 5.0, 1.5]))  # yaw 0: looking east, at the wall
+    depth = cam.render(cam.pose(state), 0.0)
+    h, w = depth.shape
+    assert depth[h // 2, w // 2] == pytest.approx(5.9, abs=1e-3)  # camera mounted 0.1 m ahead
+    assert depth[0, w // 2] == pytest.approx(5.9, abs=1e-3)  # flat wall: same optical depth
+    frame, _ = cam.capture(state, 0.0)
+    noisy_cam = DepthCamera(wall_world(), rng=np.random.default_rng(1))
+    noisy, _ = noisy_cam.capture(state, 0.0)
+    err = noisy.depth_m[depth > 0] - depth[depth > 0]
+    assert 0 < np.median(np.abs(err)) < 0.2  # noise is there, and small
+    assert (np.abs(err) > 1.0).mean() < 0.02  # a few outliers
+
+
+def test_detections_of_a_moving_obstacle_in_view():
+    world = wall_world([{"id": 7, "type": "sphere", "radius": 0.4, "position": [6.0, 2.0, 1.5],
+                         "velocity": [0.0, 1.0, 0.0], "start_time": 0.0, "motion": "linear"}])
+    cam = DepthCamera(world, rng=np.random.default_rng(0))
+    state = VehicleState(position_m=np.array([2.0, 5.0, 1.5]))
+    T = cam.pose(state)
+    seen = {t: cam.detections(T, t) for t in (0.0, 3.0, 20.0)}
+    assert seen[3.0] and seen[3.0][0].id == 7
+    np.testing.assert_allclose(seen[3.0][0].position_m, [6.0, 5.0, 1.5])
+    assert not seen[20.0]  # it has left the field of view
+    depth = cam.render(T, 3.0)
+    assert depth[depth.shape[0] // 2, depth.shape[1] // 2] == pytest.approx(3.5, abs=0.02)  # its near side
+
+
+def test_referee_catches_a_deliberate_collision():
+    world = wall_world()
+    ap = Autopilot(np.array([8.0, 5.0, 1.5]))
+    ref = Referee(world, ap)
+    ap.arm(True)
+    ap.takeoff()
+    sp = Setpoint(position_m=np.array([12.0, 5.0, 1.5]))  # straight through the wall
+    for i in range(int(15 / DT)):
+        if i % 10 == 0:
+            ap.offboard_setpoint(sp)
+            if ap.mode != OFFBOARD and not ap.crashed and ap.state.position_m[2] > 1.3:
+                ap.set_mode(OFFBOARD)
+        ap.update(DT)
+        ref.check(ap.time_s)
+    report = ref.report()
+    assert report["crashed"] and len(report["collisions"]) == 1
+    hit = report["collisions"][0]
+    assert 9.6 < hit["position"][0] < 10.0 and hit["with"] == "obstacle"
+    assert ap.state.position_m[0] < 10.0 and ap.state.position_m[2] == 0.0  # stopped, fell
+    assert report["min_clearance_m"] <= 0
+    assert any("COLLISION" in e.text for e in ap.events)
+
+
+def test_sensor_wire_roundtrip_and_errors():
+    depth = np.array([[0.0, 1.234], [7.9, np.nan]], dtype=np.float32)
+    frame = DepthFrame(12.5, depth, (100.0, 101.0, 0.5, 0.5), np.eye(4), 0.3, 8.0)
+    data = encode_depth(frame)
+    kind, length = parse_header(data[:12])
+    back = decode_payload(kind, data[12:12 + length])
+    np.testing.assert_allclose(back.depth_m, [[0.0, 1.234], [7.9, 0.0]], atol=1e-3)
+    assert back.time_s == 12.5 and back.intrinsics == pytest.approx((100.0, 101.0, 0.5, 0.5))
+    dets = Detections(3.0, (Detection(4, np.array([1.0, 2.0, 3.0]), 0.5),))
+    data = encode_detections(dets)
+    kind, length = parse_header(data[:12])
+    got = decode_payload(kind, data[12:])
+    assert got.items[0].id == 4 and got.items[0].radius_m == 0.5
+    with pytest.raises(WireError, match="magic"):
+        parse_header(b"XXXX" + data[4:12])
+    with pytest.raises(WireError, match="version"):
+        parse_header(data[:4] + bytes([9]) + data[5:12])
+    with pytest.raises(WireError, match="does not hold"):
+        decode_payload(kind, data[12:-3])
