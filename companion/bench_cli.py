@@ -31,9 +31,10 @@ def register(sub) -> None:
     pl.add_argument("--risk-zone", type=float, default=0.0, metavar="M")
     pl.add_argument("--out", default="out/bench", metavar="DIR", help="where runs.csv and summary.md go")
     pl.set_defaults(handler=run_planners)
-    from companion.bench_mapping import register_into
+    from companion import bench_mapping, bench_sitl
 
-    register_into(bsub)
+    bench_mapping.register_into(bsub)
+    bench_sitl.register_into(bsub)
 
 
 def _select(spec: str, names: list[str], what: str) -> list[str]:

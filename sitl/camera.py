@@ -72,7 +72,8 @@ class DepthCamera:
         ground = o3d.geometry.TriangleMesh.create_box(span[0] + 200, span[1] + 200, 0.01)
         ground.translate([world.bounds_min[0] - 100, world.bounds_min[1] - 100, -0.01])
         self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(ground))
-        self._rays_cam = self.K.rays(self.width, self.height).reshape(-1, 3)
+        self._rays_cam = self.K.rays(self.width, self.height).reshape(-1, 3).astype(np.float32)
+        self._ray_buf = np.empty((len(self._rays_cam), 6), dtype=np.float32)  # origin | direction
 
     def pose(self, state: VehicleState) -> np.ndarray:
         R = body_rotation(state)
@@ -83,13 +84,17 @@ class DepthCamera:
 
     def render(self, T: np.ndarray, time_s: float) -> np.ndarray:
         """Exact optical-axis depth (0 where nothing is within range), before sensor effects."""
-        dirs = self._rays_cam @ T[:3, :3].T  # z component 1 in the camera: t is the depth
-        origin = np.broadcast_to(T[:3, 3], dirs.shape)
-        rays = o3d.core.Tensor(np.hstack([origin, dirs]).astype(np.float32))
-        t = self.scene.cast_rays(rays, nthreads=self.threads)["t_hit"].numpy().astype(np.float64)
-        for dyn in self.world.dynamic_obstacles:
-            shape = dyn.shape_at(time_s, self.world.bounds_min, self.world.bounds_max)
-            t = np.minimum(t, _hit(shape, origin, dirs))
+        buf = self._ray_buf
+        buf[:, :3] = T[:3, 3]
+        np.matmul(self._rays_cam, T[:3, :3].T.astype(np.float32), out=buf[:, 3:])  # z = 1 in the camera: t is depth
+        t = self.scene.cast_rays(o3d.core.Tensor.from_numpy(buf), nthreads=self.threads)["t_hit"].numpy()
+        if self.world.dynamic_obstacles:
+            origin = np.broadcast_to(T[:3, 3], (len(buf), 3))
+            dirs = buf[:, 3:].astype(np.float64)
+            t = t.astype(np.float64)
+            for dyn in self.world.dynamic_obstacles:
+                shape = dyn.shape_at(time_s, self.world.bounds_min, self.world.bounds_max)
+                t = np.minimum(t, _hit(shape, origin, dirs))
         t = np.where((t >= self.min_range_m) & (t <= self.max_range_m), t, 0.0)
         return t.reshape(self.height, self.width)
 
@@ -98,10 +103,14 @@ class DepthCamera:
         depth = self.render(T, time_s)
         valid = depth > 0
         a, b = self.noise
-        noisy = depth + self.rng.standard_normal(depth.shape) * (a * depth + b * depth**2)
-        outliers = valid & (self.rng.random(depth.shape) < self.outlier_share)
-        noisy[outliers] = self.rng.uniform(self.min_range_m, self.max_range_m, int(outliers.sum()))
-        noisy = np.where(valid, np.clip(noisy, self.min_range_m, self.max_range_m), 0.0).astype(np.float32)
+        noisy = depth + self.rng.standard_normal(depth.shape, dtype=np.float32) * (a * depth + b * depth * depth)
+        n_out = self.rng.binomial(depth.size, self.outlier_share)
+        where = self.rng.integers(0, depth.size, n_out)
+        noisy.ravel()[where] = self.rng.uniform(self.min_range_m, self.max_range_m, n_out)
+        outliers = np.zeros(depth.shape, dtype=bool)
+        outliers.ravel()[where] = True
+        outliers &= valid
+        noisy = np.where(valid, np.clip(noisy, self.min_range_m, self.max_range_m), np.float32(0)).astype(np.float32)
         frame = DepthFrame(time_s, noisy, (self.K.fx, self.K.fy, self.K.cx, self.K.cy), T,
                            self.min_range_m, self.max_range_m)
         return frame, Detections(time_s, tuple(self.detections(T, time_s)))

@@ -18,6 +18,7 @@ def register(sub) -> None:
     p.add_argument("--report", default=None, metavar="FILE", help="write the referee's JSON report here at exit")
     p.add_argument("--log", default=None, metavar="FILE", help="JSON-lines ground-truth log (10 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--wait-for-sensors", action="store_true", help="start the clock when a sensor client connects")
     p.set_defaults(handler=run)
 
 
@@ -62,7 +63,7 @@ def run(args) -> int:
         return _fail(str(exc))
     config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
                         seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera,
-                        duration_s=args.duration)
+                        duration_s=args.duration, wait_for_sensors=args.wait_for_sensors)
     try:
         report = asyncio.run(Sitl(world, config).run())
     except OSError as exc:

@@ -39,6 +39,7 @@ class SitlConfig:
     camera_rate_hz: float = 15.0
     camera_size: tuple[int, int] = (320, 240)
     duration_s: float | None = None  # simulated seconds, then exit (tests, benchmarks)
+    wait_for_sensors: bool = False  # start the clock when the first sensor client connects
 
 
 def parse_udp(url: str) -> tuple[str, str, int]:
@@ -140,6 +141,9 @@ class Sitl:
         self._log_line(f"flying {self.world.name}; MAVLink {self.config.mavlink}"
                        f"{', GCS ' + self.config.gcs if self.config.gcs else ''}"
                        f"{', sensors ' + self.config.sensors if self.config.sensors else ''}, speed x{self.config.speed:g}")
+        if self.config.wait_for_sensors and self.sensor_server:
+            while not self.sensor_server.has_clients() and not self._stop.is_set():
+                await asyncio.sleep(0.01)
         log_file = open(self.config.log, "w") if self.config.log else None
         try:
             await self._loop(log_file)
