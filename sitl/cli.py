@@ -19,6 +19,8 @@ def register(sub) -> None:
     p.add_argument("--log", default=None, metavar="FILE", help="JSON-lines ground-truth log (10 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--wait-for-sensors", action="store_true", help="start the clock when a sensor client connects")
+    p.add_argument("--wind", default="0,0,0", metavar="E,N,U", help="mean wind in m/s (ENU)")
+    p.add_argument("--gusts", type=float, default=0.0, metavar="M_S", help="gust strength (std dev, m/s), seeded")
     p.set_defaults(handler=run)
 
 
@@ -51,6 +53,14 @@ def run(args) -> int:
         return _fail(f"--home expects LAT,LON,ALT (degrees, degrees, metres), got {args.home!r}")
     if not (math.isfinite(args.speed) and args.speed > 0):
         return _fail(f"--speed must be positive, got {args.speed}")
+    try:
+        wind = tuple(float(v) for v in args.wind.split(","))
+        if len(wind) != 3 or not all(math.isfinite(v) for v in wind):
+            raise ValueError
+    except ValueError:
+        return _fail(f"--wind expects E,N,U in m/s, got {args.wind!r}")
+    if not (math.isfinite(args.gusts) and args.gusts >= 0):
+        return _fail(f"--gusts must be zero or positive, got {args.gusts}")
     gcs = None if args.gcs.lower() == "none" else args.gcs
     sensors = None if args.sensors.lower() == "none" else args.sensors
     try:
@@ -63,7 +73,8 @@ def run(args) -> int:
         return _fail(str(exc))
     config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
                         seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera,
-                        duration_s=args.duration, wait_for_sensors=args.wait_for_sensors)
+                        duration_s=args.duration, wait_for_sensors=args.wait_for_sensors,
+                        wind_m_s=wind, gust_m_s=args.gusts)
     try:
         report = asyncio.run(Sitl(world, config).run())
     except OSError as exc:

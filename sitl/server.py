@@ -40,6 +40,8 @@ class SitlConfig:
     camera_size: tuple[int, int] = (320, 240)
     duration_s: float | None = None  # simulated seconds, then exit (tests, benchmarks)
     wait_for_sensors: bool = False  # start the clock when the first sensor client connects
+    wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, ENU
+    gust_m_s: float = 0.0  # standard deviation of the gusts around it
 
 
 def parse_udp(url: str) -> tuple[str, str, int]:
@@ -52,6 +54,22 @@ def parse_udp(url: str) -> tuple[str, str, int]:
     if kind not in ("udpout", "udpin") or not 0 < port_i < 65536:
         raise ValueError(f"expected udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
     return kind, host, port_i
+
+
+class Wind:
+    """Mean wind plus gusts: an Ornstein-Uhlenbeck process (2 s correlation), seeded."""
+
+    def __init__(self, mean_m_s: np.ndarray, gust_m_s: float, rng: np.random.Generator, tau_s: float = 2.0):
+        self.mean, self.sigma, self.rng, self.tau = mean_m_s, gust_m_s, rng, tau_s
+        self.gust = np.zeros(3)
+
+    def sample(self, dt: float) -> np.ndarray | None:
+        if self.sigma <= 0 and not self.mean.any():
+            return None
+        if self.sigma > 0:
+            a = np.exp(-dt / self.tau)
+            self.gust = a * self.gust + self.sigma * np.sqrt(1 - a * a) * self.rng.standard_normal(3)
+        return self.mean + self.gust
 
 
 class _UdpLink(asyncio.DatagramProtocol):
@@ -91,6 +109,7 @@ class Sitl:
         self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line)
         self.referee = Referee(world, self.autopilot)
         self.links: list[_UdpLink] = []
+        self.wind = Wind(np.array(config.wind_m_s, dtype=float), config.gust_m_s, self.rng)
         self.camera = None
         self.sensor_server = None
         self._stop = asyncio.Event() if False else None
@@ -127,6 +146,11 @@ class Sitl:
                 loop.add_signal_handler(sig, self._stop.set)
             except (NotImplementedError, RuntimeError):
                 pass
+        if self.config.report:
+            try:  # the referee's report on request, without stopping
+                loop.add_signal_handler(signal.SIGUSR1, self._write_report)
+            except (NotImplementedError, RuntimeError, AttributeError):
+                pass
         await self._open_links()
         if self.config.camera or self.config.sensors:
             from sitl.camera import DepthCamera
@@ -155,9 +179,14 @@ class Sitl:
             for link in self.links:
                 if link.transport:
                     link.transport.close()
+        return self._write_report()
+
+    def _write_report(self) -> dict:
         report = self.report()
         if self.config.report:
-            Path(self.config.report).write_text(json.dumps(report, indent=1))
+            tmp = Path(self.config.report + ".tmp")
+            tmp.write_text(json.dumps(report, indent=1))
+            tmp.replace(self.config.report)  # readers never see half a file
         return report
 
     async def _loop(self, log_file) -> None:
@@ -173,7 +202,7 @@ class Sitl:
             target = sim_at_start + wall * speed
             budget_end = time.monotonic() + 0.02  # keep the sockets served
             while ap.time_s < target and time.monotonic() < budget_end:
-                ap.update(PHYSICS_DT_S)
+                ap.update(PHYSICS_DT_S, self.wind.sample(PHYSICS_DT_S))
                 self.referee.check(ap.time_s)
                 self._broadcast(self.endpoint.pending(ap.time_s))
                 if ap.time_s >= next_log:

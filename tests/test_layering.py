@@ -18,6 +18,8 @@ ALLOWED = {
 # Pure cores: no event loop, sockets or MAVLink in them.
 IO_MODULES = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "http", "urllib"}
 PURE = ["planners", "mapping"]
+# The SITL's physics, autopilot, camera and referee are pure too; its edges are not.
+SITL_EDGES = {"server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -50,6 +52,20 @@ def test_pure_cores_do_no_io(package):
             continue
         bad = _imports(source) & IO_MODULES
         assert not bad, f"{source.relative_to(REPO)} imports {sorted(bad)}"
+
+
+def test_sitl_core_does_no_io():
+    for source in _sources("sitl"):
+        if source.name in SITL_EDGES:
+            continue
+        bad = _imports(source) & IO_MODULES
+        assert not bad, f"{source.relative_to(REPO)} imports {sorted(bad)}"
+
+
+def test_mavlink_endpoint_has_no_sockets():
+    """The MAVLink codec edge uses pymavlink, but the sockets live in server.py."""
+    bad = _imports(REPO / "sitl" / "mavlink_endpoint.py") & {"socket", "asyncio", "selectors"}
+    assert not bad
 
 
 def test_every_package_is_checked():

@@ -159,3 +159,48 @@ def test_sensor_wire_roundtrip_and_errors():
         parse_header(data[:4] + bytes([9]) + data[5:12])
     with pytest.raises(WireError, match="does not hold"):
         decode_payload(kind, data[12:-3])
+
+
+def test_return_to_launch_comes_home_and_lands():
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 5)
+    sp = Setpoint(position_m=np.array([7.0, 7.0, 2.0]))
+    ap.offboard_setpoint(sp)
+    ap.set_mode(OFFBOARD)
+    fly(ap, 8, sp)
+    assert ap.return_to_launch() == ACCEPTED
+    fly(ap, 25)
+    assert not ap.armed and ap.state.on_ground
+    assert np.linalg.norm(ap.state.position_m[:2] - [2.0, 5.0]) < 0.3
+
+
+def test_referee_catches_a_moving_obstacle():
+    world = wall_world([{"id": 3, "type": "sphere", "radius": 0.5, "position": [5.0, 1.0, 1.5],
+                         "velocity": [0.0, 1.0, 0.0], "start_time": 0.0, "motion": "linear"}])
+    ap = Autopilot(np.array([5.0, 5.0, 1.5]))
+    ref = Referee(world, ap)
+    ap.arm(True)
+    ap.takeoff()
+    for _ in range(int(8 / DT)):
+        ap.update(DT)
+        ref.check(ap.time_s)
+    report = ref.report()
+    assert report["crashed"] and report["collisions"][0]["with"] == "moving obstacle 3"
+    assert 2.0 < report["collisions"][0]["t_s"] < 4.0  # it arrives after ~3.2 s (4 m at 1 m/s, minus radii)
+
+
+def test_wind_pushes_and_the_integrator_holds_position():
+    from sitl.server import Wind
+
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    ap.arm(True)
+    ap.takeoff()
+    wind = Wind(np.array([2.0, 0.0, 0.0]), 0.5, np.random.default_rng(0))
+    drift = []
+    for _ in range(int(30 / DT)):
+        ap.update(DT, wind.sample(DT))
+        drift.append(ap.state.position_m[0] - 2.0)
+    assert max(drift) > 0.05  # the gusts and the wind push it
+    assert abs(np.mean(drift[-int(5 / DT):])) < 0.15  # and it holds its point on average
