@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--wait-for-sensors", action="store_true", help="start the clock when a sensor client connects")
     p.add_argument("--wind", default="0,0,0", metavar="E,N,U", help="mean wind in m/s (ENU)")
     p.add_argument("--gusts", type=float, default=0.0, metavar="M_S", help="gust strength (std dev, m/s), seeded")
+    p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
+                   help="std dev of the reported position (m), seeded")
     p.set_defaults(handler=run)
 
 
@@ -59,8 +61,9 @@ def run(args) -> int:
             raise ValueError
     except ValueError:
         return _fail(f"--wind expects E,N,U in m/s, got {args.wind!r}")
-    if not (math.isfinite(args.gusts) and args.gusts >= 0):
-        return _fail(f"--gusts must be zero or positive, got {args.gusts}")
+    for name, value in (("--gusts", args.gusts), ("--position-noise", args.position_noise)):
+        if not (math.isfinite(value) and value >= 0):
+            return _fail(f"{name} must be zero or positive, got {value}")
     gcs = None if args.gcs.lower() == "none" else args.gcs
     sensors = None if args.sensors.lower() == "none" else args.sensors
     try:
@@ -74,7 +77,7 @@ def run(args) -> int:
     config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
                         seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera,
                         duration_s=args.duration, wait_for_sensors=args.wait_for_sensors,
-                        wind_m_s=wind, gust_m_s=args.gusts)
+                        wind_m_s=wind, gust_m_s=args.gusts, position_noise_m=args.position_noise)
     try:
         report = asyncio.run(Sitl(world, config).run())
     except OSError as exc:

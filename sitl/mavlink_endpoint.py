@@ -96,8 +96,11 @@ class MavlinkEndpoint:
     """Answers one or more MAVLink peers on behalf of an `Autopilot`."""
 
     def __init__(self, autopilot: Autopilot, home_lat_lon_alt: tuple[float, float, float],
-                 on_log: Callable[[str], None] | None = None):
+                 on_log: Callable[[str], None] | None = None, position_noise_m: float = 0.0,
+                 rng: np.random.Generator | None = None):
         self.ap = autopilot
+        self.position_noise_m = position_noise_m  # std dev of the reported position (seeded)
+        self.rng = rng or np.random.default_rng(0)
         self.home = home_lat_lon_alt
         self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.parsers: dict = {}
@@ -193,8 +196,12 @@ class MavlinkEndpoint:
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             result = self.ap.arm(p[0] >= 0.5, force=abs(p[1] - 21196) < 0.5)
         elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt_amsl = msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z
-            rel = alt_amsl - self.home[2] if alt_amsl is not None and math.isfinite(alt_amsl) else None
+            alt = msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z
+            rel = None
+            if alt is not None and math.isfinite(alt):
+                rel = alt - self.home[2]  # PX4: param7 is AMSL
+                if rel <= 0 < alt <= 120:
+                    rel = alt  # ArduPilot-minded clients (MAVProxy's "takeoff 2") send it relative
             result = self.ap.takeoff(rel)
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
             result = self.ap.land()
@@ -294,9 +301,15 @@ class MavlinkEndpoint:
             out.append(self._pack(self.mav.statustext_encode(event.severity, event.text[:50].encode())))
         return out
 
+    def _reported_position(self) -> np.ndarray:
+        p = self.ap.state.position_m
+        if self.position_noise_m > 0:
+            p = p + self.rng.standard_normal(3) * self.position_noise_m
+        return p
+
     def _global(self) -> tuple[int, int, int]:
         lat0, lon0, alt0 = self.home
-        p = self.ap.state.position_m
+        p = self._reported_position()
         lat = lat0 + math.degrees(p[1] / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(p[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
         return int(lat * 1e7), int(lon * 1e7), int((alt0 + p[2]) * 1000)
@@ -318,7 +331,7 @@ class MavlinkEndpoint:
         if name == "ATTITUDE":
             return self._pack(m.attitude_encode(t_ms, s.roll_rad, -s.pitch_rad, yaw_enu_to_ned(s.yaw_rad), 0, 0, 0))
         if name == "LOCAL_POSITION_NED":
-            pn, vn = enu_to_ned(s.position_m), enu_to_ned(s.velocity_m_s)
+            pn, vn = enu_to_ned(self._reported_position()), enu_to_ned(s.velocity_m_s)
             return self._pack(m.local_position_ned_encode(t_ms, *pn, *vn))
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._global()

@@ -42,6 +42,7 @@ class SitlConfig:
     wait_for_sensors: bool = False  # start the clock when the first sensor client connects
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, ENU
     gust_m_s: float = 0.0  # standard deviation of the gusts around it
+    position_noise_m: float = 0.0  # std dev of the position the vehicle reports (seeded)
 
 
 def parse_udp(url: str) -> tuple[str, str, int]:
@@ -106,7 +107,8 @@ class Sitl:
         self.config = config
         self.rng = np.random.default_rng(config.seed)
         self.autopilot = Autopilot(world.start)
-        self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line)
+        self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line,
+                                        position_noise_m=config.position_noise_m, rng=self.rng)
         self.referee = Referee(world, self.autopilot)
         self.links: list[_UdpLink] = []
         self.wind = Wind(np.array(config.wind_m_s, dtype=float), config.gust_m_s, self.rng)
