@@ -52,7 +52,7 @@ def _mesh(obstacle) -> o3d.geometry.TriangleMesh:
 
 class DepthCamera:
     def __init__(self, world: World, size=(320, 240), hfov_deg=87.0, vfov_deg=58.0, min_range_m=0.3,
-                 max_range_m=8.0, outlier_share=0.005, noise=(0.005, 0.001), rng=None, threads=1,
+                 max_range_m=8.0, outlier_share=0.005, noise=(0.005, 0.001), rng=None, threads=0,
                  mount_m=(0.1, 0.0, 0.05)):
         self.world = world
         self.width, self.height = size
