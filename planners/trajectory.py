@@ -79,8 +79,13 @@ def time_parametrise(
     speed_m_s: float = DEFAULT_SPEED_M_S,
     accel_m_s2: float = DEFAULT_ACCEL_M_S2,
     lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
+    start_speed_m_s: float = 0.0,
 ) -> Trajectory:
-    """A rest-to-rest trajectory along `path_m` within the speed and acceleration limits."""
+    """A trajectory along `path_m` within the speed and acceleration limits, ending at rest.
+
+    It starts at rest, or at `start_speed_m_s` (capped by the limits) when it continues a
+    motion, as a replan spliced into a flight does.
+    """
     if speed_m_s <= 0 or accel_m_s2 <= 0 or lateral_accel_m_s2 <= 0:
         raise ValueError("speed and acceleration limits must be positive")
     pts = np.asarray(path_m, dtype=float)
@@ -93,10 +98,11 @@ def time_parametrise(
     kappa = _curvature(pts)
     v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))
     v = v_max.copy()
-    v[0] = v[-1] = 0.0
+    v[0] = min(max(start_speed_m_s, 0.0), v_max[0])
+    v[-1] = 0.0
     for i in range(1, len(v)):  # accelerate
         v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * accel_m_s2 * ds[i - 1]))
-    for i in range(len(v) - 2, -1, -1):  # brake
+    for i in range(len(v) - 2, 0, -1):  # brake (the start speed is given, not chosen)
         v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * accel_m_s2 * ds[i]))
     dt = 2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9)
     times = np.concatenate([[0.0], np.cumsum(dt)])

@@ -1,0 +1,143 @@
+"""`trilha demo`: the SITL on a world, the companion flying it from start to goal, a report.
+
+The SITL runs as its own process (the companion reaches it only over MAVLink and the
+sensor stream) and is the referee; the companion is never given the world's obstacles,
+only the operating area's bounds and the goal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.cli import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="fly a world end to end: SITL + companion, then a report")
+    p.add_argument("--world", default="indoor-unstructured-3d", help="3D world file or built-in name")
+    p.add_argument("--planner", default="astar")
+    p.add_argument("--replanner", default="astar")
+    p.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
+    p.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
+    p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
+    p.set_defaults(handler=run)
+
+
+def _free_port(kind) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _fly(world, args, mav_port: int, sensor_port: int):
+    from companion.flight import Flight, FlightConfig
+    from companion.vehicle_link import VehicleLink
+
+    link = VehicleLink()
+    await link.connect(f"udpin://127.0.0.1:{mav_port}", timeout_s=30)
+    try:
+        config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
+                              replanner=args.replanner, speed_m_s=args.flight_speed,
+                              robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]))
+        flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
+        log = await flight.fly()
+        return log, flight
+    finally:
+        await link.close()
+
+
+def run(args) -> int:
+    from mapping import WorldError, resolve_world
+    from planners import available
+
+    try:
+        world = resolve_world(args.world)
+    except WorldError as exc:
+        raise UserError(str(exc)) from None
+    if world.dims != 3:
+        raise UserError(f"{world.name} is 2D; the demo flies 3D worlds")
+    for name in (args.planner, args.replanner):
+        if name not in available():
+            raise UserError(f"unknown planner {name!r}; available: {', '.join(available())}")
+    if not (args.speed > 0 and args.flight_speed > 0):
+        raise UserError("--speed and --flight-speed must be positive")
+    mav_port, sensor_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+    out = Path(args.report)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sitl_report = out.with_name(out.stem + "-referee.json")
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "companion", "sitl", "--world", world.path or args.world,
+         "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--sensors", f"tcp:127.0.0.1:{sensor_port}",
+         "--speed", str(args.speed), "--seed", str(args.seed), "--report", str(sitl_report)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    wall0 = time.monotonic()
+    try:
+        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port))
+        error = None
+    except (ConnectionError, TimeoutError, OSError) as exc:
+        log, flight, error = None, None, str(exc)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        try:
+            sitl.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+    referee = json.loads(sitl_report.read_text()) if sitl_report.exists() else {}
+    report = _report(world, log, referee, error, time.monotonic() - wall0)
+    out.write_text(json.dumps(report, indent=1))
+    if log is not None and args.png:
+        from mapping.plot import plot_world
+
+        track = np.array([p[1:] for p in log.track]) if log.track else np.zeros((0, 3))
+        paths = {"flown": track}
+        if flight.trajectory is not None:
+            paths["last plan"] = flight.trajectory.positions_m
+        plot_world(world, paths, args.png, title=f"{world.name}: flown {report['flown_length_m']:.1f} m, "
+                                                  f"{report['replans']} replans, collisions {len(report['collisions'])}")
+    print(f"{world.name}: {'SUCCESS' if report['success'] else 'FAILED'} - reached goal {report['reached_goal']}, "
+          f"landed {report['landed']}, collisions {len(report['collisions'])}, flown {report['flown_length_m']:.1f} m "
+          f"in {report['flight_time_s']:.1f} s, {report['replans']} replans, median plan "
+          f"{report['median_plan_time_s'] * 1000:.0f} ms")
+    if error:
+        print(f"trilha demo: {error}", file=sys.stderr)
+    print(f"report: {out}" + (f", picture: {args.png}" if args.png and log is not None else ""))
+    return 0 if report["success"] else 1
+
+
+def _report(world, log, referee: dict, error: str | None, wall_s: float) -> dict:
+    collisions = referee.get("collisions", [])
+    track = log.track if log else []
+    times = [t for t, *_ in track]
+    plan_times = log.plan_times_s if log else []
+    return {
+        "world": world.name,
+        "success": bool(log and log.reached_goal and log.landed and not collisions and not error),
+        "reached_goal": bool(log and log.reached_goal),
+        "landed": bool(log and log.landed),
+        "collisions": collisions,
+        "min_clearance_m": referee.get("min_clearance_m"),
+        "flight_time_s": round(times[-1] - times[0], 2) if len(times) > 1 else 0.0,
+        "flown_length_m": referee.get("path_length_m", 0.0),
+        "planned_length_m": round(log.planned_lengths_m[0], 3) if log and log.planned_lengths_m else None,
+        "plan_times_s": [round(t, 4) for t in plan_times],
+        "median_plan_time_s": float(np.median(plan_times)) if plan_times else 0.0,
+        "replans": log.replans if log else 0,
+        "battery_used_pct": round(100 * (1 - referee.get("battery_remaining", 1.0)), 2),
+        "sitl_real_time_factor": referee.get("real_time_factor"),
+        "wall_time_s": round(wall_s, 1),
+        "events": log.events if log else [],
+        "error": error,
+        "track": [[round(v, 3) for v in p] for p in track[::5]],
+    }

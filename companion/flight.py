@@ -1,0 +1,272 @@
+"""The decision loop (the dissertation's Fig. 5.9): map, plan, stream, check, replan.
+
+Three concurrent jobs on the event loop, none blocking another:
+- setpoints: at a fixed rate of vehicle time, the current trajectory sampled at "now"
+  (position, velocity feed-forward, yaw along the path), or a hold point when there is no
+  trajectory;
+- mapping: each depth frame goes into the voxel map in a worker thread (a newer frame
+  replaces one still waiting), then the trajectory ahead, within the replanning horizon,
+  is checked against the occupied voxels;
+- planning: when the trajectory ahead is blocked (or at the start), plan from where the
+  vehicle will be shortly to the goal, in a worker thread under a time limit, and splice
+  the new trajectory in at the vehicle's current speed.
+Unknown space counts as free, as in the dissertation; obstacles are learnt on the way.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from companion.planning import problem_from_grid
+from companion.sensor_link import SensorLink, VehicleClock
+from companion.vehicle_link import VehicleLink, yaw_towards_deg
+from mapping import VoxelMap
+from mapping.sensor_wire import DepthFrame
+from planners import PlanningError, create
+from planners.trajectory import Trajectory, time_parametrise
+
+
+@dataclass
+class FlightConfig:
+    bounds_min: tuple[float, float, float]
+    bounds_max: tuple[float, float, float]
+    planner: str = "astar"
+    replanner: str = "astar"
+    speed_m_s: float = 1.0
+    robot_radius_m: float = 0.3
+    risk_zone_m: float = 0.0
+    resolution_m: float = 0.1
+    horizon_m: float = 4.0
+    setpoint_rate_hz: float = 20.0
+    takeoff_altitude_m: float | None = None
+    plan_time_limit_s: float = 2.0
+    goal_tolerance_m: float = 0.3
+    max_plan_failures: int = 20
+    mission_timeout_s: float = 300.0  # vehicle time
+
+
+@dataclass
+class FlightLog:
+    plan_times_s: list[float] = field(default_factory=list)
+    planned_lengths_m: list[float] = field(default_factory=list)
+    replans: int = 0
+    plan_failures: int = 0
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, z
+    reached_goal: bool = False
+    landed: bool = False
+    events: list[str] = field(default_factory=list)
+    takeoff_time_s: float | None = None
+    goal_time_s: float | None = None
+
+
+class Flight:
+    def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig):
+        self.link = link
+        self.config = config
+        self.goal = np.asarray(goal_enu, dtype=float)
+        self.clock = VehicleClock()
+        self.sensors = SensorLink(sensors_url, self._on_depth, clock=self.clock)
+        self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
+        self.log = FlightLog()
+        self.trajectory: Trajectory | None = None
+        self.trajectory_t0 = 0.0
+        self.hold_point: np.ndarray | None = None
+        self._pending_frame: DepthFrame | None = None
+        self._frame_ready = asyncio.Event()
+        self._need_plan = asyncio.Event()
+        self._map_lock = asyncio.Lock()
+        self._done = asyncio.Event()
+
+    # --- sensors and map -------------------------------------------------------------
+
+    async def _on_depth(self, frame: DepthFrame) -> None:
+        self._pending_frame = frame  # only the newest frame waits
+        self._frame_ready.set()
+
+    async def _mapping_job(self) -> None:
+        while not self._done.is_set():
+            await self._frame_ready.wait()
+            self._frame_ready.clear()
+            frame, self._pending_frame = self._pending_frame, None
+            if frame is None:
+                continue
+            async with self._map_lock:
+                await asyncio.to_thread(self.map.insert_depth, frame.depth_m, frame.intrinsics,
+                                        frame.T_world_camera, frame.max_range_m)
+            if self.trajectory is not None and self._ahead_blocked():
+                self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
+                self._need_plan.set()
+
+    def _ahead_blocked(self) -> bool:
+        """True when occupied voxels come within the robot radius of the next `horizon_m` of path."""
+        t = self.clock.now() - self.trajectory_t0
+        traj = self.trajectory
+        i0 = int(np.searchsorted(traj.times_s, t))
+        pts = traj.positions_m[i0:]
+        if len(pts) == 0:
+            return False
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        pts = pts[s <= self.config.horizon_m]
+        margin = self.config.robot_radius_m + self.config.resolution_m * math.sqrt(3) / 2
+        lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
+        hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
+        lo, hi = np.clip(lo, 0, self.map.shape), np.clip(hi, 0, self.map.shape)
+        window = self.map.occupied_grid().occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        cells = np.argwhere(window)
+        if not len(cells):
+            return False
+        centres = self.map.origin_m + (cells + lo + 0.5) * self.map.resolution_m
+        d, _ = cKDTree(centres).query(pts)
+        return bool((d <= margin).any())
+
+    # --- planning --------------------------------------------------------------------
+
+    def _plan_sync(self, start: np.ndarray, planner_name: str) -> np.ndarray:
+        grid = self.map.occupied_grid()
+        problem = problem_from_grid(grid, start, self.goal, self.config.robot_radius_m, self.config.risk_zone_m,
+                                    seed=len(self.log.plan_times_s), time_limit_s=self.config.plan_time_limit_s)
+        if not problem.points_free(start)[0]:
+            # Conservative inflation can leave the vehicle's own cell blocked: step to the
+            # nearest free cell first (a short move away from what it is near).
+            start_free = _nearest_free(problem, start, max_m=1.0)
+            if start_free is None:
+                raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
+            problem = problem_from_grid(grid, start_free, self.goal, self.config.robot_radius_m,
+                                        self.config.risk_zone_m, seed=len(self.log.plan_times_s),
+                                        time_limit_s=self.config.plan_time_limit_s)
+            path = create(planner_name).plan(problem).path
+            return np.vstack([start, path])
+        return create(planner_name).plan(problem).path
+
+    async def _planning_job(self) -> None:
+        first = True
+        while not self._done.is_set():
+            await self._need_plan.wait()
+            self._need_plan.clear()
+            lead_s = 0.3  # plan from where the vehicle will be when the plan is ready
+            now = self.clock.now()
+            if self.trajectory is not None:
+                start = self.trajectory.sample(now + lead_s - self.trajectory_t0).position_m
+                speed = float(np.linalg.norm(self.trajectory.sample(now + lead_s - self.trajectory_t0).velocity_m_s))
+            else:
+                start, speed = self.link.position_m.copy(), 0.0
+            name = self.config.planner if first else self.config.replanner
+            t0 = time.perf_counter()
+            try:
+                async with self._map_lock:
+                    path = await asyncio.to_thread(self._plan_sync, start, name)
+            except PlanningError as exc:
+                self.log.plan_failures += 1
+                self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
+                self._hold_here()
+                if self.log.plan_failures >= self.config.max_plan_failures:
+                    self.log.events.append("too many failed plans: giving up")
+                    self._done.set()
+                    return
+                await self.clock.sleep(0.5)
+                self._need_plan.set()
+                continue
+            self.log.plan_times_s.append(time.perf_counter() - t0)
+            traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, start_speed_m_s=speed)
+            self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+            if not first:
+                self.log.replans += 1
+            first = False
+            # Splice: the new trajectory starts where the old one is `lead_s` from now.
+            self.trajectory, self.trajectory_t0 = traj, now + lead_s
+            self.hold_point = None
+
+    def _hold_here(self) -> None:
+        self.trajectory = None
+        self.hold_point = self.link.position_m.copy()
+
+    # --- setpoints -------------------------------------------------------------------
+
+    def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
+        if self.trajectory is None:
+            p = self.hold_point if self.hold_point is not None else self.link.position_m
+            return p, np.zeros(3), self._yaw
+        sample = self.trajectory.sample(self.clock.now() - self.trajectory_t0)
+        if np.linalg.norm(sample.velocity_m_s[:2]) > 0.2:
+            self._yaw = sample.yaw_deg
+        return sample.position_m, sample.velocity_m_s, self._yaw
+
+    async def _setpoint_job(self) -> None:
+        period = 1.0 / self.config.setpoint_rate_hz
+        while not self._done.is_set():
+            p, v, yaw = self._setpoint()
+            await self.link.send_setpoint(p, v, yaw)
+            now = self.clock.now()
+            pos = self.link.position_m
+            self.log.track.append((now, *map(float, pos)))
+            if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
+                    and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:
+                self.log.reached_goal = True
+                self.log.goal_time_s = now
+                self._done.set()
+            if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
+                self.log.events.append("mission timeout")
+                self._done.set()
+            await self.clock.sleep(period)
+
+    # --- the whole flight ------------------------------------------------------------
+
+    async def fly(self) -> FlightLog:
+        sensor_task = asyncio.create_task(self.sensors.run())
+        jobs: list[asyncio.Task] = []
+        try:
+            deadline = time.monotonic() + 30
+            while not self.clock.started:
+                if time.monotonic() > deadline:
+                    raise ConnectionError("no depth frames on the sensor stream")
+                await asyncio.sleep(0.05)
+            altitude = self.config.takeoff_altitude_m or max(float(self.link.position_m[2]), 1.0)
+            self.log.takeoff_time_s = self.clock.now()
+            await self.link.take_off(altitude, timeout_s=120)
+            self._yaw = yaw_towards_deg(self.goal - self.link.position_m)
+            self.hold_point = self.link.position_m.copy()
+            await self.link.start_offboard(self.hold_point, self._yaw)
+            jobs = [asyncio.create_task(self._mapping_job()), asyncio.create_task(self._planning_job()),
+                    asyncio.create_task(self._setpoint_job())]
+            await self.clock.sleep(1.0)  # look before the first plan
+            self._need_plan.set()
+            done_wait = asyncio.create_task(self._done.wait())
+            await asyncio.wait([done_wait, *jobs], return_when=asyncio.FIRST_COMPLETED)
+            for job in jobs:
+                if job.done() and job.exception() is not None:
+                    raise job.exception()
+            await self.link.land(timeout_s=120)
+            self.log.landed = True
+        finally:
+            self._done.set()
+            self._frame_ready.set()
+            self._need_plan.set()
+            for task in [*jobs, sensor_task]:
+                task.cancel()
+            for task in [*jobs, sensor_task]:
+                try:
+                    await task
+                except (asyncio.CancelledError, Exception):
+                    pass
+        return self.log
+
+
+def _nearest_free(problem, point: np.ndarray, max_m: float) -> np.ndarray | None:
+    res = problem.resolution_m
+    c = np.array(problem.cell_index(point))
+    r = int(math.ceil(max_m / res))
+    lo = np.maximum(c - r, 0)
+    hi = np.minimum(c + r + 1, np.array(problem.shape))
+    window = problem.occupied[tuple(slice(a, b) for a, b in zip(lo, hi))]
+    free = np.argwhere(~window)
+    if not len(free):
+        return None
+    centres = problem.origin_m + (free + lo + 0.5) * res
+    best = centres[np.argmin(np.linalg.norm(centres - point, axis=1))]
+    return best if np.linalg.norm(best - point) <= max_m else None

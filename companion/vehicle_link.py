@@ -1,0 +1,119 @@
+"""The companion's link to the autopilot through MAVSDK 4.x (asyncio API).
+
+The only place where the companion meets NED: everything in and out of this class is
+ENU (x east, y north, z up; yaw from east, counter-clockwise, degrees).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+
+def enu_to_ned(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+def ned_to_enu(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+def yaw_enu_to_ned_deg(yaw_deg: float) -> float:
+    return (90.0 - yaw_deg + 180.0) % 360.0 - 180.0
+
+
+class VehicleLink:
+    """Telemetry, actions and offboard setpoints, in ENU."""
+
+    def __init__(self):
+        self.mavsdk: Mavsdk | None = None
+        self.position_m = np.full(3, np.nan)
+        self.velocity_m_s = np.zeros(3)
+        self.armed = False
+        self.flight_mode = FlightMode.UNKNOWN
+        self._tasks: list[asyncio.Task] = []
+
+    async def connect(self, url: str, timeout_s: float = 30.0) -> None:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self.mavsdk = Mavsdk(config)
+        await self.mavsdk.add_any_connection(url)
+        system = await self.mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise ConnectionError(f"no autopilot answered on {url} within {timeout_s} s")
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.telemetry = TelemetryAsync(system)
+        self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed())]
+        deadline = asyncio.get_running_loop().time() + timeout_s
+        while np.isnan(self.position_m).any():
+            if asyncio.get_running_loop().time() > deadline:
+                raise ConnectionError("the autopilot sends no local position")
+            await asyncio.sleep(0.05)
+
+    async def _watch_position(self) -> None:
+        async for pv in self.telemetry.subscribe_position_velocity_ned():
+            self.position_m = ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m])
+            self.velocity_m_s = ned_to_enu([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+
+    async def _watch_armed(self) -> None:
+        async for armed in self.telemetry.subscribe_armed():
+            self.armed = bool(armed)
+
+    async def mode(self) -> FlightMode:
+        return FlightMode(await self.telemetry.flight_mode())
+
+    async def take_off(self, altitude_m: float, timeout_s: float = 60.0, clock=None) -> None:
+        await self.action.set_takeoff_altitude(float(altitude_m))
+        await self.action.arm()
+        await self.action.takeoff()
+        deadline = asyncio.get_running_loop().time() + timeout_s
+        while abs(self.position_m[2] - altitude_m) > 0.15:
+            if asyncio.get_running_loop().time() > deadline:
+                raise TimeoutError(f"take-off to {altitude_m} m did not finish in {timeout_s} s")
+            await asyncio.sleep(0.05)
+
+    async def start_offboard(self, position_m, yaw_deg: float) -> None:
+        await self.send_setpoint(position_m, np.zeros(3), yaw_deg)
+        await self.offboard.start()
+
+    async def send_setpoint(self, position_m, velocity_m_s, yaw_deg: float) -> None:
+        n, e, d = enu_to_ned(position_m)
+        vn, ve, vd = enu_to_ned(velocity_m_s)
+        yaw = yaw_enu_to_ned_deg(yaw_deg)
+        await self.offboard.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw))
+
+    async def land(self, timeout_s: float = 60.0) -> None:
+        try:
+            await self.offboard.stop()
+        except Exception:  # not in offboard: fine
+            pass
+        await self.action.land()
+        deadline = asyncio.get_running_loop().time() + timeout_s
+        while self.armed:
+            if asyncio.get_running_loop().time() > deadline:
+                raise TimeoutError("the vehicle did not land and disarm in time")
+            await asyncio.sleep(0.1)
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):
+                pass
+        if self.mavsdk is not None:
+            self.mavsdk.destroy()
+            self.mavsdk = None
+
+
+def yaw_towards_deg(delta) -> float:
+    return math.degrees(math.atan2(delta[1], delta[0]))
