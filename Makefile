@@ -10,7 +10,7 @@ setup:
 
 demo: setup
 	@mkdir -p out
-	$(VENV)/bin/trilha plan --world indoor-unstructured-3d --planner astar --png out/demo-indoor-unstructured-3d.png
+	$(VENV)/bin/trilha demo --world indoor-unstructured-3d --report out/demo-report.json --png out/demo-flight.png
 
 test: setup
 	$(PY) -m pytest -q
