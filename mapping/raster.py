@@ -102,15 +102,26 @@ def _rasterise_obstacle(obstacle, occupied: np.ndarray, origin: np.ndarray, res:
     occupied[window] |= inside
 
 
-def clearance_lower_bound(occupied: np.ndarray, resolution_m: float) -> np.ndarray:
+def clearance_lower_bound(occupied: np.ndarray, resolution_m: float, max_m: float | None = None) -> np.ndarray:
     """Per cell, a lower bound on the distance from any point of the cell to any occupied cell.
 
     Box-to-box distance between cells offset by k is sqrt(sum(max(|k_i| - 1, 0)^2)) * res;
     growing the occupied set by one cell (3^d block) turns that into the plain
-    centre-to-centre Euclidean distance that scipy's exact EDT computes.
+    centre-to-centre Euclidean distance that scipy's exact EDT computes. With `max_m`,
+    distances beyond it come back as inf, computed by stamping a ball around the occupied
+    set's surface instead (same values below `max_m`, much faster on sparse maps).
     """
     if not occupied.any():
         return np.full(occupied.shape, np.inf)
+    if max_m is not None:
+        from mapping.inflate_kernels import ball_offsets, stamp_clearance
+
+        offsets, gaps = ball_offsets(max_m / resolution_m)
+        occ3 = occupied if occupied.ndim == 3 else occupied[:, :, None]
+        out = np.full(occ3.shape, np.inf, dtype=np.float32)
+        stamp_clearance(np.ascontiguousarray(occ3), offsets, gaps, out)
+        out = out.reshape(occupied.shape).astype(np.float64) * resolution_m
+        return out
     grown = ndimage.binary_dilation(occupied, structure=np.ones((3,) * occupied.ndim, dtype=bool))
     return ndimage.distance_transform_edt(~grown) * resolution_m
 
@@ -130,7 +141,7 @@ def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weig
 
 def inflate(grid: OccupancyGrid, robot_radius_m: float) -> OccupancyGrid:
     """Configuration-space grid: True where the robot's centre may not be."""
-    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=robot_radius_m + 1e-6)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
@@ -164,8 +175,9 @@ def planning_layers(
     risk_zone_m: float = 0.0,
     risk_weight: float = DEFAULT_RISK_WEIGHT,
 ) -> PlanningLayers:
-    """Inflate an occupancy grid and build its risk layer from one distance transform."""
-    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    """Inflate an occupancy grid and build its risk layer from one clearance computation."""
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m,
+                                      max_m=robot_radius_m + max(risk_zone_m, 0.0) + 1e-6)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
     cost = _risk(clearance, robot_radius_m, risk_zone_m, risk_weight)
     return PlanningLayers(OccupancyGrid(blocked, grid.origin_m, grid.resolution_m), cost)

@@ -73,3 +73,16 @@ def test_risk_zone_costs_more_near_obstacles_and_nothing_far():
     assert free_far.any()
     np.testing.assert_array_equal(cost, risk_cost(grid, w.robot_radius_m, 2.0))
     assert (risk_cost(grid, w.robot_radius_m, 0.0) == 0).all()
+
+
+@pytest.mark.parametrize("name", ["small-unstructured-2d", "indoor-unstructured-3d"])
+def test_stamped_clearance_equals_the_distance_transform_within_its_reach(name):
+    from mapping import clearance_lower_bound
+
+    grid = rasterise(world(name))
+    exact = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    reach = 1.3
+    stamped = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=reach)
+    near = exact <= reach
+    np.testing.assert_allclose(stamped[near], exact[near], atol=1e-6)
+    assert np.isinf(stamped[exact > reach + 1e-6]).all()

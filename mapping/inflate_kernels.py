@@ -1,0 +1,52 @@
+"""Compiled inflation: clearance lower bounds by stamping a ball around obstacle surfaces.
+
+Equivalent to `raster.clearance_lower_bound` (one-cell dilation, then the exact Euclidean
+distance) up to a cut-off radius, but it only visits the surface cells of the occupied set
+and the ball around each: for maps, whose occupied voxels are thin surfaces, that is
+several times faster than a distance transform over the whole grid, which mattered for
+replanning in flight.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def ball_offsets(radius_cells: float) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets whose box-to-box gap is within `radius_cells`, and that gap (in cells)."""
+    reach = int(math.floor(radius_cells)) + 1
+    rng = np.arange(-reach, reach + 1)
+    k = np.stack(np.meshgrid(rng, rng, rng, indexing="ij"), axis=-1).reshape(-1, 3)
+    gap = np.sqrt((np.maximum(np.abs(k) - 1, 0) ** 2).sum(axis=1))
+    keep = gap <= radius_cells + 1e-9
+    order = np.argsort(gap[keep])
+    return k[keep][order].astype(np.int64), gap[keep][order].astype(np.float32)
+
+
+@njit(cache=True)
+def stamp_clearance(occupied, offsets, gaps, out):
+    """`out` (float32, inf where far) gets, per cell, the smallest gap to an occupied cell."""
+    nx, ny, nz = occupied.shape
+    for x in range(nx):
+        for y in range(ny):
+            for z in range(nz):
+                if not occupied[x, y, z]:
+                    continue
+                out[x, y, z] = 0.0
+                # Interior cells add nothing their surface neighbours do not.
+                if (0 < x < nx - 1 and 0 < y < ny - 1 and 0 < z < nz - 1 and occupied[x - 1, y, z]
+                        and occupied[x + 1, y, z] and occupied[x, y - 1, z] and occupied[x, y + 1, z]
+                        and occupied[x, y, z - 1] and occupied[x, y, z + 1]):
+                    continue
+                for k in range(offsets.shape[0]):
+                    xx = x + offsets[k, 0]
+                    yy = y + offsets[k, 1]
+                    zz = z + offsets[k, 2]
+                    if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+                        continue
+                    g = gaps[k]
+                    if g < out[xx, yy, zz]:
+                        out[xx, yy, zz] = g
