@@ -216,7 +216,6 @@ class Autopilot:
             elif self._offboard_sp is not None:
                 return self._offboard_sp
         if self.mode == LAND:
-            p = self.state.position_m
             return Setpoint(position_m=np.array([self._hold_point[0], self._hold_point[1], np.nan]),
                             velocity_m_s=np.array([0.0, 0.0, -0.7]), yaw_rad=self._hold_yaw)
         if self.mode == RTL:
@@ -233,15 +232,11 @@ class Autopilot:
         if self.mode == TAKEOFF and abs(s.position_m[2] - self._target_alt) < 0.15:
             self._event("Takeoff complete: holding")
             self._set_mode(HOLD)  # holding the take-off point, at the target altitude
-        if self.mode in (LAND, RTL) and s.on_ground and self.armed and self._landed_for() > 0.5:
+        if self.mode in (LAND, RTL) and s.on_ground and self.armed and abs(s.velocity_m_s[2]) < 0.05:
             self.armed = False
             self._event("Landing detected: disarmed")
             self._hold_here()
             self._set_mode(HOLD)
-
-    def _landed_for(self) -> float:
-        # on_ground flips true only with near-zero thrust margin; one step of it is enough
-        return 1.0 if self.state.on_ground and abs(self.state.velocity_m_s[2]) < 0.05 else 0.0
 
     # --- helpers ---------------------------------------------------------------------
 

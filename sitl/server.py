@@ -114,7 +114,7 @@ class Sitl:
         self.wind = Wind(np.array(config.wind_m_s, dtype=float), config.gust_m_s, self.rng)
         self.camera = None
         self.sensor_server = None
-        self._stop = asyncio.Event() if False else None
+        self._stop: asyncio.Event | None = None  # made in run(), inside the event loop
         self.wall_started = 0.0
         self.frames_rendered = 0
 
