@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from companion.planning import problem_from_grid
 from companion.sensor_link import SensorLink, VehicleClock
+from companion.tracking import ObstacleTracker
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import VoxelMap
 from mapping.sensor_wire import DepthFrame
@@ -49,6 +50,8 @@ class FlightConfig:
     goal_tolerance_m: float = 0.3
     max_plan_failures: int = 20
     mission_timeout_s: float = 300.0  # vehicle time
+    dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
+    max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
 
 
 @dataclass
@@ -63,6 +66,8 @@ class FlightLog:
     events: list[str] = field(default_factory=list)
     takeoff_time_s: float | None = None
     goal_time_s: float | None = None
+    waits: int = 0
+    waited_s: float = 0.0
 
 
 class Flight:
@@ -71,7 +76,10 @@ class Flight:
         self.config = config
         self.goal = np.asarray(goal_enu, dtype=float)
         self.clock = VehicleClock()
-        self.sensors = SensorLink(sensors_url, self._on_depth, clock=self.clock)
+        self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
+        self.tracker = ObstacleTracker()
+        self._waiting_since: float | None = None
+        self._last_tick: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
         self.trajectory: Trajectory | None = None
@@ -88,6 +96,9 @@ class Flight:
     async def _on_depth(self, frame: DepthFrame) -> None:
         self._pending_frame = frame  # only the newest frame waits
         self._frame_ready.set()
+
+    async def _on_detections(self, detections) -> None:
+        self.tracker.update(detections.time_s, detections.items)
 
     async def _mapping_job(self) -> None:
         while not self._done.is_set():
@@ -188,11 +199,40 @@ class Flight:
 
     # --- setpoints -------------------------------------------------------------------
 
+    def _give_way(self, now: float) -> bool:
+        """Wait (the trajectory's clock stops) while a moving obstacle is predicted to cross it."""
+        last, self._last_tick = self._last_tick, now
+        track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, self.config.robot_radius_m,
+                                      max(self.config.dynamic_margin_m, self.config.risk_zone_m))
+        if track is None:
+            if self._waiting_since is not None:
+                self.log.waited_s += now - self._waiting_since
+                self.log.events.append(f"t={now:.1f}s: moving obstacle {track_id(self)} passed: continuing")
+                self._waiting_since = None
+            return False
+        if self._waiting_since is None:
+            self._waiting_since = now
+            self.log.waits += 1
+            self._waiting_for = track.id
+            self.log.events.append(f"t={now:.1f}s: moving obstacle {track.id} will cross the path: waiting")
+        elif now - self._waiting_since > self.config.max_wait_s:
+            self.log.events.append(f"t={now:.1f}s: obstacle {track.id} does not clear: replanning around it")
+            self._waiting_since = None
+            self._need_plan.set()
+            return False
+        if last is not None:
+            self.trajectory_t0 += now - last  # hold the trajectory where it is
+        return True
+
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
         if self.trajectory is None:
+            self._last_tick = None
             p = self.hold_point if self.hold_point is not None else self.link.position_m
             return p, np.zeros(3), self._yaw
-        sample = self.trajectory.sample(self.clock.now() - self.trajectory_t0)
+        now = self.clock.now()
+        if self._give_way(now):
+            return self.trajectory.sample(now - self.trajectory_t0).position_m, np.zeros(3), self._yaw
+        sample = self.trajectory.sample(now - self.trajectory_t0)
         if np.linalg.norm(sample.velocity_m_s[:2]) > 0.2:
             self._yaw = sample.yaw_deg
         return sample.position_m, sample.velocity_m_s, self._yaw
@@ -255,6 +295,10 @@ class Flight:
                 except (asyncio.CancelledError, Exception):
                     pass
         return self.log
+
+
+def track_id(flight: "Flight"):
+    return getattr(flight, "_waiting_for", "?")
 
 
 def _nearest_free(problem, point: np.ndarray, max_m: float) -> np.ndarray | None:

@@ -55,6 +55,21 @@ class Trajectory:
         return TrajectorySample(np.array(pos), np.array(vel), yaw)
 
 
+MAX_STEP_M = 0.1
+
+
+def _densify(points: np.ndarray, max_step_m: float) -> np.ndarray:
+    """Split every segment longer than `max_step_m` evenly; existing points are kept."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    if seg.max() <= max_step_m:
+        return points
+    out = [points[:1]]
+    for a, b, length in zip(points[:-1], points[1:], seg):
+        n = max(int(np.ceil(length / max_step_m)), 1)
+        out.append(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
+    return np.vstack(out)
+
+
 def _curvature(points: np.ndarray) -> np.ndarray:
     """Discrete curvature at each point (1/m) from the circle through its neighbours."""
     n = len(points)
@@ -94,6 +109,7 @@ def time_parametrise(
         pts = pts[keep]
     if len(pts) == 1:
         return Trajectory(np.zeros(1), pts.copy(), np.zeros_like(pts))
+    pts = _densify(pts, MAX_STEP_M)  # speed is profiled per point: long segments need points
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     kappa = _curvature(pts)
     v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))

@@ -1,0 +1,75 @@
+"""Moving obstacles: tracks from detections, constant-velocity prediction, conflict checks.
+
+The dissertation (Sec. 5.8, Alg. 13) tracks an obstacle over two steps to get its
+direction, then decides whether it will cross the path. Here each detected id keeps a
+short history; its velocity is the least-squares slope of position over time, and it is
+predicted forward at constant velocity (the world format's obstacles move in straight
+lines). A conflict is a predicted pass within the robot radius plus the obstacle's radius
+plus a margin (the risk zone) of where the vehicle's timed trajectory will be then.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planners.trajectory import Trajectory
+
+
+@dataclass
+class Track:
+    id: int
+    radius_m: float
+    history: deque = field(default_factory=lambda: deque(maxlen=12))  # (t, position)
+
+    def add(self, time_s: float, position_m: np.ndarray) -> None:
+        if self.history and time_s <= self.history[-1][0]:
+            return
+        self.history.append((time_s, np.asarray(position_m, dtype=float)))
+
+    @property
+    def velocity_m_s(self) -> np.ndarray:
+        if len(self.history) < 2:
+            return np.zeros(3)
+        t = np.array([h[0] for h in self.history])
+        p = np.array([h[1] for h in self.history])
+        t = t - t.mean()
+        denom = float((t * t).sum())
+        return (t[:, None] * (p - p.mean(axis=0))).sum(axis=0) / denom if denom > 0 else np.zeros(3)
+
+    def predict(self, time_s: float) -> np.ndarray:
+        t_last, p_last = self.history[-1]
+        return p_last + self.velocity_m_s * (time_s - t_last)
+
+
+class ObstacleTracker:
+    def __init__(self, forget_after_s: float = 2.0):
+        self.tracks: dict[int, Track] = {}
+        self.forget_after_s = forget_after_s
+
+    def update(self, time_s: float, detections) -> None:
+        for det in detections:
+            track = self.tracks.get(det.id)
+            if track is None:
+                track = self.tracks[det.id] = Track(det.id, float(det.radius_m))
+            track.add(time_s, det.position_m)
+        for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
+            del self.tracks[ident]  # out of view for a while: no longer predicted
+
+    def conflict(self, trajectory: Trajectory, trajectory_t0: float, now_s: float, robot_radius_m: float,
+                 margin_m: float, lookahead_s: float = 4.0, step_s: float = 0.1) -> Track | None:
+        """The first track predicted to come too close to the vehicle within `lookahead_s`."""
+        if not self.tracks:
+            return None
+        times = np.arange(now_s, now_s + lookahead_s, step_s)
+        vehicle = np.array([trajectory.sample(t - trajectory_t0).position_m for t in times])
+        for track in self.tracks.values():
+            if len(track.history) < 3:
+                continue  # not enough to trust a velocity yet
+            obstacle = np.array([track.predict(t) for t in times])
+            gap = np.linalg.norm(vehicle - obstacle, axis=1) - track.radius_m - robot_radius_m
+            if (gap < margin_m).any():
+                return track
+        return None
