@@ -138,6 +138,8 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float) -> dict
         "sitl_real_time_factor": referee.get("real_time_factor"),
         "wall_time_s": round(wall_s, 1),
         "events": log.events if log else [],
+        "failsafes": log.failsafes if log else [],
+        "waits_for_moving_obstacles": log.waits if log else 0,
         "error": error,
         "track": [[round(v, 3) for v in p] for p in track[::5]],
     }

@@ -50,6 +50,9 @@ class FlightConfig:
     goal_tolerance_m: float = 0.3
     max_plan_failures: int = 20
     mission_timeout_s: float = 300.0  # vehicle time
+    fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
+    sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
+    low_battery: float = 0.2  # remaining share at which the mission ends and the vehicle lands
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
 
@@ -68,6 +71,7 @@ class FlightLog:
     goal_time_s: float | None = None
     waits: int = 0
     waited_s: float = 0.0
+    failsafes: list[str] = field(default_factory=list)  # which fired, and why
 
 
 class Flight:
@@ -80,6 +84,8 @@ class Flight:
         self.tracker = ObstacleTracker()
         self._waiting_since: float | None = None
         self._last_tick: float | None = None
+        self._last_frame_t = -np.inf
+        self._sensor_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
         self.trajectory: Trajectory | None = None
@@ -94,6 +100,7 @@ class Flight:
     # --- sensors and map -------------------------------------------------------------
 
     async def _on_depth(self, frame: DepthFrame) -> None:
+        self._last_frame_t = frame.time_s
         self._pending_frame = frame  # only the newest frame waits
         self._frame_ready.set()
 
@@ -151,9 +158,19 @@ class Flight:
             problem = problem_from_grid(grid, start_free, self.goal, self.config.robot_radius_m,
                                         self.config.risk_zone_m, seed=len(self.log.plan_times_s),
                                         time_limit_s=self.config.plan_time_limit_s)
-            path = create(planner_name).plan(problem).path
-            return np.vstack([start, path])
-        return create(planner_name).plan(problem).path
+            return np.vstack([start, self._plan_with_fallback(problem, planner_name)])
+        return self._plan_with_fallback(problem, planner_name)
+
+    def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
+        """The configured planner, then the fallback one; PlanningError if both find nothing."""
+        try:
+            return create(planner_name).plan(problem).path
+        except PlanningError as first:
+            fallback = self.config.fallback_planner
+            if not fallback or fallback == planner_name or first.status.value in ("invalid_start", "invalid_goal"):
+                raise
+            self.log.failsafes.append(f"planner {planner_name} failed ({first.status.value}); tried {fallback}")
+            return create(fallback).plan(problem).path
 
     async def _planning_job(self) -> None:
         first = True
@@ -224,7 +241,23 @@ class Flight:
             self.trajectory_t0 += now - last  # hold the trajectory where it is
         return True
 
+    def _sensors_lost(self, now: float) -> bool:
+        """Hold while the depth stream is silent: flying on into what it cannot see is unsafe."""
+        lost = now - self._last_frame_t > self.config.sensor_timeout_s
+        if lost and not self._sensor_lost:
+            self.log.failsafes.append(f"t={now:.1f}s: sensor stream lost: holding")
+        elif self._sensor_lost and not lost:
+            self.log.events.append(f"t={now:.1f}s: sensor stream back: continuing")
+        self._sensor_lost = lost
+        return lost
+
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
+        if self.trajectory is not None and self._sensors_lost(self.clock.now()):
+            now = self.clock.now()
+            last, self._last_tick = self._last_tick, now
+            if last is not None:
+                self.trajectory_t0 += now - last  # the trajectory waits where it is
+            return self.trajectory.sample(now - self.trajectory_t0).position_m, np.zeros(3), self._yaw
         if self.trajectory is None:
             self._last_tick = None
             p = self.hold_point if self.hold_point is not None else self.link.position_m
@@ -251,7 +284,10 @@ class Flight:
                 self.log.goal_time_s = now
                 self._done.set()
             if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
-                self.log.events.append("mission timeout")
+                self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
+                self._done.set()
+            if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
+                self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
                 self._done.set()
             await self.clock.sleep(period)
 

@@ -39,6 +39,7 @@ class VehicleLink:
         self.velocity_m_s = np.zeros(3)
         self.armed = False
         self.flight_mode = FlightMode.UNKNOWN
+        self.battery_remaining: float | None = None  # 0..1
         self._tasks: list[asyncio.Task] = []
 
     async def connect(self, url: str, timeout_s: float = 30.0) -> None:
@@ -51,7 +52,8 @@ class VehicleLink:
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self.telemetry = TelemetryAsync(system)
-        self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed())]
+        self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed()),
+                       asyncio.create_task(self._watch_battery())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -62,6 +64,12 @@ class VehicleLink:
         async for pv in self.telemetry.subscribe_position_velocity_ned():
             self.position_m = ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             self.velocity_m_s = ned_to_enu([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+
+    async def _watch_battery(self) -> None:
+        async for battery in self.telemetry.subscribe_battery():
+            value = float(battery.remaining_percent)
+            if math.isfinite(value):
+                self.battery_remaining = value / 100.0  # MAVSDK reports percent, 0-100
 
     async def _watch_armed(self) -> None:
         async for armed in self.telemetry.subscribe_armed():

@@ -1,0 +1,115 @@
+"""Failsafes of the decision loop, with a fake vehicle link and a fake clock."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+import companion.flight as flight_module
+from companion.flight import Flight, FlightConfig
+from planners import PlanningError, PlanStatus, create
+from planners.trajectory import time_parametrise
+
+
+class FakeLink:
+    def __init__(self):
+        self.position_m = np.array([1.0, 1.0, 1.0])
+        self.velocity_m_s = np.zeros(3)
+        self.battery_remaining = 0.9
+        self.sent = []
+
+    async def send_setpoint(self, p, v, yaw):
+        self.sent.append((np.array(p), np.array(v), yaw))
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+        self.rate = 1.0
+        self.started = True
+
+    def now(self):
+        return self.t
+
+    async def sleep(self, seconds):
+        self.t += seconds
+        await asyncio.sleep(0)
+
+
+def make_flight(**config):
+    link = FakeLink()
+    f = Flight(link, "tcp:127.0.0.1:1", [9.0, 1.0, 1.0], FlightConfig((0, 0, 0), (10, 5, 3), **config))
+    f.clock = FakeClock()
+    f._yaw = 0.0
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0)
+    f.trajectory_t0 = 0.0
+    return f, link
+
+
+def test_sensor_stream_lost_holds_then_continues():
+    f, _ = make_flight()
+    f._last_frame_t = 0.0
+    f.clock.t = 0.5
+    p1, v1, _ = f._setpoint()
+    assert np.linalg.norm(v1) > 0  # flying
+    f.clock.t = 2.0  # 2 s without a depth frame
+    p2, v2, _ = f._setpoint()
+    f.clock.t = 3.0
+    p3, v3, _ = f._setpoint()
+    assert np.allclose(v2, 0) and np.allclose(v3, 0) and np.allclose(p2, p3)  # holding
+    assert any("sensor stream lost" in text for text in f.log.failsafes)
+    f._last_frame_t = 3.1  # frames are back
+    f.clock.t = 3.2
+    p4, v4, _ = f._setpoint()
+    f.clock.t = 4.2
+    f._last_frame_t = 4.1
+    p5, _, _ = f._setpoint()
+    assert np.linalg.norm(p5 - p4) > 0.1  # moving on from where it held
+    assert any("sensor stream back" in text for text in f.log.events)
+
+
+def test_planner_failure_falls_back(monkeypatch):
+    f, _ = make_flight(planner="astar", fallback_planner="rrtconnect")
+    calls = []
+
+    class Failing:
+        def plan(self, problem):
+            raise PlanningError(PlanStatus.TIMEOUT, "astar: too slow")
+
+    def fake_create(name, **kw):
+        calls.append(name)
+        return Failing() if name == "astar" else create(name, **kw)
+
+    monkeypatch.setattr(flight_module, "create", fake_create)
+    path = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar")
+    assert calls == ["astar", "rrtconnect"]
+    np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
+    assert any("tried rrtconnect" in text for text in f.log.failsafes)
+
+
+def test_both_planners_failing_raises(monkeypatch):
+    f, _ = make_flight()
+
+    class Failing:
+        def plan(self, problem):
+            raise PlanningError(PlanStatus.NO_PATH, "nothing")
+
+    monkeypatch.setattr(flight_module, "create", lambda name, **kw: Failing())
+    with pytest.raises(PlanningError):
+        f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar")
+
+
+def test_low_battery_ends_the_mission():
+    f, link = make_flight()
+    f._last_frame_t = 1e9  # frames keep coming
+    link.battery_remaining = 0.15
+
+    async def run():
+        await asyncio.wait_for(f._setpoint_job(), 5)
+
+    asyncio.run(run())
+    assert f._done.is_set()
+    assert any("battery 15%" in text for text in f.log.failsafes)
+    assert link.sent  # it kept streaming until then
