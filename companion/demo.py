@@ -25,6 +25,8 @@ from companion.cli import UserError
 def register(sub) -> None:
     p = sub.add_parser("demo", help="fly a world end to end: SITL + companion, then a report")
     p.add_argument("--world", default="indoor-unstructured-3d", help="3D world file or built-in name")
+    p.add_argument("--mission", default=None, metavar="FILE",
+                   help="trilha-mission/1 JSON or QGC .plan (default: the world's start to its goal)")
     p.add_argument("--planner", default="astar")
     p.add_argument("--replanner", default="astar")
     p.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
@@ -41,17 +43,29 @@ def _free_port(kind) -> int:
         return s.getsockname()[1]
 
 
-async def _fly(world, args, mav_port: int, sensor_port: int):
+SITL_HOME = (47.397742, 8.545594, 488.0)  # the SITL's default home, which the demo launches it with
+
+
+async def _fly(world, args, mav_port: int, sensor_port: int, mission=None):
     from companion.flight import Flight, FlightConfig
     from companion.vehicle_link import VehicleLink
 
     link = VehicleLink()
     await link.connect(f"udpin://127.0.0.1:{mav_port}", timeout_s=30)
     try:
-        config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
-                              replanner=args.replanner, speed_m_s=args.flight_speed,
-                              robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]))
-        flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
+        if mission is None:
+            config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
+                                  replanner=args.replanner, speed_m_s=args.flight_speed,
+                                  robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]))
+            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
+        else:
+            config = FlightConfig(mission.bounds_min or tuple(world.bounds_min),
+                                  mission.bounds_max or tuple(world.bounds_max), planner=mission.planner,
+                                  replanner=mission.replanner, speed_m_s=mission.speed_m_s,
+                                  robot_radius_m=mission.robot_radius_m, risk_zone_m=mission.risk_zone_m,
+                                  horizon_m=mission.horizon_m,
+                                  takeoff_altitude_m=mission.takeoff_altitude_m or float(world.start[2]))
+            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end)
         log = await flight.fly()
         return log, flight
     finally:
@@ -73,6 +87,14 @@ def run(args) -> int:
             raise UserError(f"unknown planner {name!r}; available: {', '.join(available())}")
     if not (args.speed > 0 and args.flight_speed > 0):
         raise UserError("--speed and --flight-speed must be positive")
+    mission = None
+    if args.mission:
+        from companion.mission import MissionError, load_mission
+
+        try:
+            mission = load_mission(args.mission, home=SITL_HOME, planners=available())
+        except MissionError as exc:
+            raise UserError(str(exc)) from None
     mav_port, sensor_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
     out = Path(args.report)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -84,7 +106,7 @@ def run(args) -> int:
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     wall0 = time.monotonic()
     try:
-        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port))
+        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission))
         error = None
     except (ConnectionError, TimeoutError, OSError) as exc:
         log, flight, error = None, None, str(exc)

@@ -75,10 +75,15 @@ class FlightLog:
 
 
 class Flight:
-    def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig):
+    def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land"):
+        """`goal_enu` is one point (3,) or the mission's waypoints in order (N, 3)."""
         self.link = link
         self.config = config
-        self.goal = np.asarray(goal_enu, dtype=float)
+        goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
+        self.waypoints = [g for g in goals]
+        self.waypoint_index = 0
+        self.goal = self.waypoints[0]
+        self.end = end
         self.clock = VehicleClock()
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
         self.tracker = ObstacleTracker()
@@ -280,9 +285,17 @@ class Flight:
             self.log.track.append((now, *map(float, pos)))
             if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
                     and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:
-                self.log.reached_goal = True
-                self.log.goal_time_s = now
-                self._done.set()
+                if self.waypoint_index + 1 < len(self.waypoints):
+                    self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
+                    self.waypoint_index += 1
+                    self.goal = self.waypoints[self.waypoint_index]
+                    self.hold_point = self.trajectory.positions_m[-1].copy()
+                    self.trajectory = None
+                    self._need_plan.set()
+                else:
+                    self.log.reached_goal = True
+                    self.log.goal_time_s = now
+                    self._done.set()
             if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
                 self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
                 self._done.set()
@@ -317,8 +330,14 @@ class Flight:
             for job in jobs:
                 if job.done() and job.exception() is not None:
                     raise job.exception()
-            await self.link.land(timeout_s=120)
-            self.log.landed = True
+            if self.end == "return":
+                await self.link.return_home(timeout_s=180)
+                self.log.landed = True
+            elif self.end == "hold" and self.log.reached_goal:
+                await self.link.hold()
+            else:  # "land", and every failsafe that ended the mission early
+                await self.link.land(timeout_s=120)
+                self.log.landed = True
         finally:
             self._done.set()
             self._frame_ready.set()

@@ -99,15 +99,31 @@ class VehicleLink:
         await self.offboard.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw))
 
     async def land(self, timeout_s: float = 60.0) -> None:
-        try:
-            await self.offboard.stop()
-        except Exception:  # not in offboard: fine
-            pass
+        await self._leave_offboard()
         await self.action.land()
         deadline = asyncio.get_running_loop().time() + timeout_s
         while self.armed:
             if asyncio.get_running_loop().time() > deadline:
                 raise TimeoutError("the vehicle did not land and disarm in time")
+            await asyncio.sleep(0.1)
+
+    async def _leave_offboard(self) -> None:
+        try:
+            await self.offboard.stop()
+        except Exception:  # not in offboard: fine
+            pass
+
+    async def hold(self) -> None:
+        await self._leave_offboard()
+        await self.action.hold()
+
+    async def return_home(self, timeout_s: float = 180.0) -> None:
+        await self._leave_offboard()
+        await self.action.return_to_launch()
+        deadline = asyncio.get_running_loop().time() + timeout_s
+        while self.armed:
+            if asyncio.get_running_loop().time() > deadline:
+                raise TimeoutError("the vehicle did not return and land in time")
             await asyncio.sleep(0.1)
 
     async def close(self) -> None:

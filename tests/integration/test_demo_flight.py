@@ -32,3 +32,28 @@ def test_demo_flies_to_the_goal_without_collision(tmp_path, world, speed):
     assert png.stat().st_size > 10_000
     referee = json.loads((tmp_path / "report-referee.json").read_text())
     assert not referee["crashed"]
+
+
+def test_demo_flies_a_two_waypoint_mission(tmp_path):
+    mission = tmp_path / "dogleg.json"
+    mission.write_text(json.dumps({"format": "trilha-mission/1", "name": "dogleg",
+                                   "waypoints": [[10.0, 2.0, 1.5], [18.0, 8.0, 2.0]], "end": "land"}))
+    report = tmp_path / "report.json"
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d", "--speed", "3",
+                          "--mission", str(mission), "--report", str(report), "--png", ""],
+                         capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    data = json.loads(report.read_text())
+    assert out.returncode == 0, (out.stdout[-2000:], data["events"], data["error"])
+    assert any("waypoint 0 reached" in e for e in data["events"])
+    assert data["collisions"] == [] and data["landed"]
+    last = data["track"][-1]
+    assert abs(last[1] - 18.0) < 0.6 and abs(last[2] - 8.0) < 0.6  # landed under the last waypoint
+
+
+def test_demo_refuses_a_bad_mission(tmp_path):
+    mission = tmp_path / "bad.json"
+    mission.write_text(json.dumps({"format": "trilha-mission/1", "waypoints": [[1, 2]], "speed_m_s": 0}))
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--mission", str(mission)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "waypoints[0]" in out.stderr and "speed_m_s" in out.stderr and "Traceback" not in out.stderr

@@ -1,0 +1,67 @@
+"""Mission files: trilha-mission/1 and QGC .plan; bad ones refused with every problem listed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from companion.mission import MissionError, geodetic_to_enu, load_mission, parse_mission, parse_qgc_plan
+
+HOME = (47.397742, 8.545594, 488.0)
+GOOD = {"format": "trilha-mission/1", "name": "two legs",
+        "waypoints": [[10.0, 5.0, 1.5], {"lat": 47.397742 + 9 / 111320.0, "lon": 8.545594, "alt": 490.0}],
+        "bounds": {"min": [0, 0, 0], "max": [20, 10, 5]}, "planner": "rrtconnect", "replanner": "astar",
+        "speed_m_s": 1.5, "risk_zone_m": 0.5, "end": "return"}
+
+
+def test_a_good_mission():
+    m = parse_mission(GOOD, home=HOME, planners=["astar", "rrtconnect"])
+    assert len(m.waypoints) == 2 and m.end == "return" and m.speed_m_s == 1.5
+    np.testing.assert_allclose(m.waypoints[1], [0.0, 9.0, 2.0], atol=0.05)
+
+
+def test_every_problem_is_listed_by_field():
+    bad = dict(GOOD, format="x", speed_m_s=-1, end="explode", planner="teleport", colour="red",
+               waypoints=[[1, 2], [30.0, 5.0, 1.0], {"lat": 95, "lon": 0, "alt": 1}])
+    with pytest.raises(MissionError) as info:
+        parse_mission(bad, "m.json", home=HOME, planners=["astar"])
+    fields = [f for f, _ in info.value.problems]
+    for expected in ("format", "speed_m_s", "end", "planner", "colour", "waypoints[0]", "waypoints[1]",
+                     "waypoints[2].lat"):
+        assert expected in fields, (expected, info.value.problems)
+    assert str(info.value).startswith("m.json: ")
+
+
+def test_global_waypoints_need_a_home():
+    with pytest.raises(MissionError, match="home"):
+        parse_mission(dict(GOOD, bounds={"min": [-50, -50, -5], "max": [50, 50, 20]}))
+
+
+def test_qgc_plan_import(tmp_path):
+    lat, lon = HOME[0], HOME[1]
+    plan = {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+            "mission": {"items": [
+                {"type": "SimpleItem", "command": 22, "frame": 3, "params": [0, 0, 0, None, lat, lon, 2.0]},
+                {"type": "SimpleItem", "command": 16, "frame": 3,
+                 "params": [0, 0, 0, None, lat, lon + 10 / 75000.0, 2.0]},
+                {"type": "SimpleItem", "command": 21, "frame": 3, "params": [0, 0, 0, None, lat, lon, 0]},
+            ]}}
+    path = tmp_path / "survey.plan"
+    path.write_text(json.dumps(plan))
+    m = load_mission(path, home=HOME)
+    assert m.takeoff_altitude_m == pytest.approx(2.0) and m.end == "land" and len(m.waypoints) == 1
+    np.testing.assert_allclose(m.waypoints[0], geodetic_to_enu(lat, lon + 10 / 75000.0, 490.0, HOME))
+    plan["mission"]["items"].append({"type": "SimpleItem", "command": 183, "frame": 3, "params": [0] * 7})
+    with pytest.raises(MissionError, match="183 is not supported"):
+        parse_qgc_plan(plan, "p.plan", HOME)
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(MissionError, match="no such file"):
+        load_mission(tmp_path / "none.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{oops")
+    with pytest.raises(MissionError, match="cannot be read as JSON"):
+        load_mission(bad)
