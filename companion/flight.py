@@ -91,6 +91,7 @@ class Flight:
         self._last_tick: float | None = None
         self._last_frame_t = -np.inf
         self._sensor_lost = False
+        self.paused = False  # an operator's hold (the service's POST /command)
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
         self.trajectory: Trajectory | None = None
@@ -257,7 +258,7 @@ class Flight:
         return lost
 
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
-        if self.trajectory is not None and self._sensors_lost(self.clock.now()):
+        if self.trajectory is not None and (self._sensors_lost(self.clock.now()) or self.paused):
             now = self.clock.now()
             last, self._last_tick = self._last_tick, now
             if last is not None:
@@ -303,6 +304,12 @@ class Flight:
                 self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
                 self._done.set()
             await self.clock.sleep(period)
+
+    def finish(self, end: str, why: str) -> None:
+        """End the mission now (an operator's land, return or abort)."""
+        self.end = end
+        self.log.events.append(f"t={self.clock.now():.1f}s: {why}")
+        self._done.set()
 
     # --- the whole flight ------------------------------------------------------------
 

@@ -75,8 +75,13 @@ def plot_world(world: World, paths: dict[str, np.ndarray], out_png: str | Path, 
     return _save(fig, out_png)
 
 
-def _save(fig, out_png: str | Path) -> Path:
+def _save(fig, out_png):
+    """Save as PNG to a path (folders made) or to a binary file object."""
     fig.tight_layout()
+    if hasattr(out_png, "write"):
+        fig.savefig(out_png, dpi=110, format="png")
+        plt.close(fig)
+        return out_png
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

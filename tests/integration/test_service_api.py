@@ -1,0 +1,73 @@
+"""`trilha serve` as a process: missions over HTTP, status, commands, the map; the SITL as referee."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+from tests.integration.sitl_process import free_port, read_report, sitl
+
+
+def _call(port, method, path, body=None):
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=data, method=method,
+                                 headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return resp.status, resp.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
+def _wait_status(port, cond, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        try:
+            code, body = _call(port, "GET", "/status")
+            last = json.loads(body)
+            if code == 200 and cond(last):
+                return last
+        except (urllib.error.URLError, ConnectionError, socket.timeout):
+            pass
+        time.sleep(0.3)
+    raise AssertionError(f"status never matched; last {last}")
+
+
+def test_service_flies_a_posted_mission(tmp_path):
+    api = free_port(socket.SOCK_STREAM)
+    with sitl("indoor-simple-3d", tmp_path, speed=3.0, camera=True) as (mav_port, sensor_port, report_path):
+        serve = subprocess.Popen(
+            [sys.executable, "-m", "companion", "serve", "--connect", f"udpin://127.0.0.1:{mav_port}",
+             "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--api", f"127.0.0.1:{api}", "--bounds", "0,0,0,20,10,5"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        try:
+            _wait_status(api, lambda s: s["state"] == "idle", 60)
+            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1", "waypoints": [[1, 2]],
+                                                        "speed_m_s": -2})
+            assert code == 400
+            fields = {e["field"] for e in json.loads(body)["errors"]}
+            assert {"waypoints[0]", "speed_m_s"} <= fields
+            code, _ = _call(api, "POST", "/command", {"command": "land"})
+            assert code == 409  # nothing is flying
+            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
+                                                        "waypoints": [[18.0, 8.0, 2.0]], "end": "land"})
+            assert code == 200, body
+            code, _ = _call(api, "POST", "/mission", {"format": "trilha-mission/1", "waypoints": [[5.0, 5.0, 2.0]]})
+            assert code == 409  # one mission at a time
+            status = _wait_status(api, lambda s: s["state"] in ("done", "ended", "failed"), 240)
+            assert status["state"] == "done" and status["reached_goal"] and status["landed"], status
+            assert status["plans"] >= 1 and status["map_occupied_voxels"] > 100
+            code, png = _call(api, "GET", "/map.png")
+            assert code == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"
+        finally:
+            serve.terminate()
+            serve.wait(timeout=20)
+    report = read_report(report_path)
+    assert report["collisions"] == [] and not report["crashed"]
