@@ -108,8 +108,8 @@ def run(args) -> int:
     try:
         log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission))
         error = None
-    except (ConnectionError, TimeoutError, OSError) as exc:
-        log, flight, error = None, None, str(exc)
+    except Exception as exc:  # the flight failed: still report what happened, and exit 1
+        log, flight, error = None, None, f"{type(exc).__name__}: {exc}"
     finally:
         sitl.send_signal(signal.SIGTERM)
         try:

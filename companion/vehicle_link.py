@@ -30,6 +30,17 @@ def yaw_enu_to_ned_deg(yaw_deg: float) -> float:
     return (90.0 - yaw_deg + 180.0) % 360.0 - 180.0
 
 
+async def _retry(call, attempts: int = 5, what: str = "command"):
+    """MAVSDK gives up on a command after ~1 s without an answer; a busy link deserves more tries."""
+    for attempt in range(attempts):
+        try:
+            return await call()
+        except Exception as exc:  # MAVSDK's ActionError / OffboardError; only TIMEOUT is retried
+            if "TIMEOUT" not in str(exc).upper() or attempt == attempts - 1:
+                raise
+            await asyncio.sleep(0.2)
+
+
 class VehicleLink:
     """Telemetry, actions and offboard setpoints, in ENU."""
 
@@ -79,9 +90,9 @@ class VehicleLink:
         return FlightMode(await self.telemetry.flight_mode())
 
     async def take_off(self, altitude_m: float, timeout_s: float = 60.0, clock=None) -> None:
-        await self.action.set_takeoff_altitude(float(altitude_m))
-        await self.action.arm()
-        await self.action.takeoff()
+        await _retry(lambda: self.action.set_takeoff_altitude(float(altitude_m)))
+        await _retry(self.action.arm)
+        await _retry(self.action.takeoff)
         deadline = asyncio.get_running_loop().time() + timeout_s
         while abs(self.position_m[2] - altitude_m) > 0.15:
             if asyncio.get_running_loop().time() > deadline:
@@ -90,7 +101,7 @@ class VehicleLink:
 
     async def start_offboard(self, position_m, yaw_deg: float) -> None:
         await self.send_setpoint(position_m, np.zeros(3), yaw_deg)
-        await self.offboard.start()
+        await _retry(self.offboard.start)
 
     async def send_setpoint(self, position_m, velocity_m_s, yaw_deg: float) -> None:
         n, e, d = enu_to_ned(position_m)
@@ -100,7 +111,7 @@ class VehicleLink:
 
     async def land(self, timeout_s: float = 60.0) -> None:
         await self._leave_offboard()
-        await self.action.land()
+        await _retry(self.action.land)
         deadline = asyncio.get_running_loop().time() + timeout_s
         while self.armed:
             if asyncio.get_running_loop().time() > deadline:
@@ -109,17 +120,17 @@ class VehicleLink:
 
     async def _leave_offboard(self) -> None:
         try:
-            await self.offboard.stop()
+            await _retry(self.offboard.stop)
         except Exception:  # not in offboard: fine
             pass
 
     async def hold(self) -> None:
         await self._leave_offboard()
-        await self.action.hold()
+        await _retry(self.action.hold)
 
     async def return_home(self, timeout_s: float = 180.0) -> None:
         await self._leave_offboard()
-        await self.action.return_to_launch()
+        await _retry(self.action.return_to_launch)
         deadline = asyncio.get_running_loop().time() + timeout_s
         while self.armed:
             if asyncio.get_running_loop().time() > deadline:

@@ -22,6 +22,7 @@ def test_demo_flies_to_the_goal_without_collision(tmp_path, world, speed):
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", str(speed),
                           "--report", str(report), "--png", str(png)],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert report.exists(), out.stderr[-3000:]
     data = json.loads(report.read_text())
     assert out.returncode == 0, (out.stdout[-2000:], data["events"], data["error"])
     assert data["success"] and data["reached_goal"] and data["landed"]
@@ -42,6 +43,7 @@ def test_demo_flies_a_two_waypoint_mission(tmp_path):
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d", "--speed", "3",
                           "--mission", str(mission), "--report", str(report), "--png", ""],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert report.exists(), out.stderr[-3000:]
     data = json.loads(report.read_text())
     assert out.returncode == 0, (out.stdout[-2000:], data["events"], data["error"])
     assert any("waypoint 0 reached" in e for e in data["events"])
