@@ -59,12 +59,9 @@ async def _fly(world, args, mav_port: int, sensor_port: int, mission=None):
                                   robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]))
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
         else:
-            config = FlightConfig(mission.bounds_min or tuple(world.bounds_min),
-                                  mission.bounds_max or tuple(world.bounds_max), planner=mission.planner,
-                                  replanner=mission.replanner, speed_m_s=mission.speed_m_s,
-                                  robot_radius_m=mission.robot_radius_m, risk_zone_m=mission.risk_zone_m,
-                                  horizon_m=mission.horizon_m,
-                                  takeoff_altitude_m=mission.takeoff_altitude_m or float(world.start[2]))
+            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max)
+            if config.takeoff_altitude_m is None:
+                config.takeoff_altitude_m = float(world.start[2])
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end)
         log = await flight.fly()
         return log, flight

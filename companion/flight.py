@@ -57,6 +57,20 @@ class FlightConfig:
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
 
 
+    @classmethod
+    def for_mission(cls, mission, default_bounds_min, default_bounds_max, **overrides) -> "FlightConfig":
+        """The settings a mission carries, its bounds or the given ones, then `overrides`."""
+        settings = dict(
+            bounds_min=tuple(mission.bounds_min or default_bounds_min),
+            bounds_max=tuple(mission.bounds_max or default_bounds_max),
+            planner=mission.planner, replanner=mission.replanner, speed_m_s=mission.speed_m_s,
+            robot_radius_m=mission.robot_radius_m, risk_zone_m=mission.risk_zone_m, horizon_m=mission.horizon_m,
+            takeoff_altitude_m=mission.takeoff_altitude_m,
+        )
+        settings.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**settings)
+
+
 @dataclass
 class FlightLog:
     plan_times_s: list[float] = field(default_factory=list)

@@ -156,12 +156,7 @@ class CompanionService:
     async def _fly(self, mission) -> None:
         from companion.flight import Flight, FlightConfig
 
-        lo = mission.bounds_min or self.bounds[:3]
-        hi = mission.bounds_max or self.bounds[3:]
-        config = FlightConfig(tuple(lo), tuple(hi), planner=mission.planner, replanner=mission.replanner,
-                              speed_m_s=mission.speed_m_s, robot_radius_m=mission.robot_radius_m,
-                              risk_zone_m=mission.risk_zone_m, horizon_m=mission.horizon_m,
-                              resolution_m=self.resolution_m, takeoff_altitude_m=mission.takeoff_altitude_m)
+        config = FlightConfig.for_mission(mission, self.bounds[:3], self.bounds[3:], resolution_m=self.resolution_m)
         self.flight = Flight(self.link, self.sensors_url, np.array(mission.waypoints), config, mission.end)
         self.state = "flying"
         self.last_error = None

@@ -112,10 +112,13 @@ class VehicleLink:
     async def land(self, timeout_s: float = 60.0) -> None:
         await self._leave_offboard()
         await _retry(self.action.land)
+        await self._until_disarmed(timeout_s, "land")
+
+    async def _until_disarmed(self, timeout_s: float, what: str) -> None:
         deadline = asyncio.get_running_loop().time() + timeout_s
         while self.armed:
             if asyncio.get_running_loop().time() > deadline:
-                raise TimeoutError("the vehicle did not land and disarm in time")
+                raise TimeoutError(f"the vehicle did not {what} and disarm within {timeout_s} s")
             await asyncio.sleep(0.1)
 
     async def _leave_offboard(self) -> None:
@@ -131,11 +134,7 @@ class VehicleLink:
     async def return_home(self, timeout_s: float = 180.0) -> None:
         await self._leave_offboard()
         await _retry(self.action.return_to_launch)
-        deadline = asyncio.get_running_loop().time() + timeout_s
-        while self.armed:
-            if asyncio.get_running_loop().time() > deadline:
-                raise TimeoutError("the vehicle did not return and land in time")
-            await asyncio.sleep(0.1)
+        await self._until_disarmed(timeout_s, "return and land")
 
     async def close(self) -> None:
         for task in self._tasks:
