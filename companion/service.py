@@ -94,6 +94,7 @@ class CompanionService:
         if f is not None:
             body.update({
                 "waypoint": f.waypoint_index, "waypoints": len(f.waypoints),
+                "goal_enu": np.round(f.goal, 3).tolist(),
                 "paused": f.paused,
                 "last_plan_time_s": f.log.plan_times_s[-1] if f.log.plan_times_s else None,
                 "plans": len(f.log.plan_times_s), "replans": f.log.replans,

@@ -63,6 +63,13 @@ def test_service_flies_a_posted_mission(tmp_path):
             assert code == 409  # one mission at a time
             status = _wait_status(api, lambda s: s["state"] in ("done", "ended", "failed"), 240)
             assert status["state"] == "done" and status["reached_goal"] and status["landed"], status
+            # `trilha fly` uploads the next mission and follows it to the end
+            mission = tmp_path / "back.json"
+            mission.write_text(json.dumps({"format": "trilha-mission/1", "waypoints": [[4.0, 4.0, 1.5]]}))
+            fly = subprocess.run([sys.executable, "-m", "companion", "fly", str(mission), "--api",
+                                  f"http://127.0.0.1:{api}"], capture_output=True, text=True, timeout=300)
+            assert fly.returncode == 0, fly.stdout + fly.stderr
+            assert "done: state done" in fly.stdout and "m to waypoint" in fly.stdout
             assert status["plans"] >= 1 and status["map_occupied_voxels"] > 100
             code, png = _call(api, "GET", "/map.png")
             assert code == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"
