@@ -53,6 +53,7 @@ class FlightConfig:
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
     sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
     low_battery: float = 0.2  # remaining share at which the mission ends and the vehicle lands
+    link_timeout_s: float = 3.0  # wall seconds without telemetry: the autopilot is lost
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
 
@@ -106,6 +107,7 @@ class Flight:
         self._last_frame_t = -np.inf
         self._sensor_lost = False
         self.paused = False  # an operator's hold (the service's POST /command)
+        self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
         self.trajectory: Trajectory | None = None
@@ -314,6 +316,14 @@ class Flight:
             if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
                 self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
                 self._done.set()
+            if time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s:
+                # Stop: no more setpoints (the autopilot's own offboard-loss failsafe takes over),
+                # report, and do not resume on reconnect: a new mission or command is needed.
+                self.link_lost = True
+                self.log.failsafes.append(f"t={now:.1f}s: autopilot link lost: stopped streaming; "
+                                          f"no resume without a new command")
+                self._done.set()
+                return
             if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
                 self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
                 self._done.set()
@@ -351,6 +361,8 @@ class Flight:
             for job in jobs:
                 if job.done() and job.exception() is not None:
                     raise job.exception()
+            if self.link_lost:
+                raise ConnectionError("autopilot link lost during the mission")
             if self.end == "return":
                 await self.link.return_home(timeout_s=180)
                 self.log.landed = True

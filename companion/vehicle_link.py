@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -51,6 +52,7 @@ class VehicleLink:
         self.armed = False
         self.flight_mode = FlightMode.UNKNOWN
         self.battery_remaining: float | None = None  # 0..1
+        self.last_telemetry_wall = time.monotonic()  # when the autopilot was last heard
         self._tasks: list[asyncio.Task] = []
 
     async def connect(self, url: str, timeout_s: float = 30.0) -> None:
@@ -73,6 +75,7 @@ class VehicleLink:
 
     async def _watch_position(self) -> None:
         async for pv in self.telemetry.subscribe_position_velocity_ned():
+            self.last_telemetry_wall = time.monotonic()
             self.position_m = ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             self.velocity_m_s = ned_to_enu([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
 

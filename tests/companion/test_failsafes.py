@@ -15,6 +15,9 @@ from planners.trajectory import time_parametrise
 
 class FakeLink:
     def __init__(self):
+        import time
+
+        self.last_telemetry_wall = time.monotonic() + 1e6  # always fresh unless a test says otherwise
         self.position_m = np.array([1.0, 1.0, 1.0])
         self.velocity_m_s = np.zeros(3)
         self.battery_remaining = 0.9
@@ -113,3 +116,21 @@ def test_low_battery_ends_the_mission():
     assert f._done.is_set()
     assert any("battery 15%" in text for text in f.log.failsafes)
     assert link.sent  # it kept streaming until then
+
+
+def test_autopilot_link_lost_stops_streaming_and_does_not_resume():
+    import time
+
+    f, link = make_flight()
+    f._last_frame_t = 1e9
+    link.last_telemetry_wall = time.monotonic() - 5.0  # nothing heard for 5 s
+
+    async def run():
+        await asyncio.wait_for(f._setpoint_job(), 5)
+
+    asyncio.run(run())
+    assert f._done.is_set() and f.link_lost
+    assert any("link lost" in text for text in f.log.failsafes)
+    sent = len(link.sent)
+    link.last_telemetry_wall = time.monotonic() + 1e6  # it comes back
+    assert len(link.sent) == sent  # but nothing more is streamed: the job has ended
