@@ -16,6 +16,7 @@ Unknown space counts as free, as in the dissertation; obstacles are learnt on th
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -103,6 +104,7 @@ class Flight:
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
         self.tracker = ObstacleTracker()
         self._waiting_since: float | None = None
+        self._waiting_for = None  # id of the moving obstacle being given way to
         self._last_tick: float | None = None
         self._last_frame_t = -np.inf
         self._sensor_lost = False
@@ -177,9 +179,7 @@ class Flight:
             start_free = _nearest_free(problem, start, max_m=1.0)
             if start_free is None:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
-            problem = problem_from_grid(grid, start_free, self.goal, self.config.robot_radius_m,
-                                        self.config.risk_zone_m, seed=len(self.log.plan_times_s),
-                                        time_limit_s=self.config.plan_time_limit_s)
+            problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
             return np.vstack([start, self._plan_with_fallback(problem, planner_name)])
         return self._plan_with_fallback(problem, planner_name)
 
@@ -246,7 +246,7 @@ class Flight:
         if track is None:
             if self._waiting_since is not None:
                 self.log.waited_s += now - self._waiting_since
-                self.log.events.append(f"t={now:.1f}s: moving obstacle {track_id(self)} passed: continuing")
+                self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing")
                 self._waiting_since = None
             return False
         if self._waiting_since is None:
@@ -383,10 +383,6 @@ class Flight:
                 except (asyncio.CancelledError, Exception):
                     pass
         return self.log
-
-
-def track_id(flight: "Flight"):
-    return getattr(flight, "_waiting_for", "?")
 
 
 def _nearest_free(problem, point: np.ndarray, max_m: float) -> np.ndarray | None:

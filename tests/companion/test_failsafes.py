@@ -134,3 +134,16 @@ def test_autopilot_link_lost_stops_streaming_and_does_not_resume():
     sent = len(link.sent)
     link.last_telemetry_wall = time.monotonic() + 1e6  # it comes back
     assert len(link.sent) == sent  # but nothing more is streamed: the job has ended
+
+
+def test_a_start_cell_blocked_by_inflation_steps_to_the_nearest_free_cell():
+    f, _ = make_flight()
+    start = np.array([1.0, 1.0, 1.0])
+    wall = f.map.origin_m + np.array([1.25, 1.05, 1.05])  # a voxel 0.25 m beside the vehicle
+    idx = np.ravel_multi_index(tuple(((wall - f.map.origin_m) / f.map.resolution_m).astype(int)), f.map.shape)
+    f.map._logodds[idx] = 1.0
+    f.map._stamp[idx] = 1
+    path = f._plan_sync(start, "astar")
+    np.testing.assert_allclose(path[0], start)
+    np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
+    assert np.linalg.norm(path[1] - start) <= 1.0  # first a short step away
