@@ -49,7 +49,7 @@ def _drain(port: int, stop: threading.Event, counter: list) -> None:
     sock.close()
 
 
-def run_once(world: str, sim_seconds: float, camera: bool) -> dict:
+def run_once(world: str, sim_seconds: float, camera: bool, renderer: str = "analytic") -> dict:
     sensor_port = _free_port(socket.SOCK_STREAM)
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
@@ -57,7 +57,7 @@ def run_once(world: str, sim_seconds: float, camera: bool) -> dict:
                 "--duration", str(sim_seconds), "--gcs", "none",
                 "--mavlink", f"udpout:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}",
                 "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--report", str(report)]
-        args.append("--wait-for-sensors" if camera else "--no-camera")
+        args += ["--wait-for-sensors", "--renderer", renderer] if camera else ["--no-camera"]
         stop, received = threading.Event(), [0]
         drain = threading.Thread(target=_drain, args=(sensor_port, stop, received), daemon=True)
         drain.start()
@@ -82,8 +82,9 @@ def run_sitl_bench(args) -> int:
     print(f"world {args.world}, {args.seconds:g} simulated s per run, physics at 250 Hz, camera 320x240 at 15 Hz")
     print("| camera | real-time factor | depth frames sent | MB received |")
     print("|---|---|---|---|")
-    for camera in (False, True):
-        r = run_once(args.world, args.seconds, camera)
-        print(f"| {'on' if camera else 'off'} | {r['real_time_factor']:.1f}x | {r['frames']} | {r['bytes'] / 1e6:.1f} |")
+    for camera, renderer in ((False, ""), (True, "analytic"), (True, "open3d")):
+        r = run_once(args.world, args.seconds, camera, renderer or "analytic")
+        label = f"on ({renderer})" if camera else "off"
+        print(f"| {label} | {r['real_time_factor']:.1f}x | {r['frames']} | {r['bytes'] / 1e6:.1f} |")
         sys.stdout.flush()
     return 0

@@ -5,8 +5,8 @@ Frames follow Open3D / OpenCV: the optical frame has x right, y down, z forward;
 holds z (metres along the optical axis), 0 or NaN where there is no return.
 `T_world_camera` is the 4x4 pose of the optical frame in the world's ENU frame.
 
-`render_depth` ray-casts a world's solids analytically (no rasteriser, no GPU): it is
-what the SITL's depth camera and the mapping benchmark see.
+`render_depth` ray-casts a world's solids analytically (compiled, `mapping.render_kernels`):
+it is what the SITL's depth camera and the mapping benchmark see.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapping.world import Box, Cylinder, Sphere, World
+from mapping.world import World
 
 
 @dataclass(frozen=True)
@@ -100,90 +100,21 @@ def back_project(depth_m: np.ndarray, intrinsics: Intrinsics, T_world_camera: np
 # --- rendering -------------------------------------------------------------------------
 
 
-def _hit_box(o, d, lo, hi):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        t1 = (lo - o) * inv
-        t2 = (hi - o) * inv
-    t1 = np.where(np.isnan(t1), -np.inf, t1)
-    t2 = np.where(np.isnan(t2), np.inf, t2)
-    tmin = np.minimum(t1, t2).max(axis=1)
-    tmax = np.maximum(t1, t2).min(axis=1)
-    hit = (tmax >= np.maximum(tmin, 0.0))
-    t = np.where(tmin > 0, tmin, 0.0)
-    return np.where(hit, t, np.inf)
-
-
-def _hit_sphere(o, d, c, r):
-    oc = o - c
-    a = np.einsum("ij,ij->i", d, d)
-    b = 2 * np.einsum("ij,ij->i", oc, d)
-    cc = np.einsum("ij,ij->i", oc, oc) - r * r
-    disc = b * b - 4 * a * cc
-    sq = np.sqrt(np.maximum(disc, 0))
-    t0 = (-b - sq) / (2 * a)
-    t1 = (-b + sq) / (2 * a)
-    t = np.where(t0 > 0, t0, np.where(t1 > 0, 0.0, np.inf))
-    return np.where(disc >= 0, t, np.inf)
-
-
-def _hit_cylinder(o, d, c, r, z0, z1):
-    oxy = o[:, :2] - c
-    dxy = d[:, :2]
-    a = np.einsum("ij,ij->i", dxy, dxy)
-    b = 2 * np.einsum("ij,ij->i", oxy, dxy)
-    cc = np.einsum("ij,ij->i", oxy, oxy) - r * r
-    best = np.full(len(o), np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        disc = b * b - 4 * a * cc
-        sq = np.sqrt(np.maximum(disc, 0))
-        for t in ((-b - sq) / (2 * a), (-b + sq) / (2 * a)):
-            z = o[:, 2] + t * d[:, 2]
-            ok = (disc >= 0) & (a > 0) & (t > 0) & (z >= z0) & (z <= z1)
-            best = np.where(ok & (t < best), t, best)
-        for zc in (z0, z1):
-            t = (zc - o[:, 2]) / d[:, 2]
-            p = o[:, :2] + t[:, None] * dxy - c
-            ok = (t > 0) & (np.einsum("ij,ij->i", p, p) <= r * r)
-            best = np.where(ok & (t < best), t, best)
-    inside = (cc <= 0) & (o[:, 2] >= z0) & (o[:, 2] <= z1)
-    return np.where(inside, 0.0, best)
-
-
-def _hit(shape, o, d):
-    if isinstance(shape, Box):
-        return _hit_box(o, d, shape.min, shape.max)
-    if isinstance(shape, Sphere):
-        return _hit_sphere(o, d, shape.center, shape.radius)
-    if isinstance(shape, Cylinder):
-        z0, z1 = shape.z if shape.z is not None else (-np.inf, np.inf)
-        return _hit_cylinder(o, d, shape.center, shape.radius, z0, z1)
-    raise TypeError(f"cannot render {type(shape).__name__}")
-
-
 def render_depth(world: World, intrinsics, T_world_camera, width: int, height: int,
                  max_range_m: float = 10.0, time_s: float | None = None, ground: bool = True) -> np.ndarray:
-    """Exact depth image of a 3D world's solids (and the ground plane z = 0 when `ground`).
+    """Exact (H, W) float32 depth image of a 3D world's solids (and the ground plane z = 0).
 
     Pixels that see nothing within `max_range_m` are 0. With `time_s`, the world's moving
     obstacles are drawn where they are at that time.
     """
+    from mapping import render_kernels
+
     if world.dims != 3:
         raise ValueError("depth images need a 3D world")
     K = Intrinsics.parse(intrinsics)
     T = check_pose(T_world_camera)
-    rays_cam = K.rays(width, height).reshape(-1, 3)
-    d = rays_cam @ T[:3, :3].T  # world directions, scaled so that t is the optical depth
-    o = np.broadcast_to(T[:3, 3], d.shape)
-    t = np.full(len(d), np.inf)
     shapes = list(world.obstacles)
     if time_s is not None:
         shapes += [dyn.shape_at(time_s, world.bounds_min, world.bounds_max) for dyn in world.dynamic_obstacles]
-    for shape in shapes:
-        t = np.minimum(t, _hit(shape, o, d))
-    if ground:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tg = np.where(d[:, 2] < 0, -o[:, 2] / d[:, 2], np.inf)
-        t = np.minimum(t, np.where(tg > 0, tg, np.inf))
-    t = np.where(t <= max_range_m, t, 0.0)
-    return t.reshape(height, width)
+    prims, lo, hi = render_kernels.pack_primitives(shapes)
+    return render_kernels.render(prims, lo, hi, T, K.fx, K.fy, K.cx, K.cy, width, height, 0.0, max_range_m, ground)

@@ -324,5 +324,7 @@ def warm_up() -> None:
     vmap.insert_depth(depth, (2.0, 2.0, 1.5, 1.5), T, max_range_m=3.0)
     vmap.insert_points(np.array([[1.0, 1.0, 1.5], [5.0, 1.0, 1.0]]), [1.0, 1.0, 0.2], max_range_m=3.0)
     from mapping.raster import planning_layers
+    from mapping.render_kernels import warm_up as warm_up_rendering
 
     planning_layers(vmap.occupied_grid(), 0.3, 0.5)
+    warm_up_rendering()

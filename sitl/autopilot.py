@@ -1,8 +1,9 @@
 """PX4-like flight modes, arming rules, battery and the referee's view (pure: time as input).
 
 Modes are PX4's (custom_mode = main_mode << 16 | sub_mode << 24): AUTO.TAKEOFF,
-AUTO.LOITER (hold), AUTO.LAND, AUTO.RTL and OFFBOARD. Commands return a MAV_RESULT so the
-MAVLink edge only translates.
+AUTO.LOITER (hold, and where DO_REPOSITION sends it), AUTO.LAND, AUTO.RTL, OFFBOARD and
+POSCTL (flown by hand from MANUAL_CONTROL sticks, as QGroundControl's virtual joystick
+does). Commands return a MAV_RESULT so the MAVLink edge only translates.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
 OFFBOARD_TIMEOUT_S = 0.5  # PX4's COM_OF_LOSS_T default
 OFFBOARD_STREAM_S = 0.5  # setpoints must have arrived this recently to enter OFFBOARD
+MANUAL_LOSS_S = 0.5  # PX4's COM_RC_LOSS_T default: sticks silent this long in POSCTL -> hold
+STICK_DEADBAND = 0.05
+MAX_REPOSITION_M = 10_000.0  # a go-to further than this from home is a typo, not a flight
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,21 @@ TAKEOFF = Mode(MAIN_AUTO, SUB_TAKEOFF)
 LAND = Mode(MAIN_AUTO, SUB_LAND)
 RTL = Mode(MAIN_AUTO, SUB_RTL)
 OFFBOARD = Mode(MAIN_OFFBOARD)
+POSCTL = Mode(MAIN_POSCTL)
+
+
+@dataclass(frozen=True)
+class Sticks:
+    """Normalised MANUAL_CONTROL: forward, right, yaw in [-1, 1], throttle in [0, 1] (0.5 holds height)."""
+
+    forward: float = 0.0
+    right: float = 0.0
+    throttle: float = 0.5
+    yaw: float = 0.0
+
+    @property
+    def centred(self) -> bool:
+        return max(abs(self.forward), abs(self.right), abs(self.throttle - 0.5) * 2, abs(self.yaw)) < STICK_DEADBAND
 
 
 @dataclass(frozen=True)
@@ -110,6 +129,8 @@ class Autopilot:
         self._integral = np.zeros(3)
         self._offboard_sp: Setpoint | None = None
         self._offboard_sp_time = -math.inf
+        self._sticks = Sticks()
+        self._sticks_time = -math.inf
         self.time_s = 0.0
 
     # --- commands (MAV_RESULT) ---------------------------------------------------------
@@ -122,7 +143,7 @@ class Autopilot:
                 return self._deny("Arming denied: vehicle crashed")
             if self.battery.remaining < 0.1 and not force:
                 return self._deny("Arming denied: battery too low")
-            if self.mode not in (HOLD, TAKEOFF) and self.mode != OFFBOARD and not force:
+            if self.mode not in (HOLD, TAKEOFF, OFFBOARD, POSCTL) and not force:
                 return self._deny(f"Arming denied: not in a mode that allows it ({self.mode.name})")
             self.armed = True
             self._hold_point = self.state.position_m.copy()
@@ -171,6 +192,12 @@ class Autopilot:
             self._hold_here()
             self._set_mode(HOLD)
             return ACCEPTED
+        if mode == POSCTL:
+            if self.time_s - self._sticks_time > MANUAL_LOSS_S:
+                return self._deny("Switching to Position mode denied: no manual control")
+            self._hold_here()
+            self._set_mode(POSCTL)
+            return ACCEPTED
         if mode == TAKEOFF:
             return self.takeoff()
         if mode == LAND:
@@ -178,6 +205,25 @@ class Autopilot:
         if mode == RTL:
             return self.return_to_launch()
         return UNSUPPORTED
+
+    def reposition(self, target_m: np.ndarray, yaw_rad: float | None = None) -> int:
+        """Fly to `target_m` (NaN components: keep the current one) and hold there (PX4's DO_REPOSITION)."""
+        if not self.armed or self.state.on_ground:
+            return self._deny("Reposition denied: not flying")
+        if self.crashed:
+            return self._deny("Reposition denied: vehicle crashed")
+        target = np.where(np.isnan(target_m), self.state.position_m, target_m)
+        if np.linalg.norm(target[:2] - self.home[:2]) > MAX_REPOSITION_M:
+            return self._deny("Reposition denied: target too far from home")
+        self._hold_point = np.array([target[0], target[1], max(target[2], 0.3)])
+        if yaw_rad is not None and math.isfinite(yaw_rad):
+            self._hold_yaw = float(yaw_rad)
+        self._set_mode(HOLD)
+        return ACCEPTED
+
+    def manual_control(self, sticks: Sticks) -> None:
+        self._sticks = sticks
+        self._sticks_time = self.time_s
 
     def offboard_setpoint(self, sp: Setpoint) -> None:
         self._offboard_sp = sp
@@ -215,6 +261,13 @@ class Autopilot:
                 self._set_mode(HOLD)
             elif self._offboard_sp is not None:
                 return self._offboard_sp
+        if self.mode == POSCTL:
+            if self.time_s - self._sticks_time > MANUAL_LOSS_S:
+                self._event("Manual control lost: switching to hold", severity=4)
+                self._hold_here()
+                self._set_mode(HOLD)
+            else:
+                return self._stick_setpoint()
         if self.mode == LAND:
             return Setpoint(position_m=np.array([self._hold_point[0], self._hold_point[1], np.nan]),
                             velocity_m_s=np.array([0.0, 0.0, -0.7]), yaw_rad=self._hold_yaw)
@@ -226,6 +279,20 @@ class Autopilot:
             return Setpoint(position_m=np.array([self.home[0], self.home[1], np.nan]),
                             velocity_m_s=np.array([0.0, 0.0, -0.7]), yaw_rad=self._hold_yaw)
         return Setpoint(position_m=self._hold_point, yaw_rad=self._hold_yaw)
+
+    def _stick_setpoint(self) -> Setpoint:
+        """POSCTL: sticks command velocity in the heading frame and yaw rate; centred sticks hold."""
+        k, p = self._sticks, self.params
+        if k.centred:
+            return Setpoint(position_m=self._hold_point, yaw_rad=self._hold_yaw)
+        yaw = self.state.yaw_rad
+        fwd, right = k.forward * p.max_speed_m_s, k.right * p.max_speed_m_s
+        climb = (k.throttle - 0.5) * 2
+        climb *= p.max_climb_m_s if climb > 0 else p.max_descent_m_s
+        velocity = np.array([fwd * math.cos(yaw) + right * math.sin(yaw), fwd * math.sin(yaw) - right * math.cos(yaw),
+                             climb])
+        self._hold_here()  # where the sticks are released is where it stops
+        return Setpoint(velocity_m_s=velocity, yaw_rate_rad_s=-k.yaw * math.radians(p.yaw_rate_max_deg_s))
 
     def _transitions(self) -> None:
         s = self.state

@@ -1,9 +1,12 @@
-"""The onboard depth camera: Open3D ray casting of the world, noise, outliers, detections.
+"""The onboard depth camera: ray casting of the world, noise, outliers, detections.
 
-Static solids and the ground go into an Open3D `RaycastingScene` (Embree) once; moving
-obstacles, which a static scene cannot move, are intersected analytically per frame
-(`mapping.depth`) and the nearer hit wins. Defaults are a RealSense D435's: 87 x 58 deg,
-0.3-8 m, depth noise growing with the square of the range, a few outlier pixels.
+Two renderers give the same image. `analytic` (the default) intersects each pixel's ray
+exactly with the world's primitives in compiled code (`mapping.render_kernels`), about 1 ms
+a frame; `open3d` puts the static solids and the ground into an Open3D `RaycastingScene`
+(Embree) once, about 4-8 ms a frame on two cores, and is the reference the analytic one is
+tested against. Moving obstacles, which a static Embree scene cannot move, always go
+through the analytic kernel and the nearer hit wins. Defaults are a RealSense D435's:
+87 x 58 deg, 0.3-8 m, depth noise growing with the square of the range, a few outlier pixels.
 """
 
 from __future__ import annotations
@@ -13,7 +16,8 @@ import math
 import numpy as np
 import open3d as o3d
 
-from mapping.depth import Intrinsics, _hit
+from mapping import render_kernels
+from mapping.depth import Intrinsics
 from mapping.sensor_wire import Detection, Detections, DepthFrame
 from mapping.world import Box, Cylinder, Sphere, World
 from sitl.vehicle import VehicleState
@@ -50,10 +54,15 @@ def _mesh(obstacle) -> o3d.geometry.TriangleMesh:
     return mesh
 
 
+RENDERERS = ("analytic", "open3d")
+
+
 class DepthCamera:
     def __init__(self, world: World, size=(320, 240), hfov_deg=87.0, vfov_deg=58.0, min_range_m=0.3,
                  max_range_m=8.0, outlier_share=0.005, noise=(0.005, 0.001), rng=None, threads=0,
-                 mount_m=(0.1, 0.0, 0.05)):
+                 mount_m=(0.1, 0.0, 0.05), renderer: str = "analytic"):
+        if renderer not in RENDERERS:
+            raise ValueError(f"unknown renderer {renderer!r}; choose one of {', '.join(RENDERERS)}")
         self.world = world
         self.width, self.height = size
         fx = (self.width / 2) / math.tan(math.radians(hfov_deg) / 2)
@@ -65,15 +74,24 @@ class DepthCamera:
         self.rng = rng or np.random.default_rng(0)
         self.threads = threads
         self.mount_m = np.asarray(mount_m, dtype=float)  # camera position in the body frame (FLU)
-        self.scene = o3d.t.geometry.RaycastingScene()
-        for obstacle in world.obstacles:
-            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_mesh(obstacle)))
-        span = world.bounds_max - world.bounds_min
-        ground = o3d.geometry.TriangleMesh.create_box(span[0] + 200, span[1] + 200, 0.01)
-        ground.translate([world.bounds_min[0] - 100, world.bounds_min[1] - 100, -0.01])
-        self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(ground))
-        self._rays_cam = self.K.rays(self.width, self.height).reshape(-1, 3).astype(np.float32)
-        self._ray_buf = np.empty((len(self._rays_cam), 6), dtype=np.float32)  # origin | direction
+        self.renderer = renderer
+        # Depth noise comes from a bank of standard normals at a random offset per frame:
+        # a fresh 320x240 draw costs ~0.7 ms, as much as rendering the frame.
+        self._noise_bank = self.rng.standard_normal(8 * self.width * self.height, dtype=np.float32)
+        self._static = render_kernels.pack_primitives(world.obstacles)
+        self._out = np.empty((self.height, self.width), dtype=np.float32)
+        render_kernels.warm_up()  # load the compiled kernel now, not in the first frame of a flight
+        self.scene = None
+        if renderer == "open3d":
+            self.scene = o3d.t.geometry.RaycastingScene()
+            for obstacle in world.obstacles:
+                self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_mesh(obstacle)))
+            span = world.bounds_max - world.bounds_min
+            ground = o3d.geometry.TriangleMesh.create_box(span[0] + 200, span[1] + 200, 0.01)
+            ground.translate([world.bounds_min[0] - 100, world.bounds_min[1] - 100, -0.01])
+            self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(ground))
+            self._rays_cam = self.K.rays(self.width, self.height).reshape(-1, 3).astype(np.float32)
+            self._ray_buf = np.empty((len(self._rays_cam), 6), dtype=np.float32)  # origin | direction
 
     def pose(self, state: VehicleState) -> np.ndarray:
         R = body_rotation(state)
@@ -84,26 +102,41 @@ class DepthCamera:
 
     def render(self, T: np.ndarray, time_s: float) -> np.ndarray:
         """Exact optical-axis depth (0 where nothing is within range), before sensor effects."""
+        K = self.K
+        if self.renderer == "analytic":
+            prims, lo, hi = self._frame_primitives(time_s)
+            return render_kernels.render(prims, lo, hi, T, K.fx, K.fy, K.cx, K.cy, self.width, self.height,
+                                         self.min_range_m, self.max_range_m, ground=True, out=self._out).copy()
         buf = self._ray_buf
         buf[:, :3] = T[:3, 3]
         np.matmul(self._rays_cam, T[:3, :3].T.astype(np.float32), out=buf[:, 3:])  # z = 1 in the camera: t is depth
         t = self.scene.cast_rays(o3d.core.Tensor.from_numpy(buf), nthreads=self.threads)["t_hit"].numpy()
+        t = t.reshape(self.height, self.width)
         if self.world.dynamic_obstacles:
-            origin = np.broadcast_to(T[:3, 3], (len(buf), 3))
-            dirs = buf[:, 3:].astype(np.float64)
-            t = t.astype(np.float64)
-            for dyn in self.world.dynamic_obstacles:
-                shape = dyn.shape_at(time_s, self.world.bounds_min, self.world.bounds_max)
-                t = np.minimum(t, _hit(shape, origin, dirs))
-        t = np.where((t >= self.min_range_m) & (t <= self.max_range_m), t, 0.0)
-        return t.reshape(self.height, self.width)
+            moving = render_kernels.pack_primitives(self._moving_shapes(time_s))
+            t_moving = render_kernels.render(*moving, T, K.fx, K.fy, K.cx, K.cy, self.width, self.height,
+                                             0.0, np.inf, ground=False)
+            t = np.where((t_moving > 0) & (t_moving < t), t_moving, t)
+        return np.where((t >= self.min_range_m) & (t <= self.max_range_m), t, np.float32(0)).astype(np.float32)
+
+    def _moving_shapes(self, time_s: float) -> list:
+        w = self.world
+        return [dyn.shape_at(time_s, w.bounds_min, w.bounds_max) for dyn in w.dynamic_obstacles]
+
+    def _frame_primitives(self, time_s: float):
+        if not self.world.dynamic_obstacles:
+            return self._static
+        moving = render_kernels.pack_primitives(self._moving_shapes(time_s))
+        return tuple(np.concatenate([a, b]) for a, b in zip(self._static, moving))
 
     def capture(self, state: VehicleState, time_s: float) -> tuple[DepthFrame, Detections]:
         T = self.pose(state)
         depth = self.render(T, time_s)
         valid = depth > 0
         a, b = self.noise
-        noisy = depth + self.rng.standard_normal(depth.shape, dtype=np.float32) * (a * depth + b * depth * depth)
+        offset = self.rng.integers(0, len(self._noise_bank) - depth.size + 1)
+        unit = self._noise_bank[offset:offset + depth.size].reshape(depth.shape)
+        noisy = depth + unit * (a * depth + b * depth * depth)
         n_out = self.rng.binomial(depth.size, self.outlier_share)
         where = self.rng.integers(0, depth.size, n_out)
         noisy.ravel()[where] = self.rng.uniform(self.min_range_m, self.max_range_m, n_out)

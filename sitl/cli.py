@@ -12,6 +12,8 @@ def register(sub) -> None:
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground station link; 'none' to disable")
     p.add_argument("--sensors", default="tcp:127.0.0.1:5600", help="sensor stream server; 'none' to disable")
     p.add_argument("--no-camera", action="store_true", help="do not render depth frames")
+    p.add_argument("--renderer", choices=("analytic", "open3d"), default="analytic",
+                   help="depth renderer: exact compiled ray casting (fast) or Open3D's Embree scene (reference)")
     p.add_argument("--speed", type=float, default=1.0, metavar="K", help="simulated seconds per wall second")
     p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT")
     p.add_argument("--seed", type=int, default=0)
@@ -75,7 +77,7 @@ def run(args) -> int:
     except ValueError as exc:
         return _fail(str(exc))
     config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
-                        seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera,
+                        seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera, renderer=args.renderer,
                         duration_s=args.duration, wait_for_sensors=args.wait_for_sensors,
                         wind_m_s=wind, gust_m_s=args.gusts, position_noise_m=args.position_noise)
     try:

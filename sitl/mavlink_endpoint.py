@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.autopilot import (ACCEPTED, DENIED, HOLD, LAND, MAIN_AUTO, MAIN_OFFBOARD, OFFBOARD, RTL, SUB_LAND,
-                            SUB_LOITER, SUB_RTL, SUB_TAKEOFF, TAKEOFF, UNSUPPORTED, Autopilot, Mode)
+from sitl.autopilot import (ACCEPTED, DENIED, HOLD, LAND, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, OFFBOARD, POSCTL, RTL,
+                            SUB_LAND, SUB_LOITER, SUB_RTL, SUB_TAKEOFF, TAKEOFF, UNSUPPORTED, Autopilot, Mode,
+                            Sticks)
 from sitl.vehicle import Setpoint
 
 SYSTEM_ID, COMPONENT_ID = 1, 1
@@ -169,7 +170,10 @@ class MavlinkEndpoint:
         if kind == "MISSION_REQUEST_LIST":
             return [self._pack(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                              getattr(msg, "mission_type", 0)))]
-        if kind in ("SYSTEM_TIME", "REQUEST_DATA_STREAM", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+        if kind == "MANUAL_CONTROL":
+            self._manual_control(msg)
+            return []
+        if kind in ("SYSTEM_TIME", "REQUEST_DATA_STREAM", "RC_CHANNELS_OVERRIDE"):
             return []
         self.counters.unknown += 1
         return []
@@ -230,6 +234,8 @@ class MavlinkEndpoint:
                 else:
                     self.schedule.period_s[name] = max(interval_us / 1e6, 0.001)
                 result = ACCEPTED
+        elif cmd == mavlink.MAV_CMD_DO_REPOSITION:
+            result = self._reposition(msg)
         elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             if p[1] > 0 and math.isfinite(p[1]):
                 self.ap.params = _replace_speed(self.ap.params, float(p[1]))
@@ -246,10 +252,44 @@ class MavlinkEndpoint:
         main_i, sub_i = int(main), int(sub)
         if main_i == MAIN_OFFBOARD:
             return self.ap.set_mode(OFFBOARD)
+        if main_i == MAIN_POSCTL:
+            return self.ap.set_mode(POSCTL)
         if main_i == MAIN_AUTO:
             mode = {SUB_LOITER: HOLD, SUB_TAKEOFF: TAKEOFF, SUB_LAND: LAND, SUB_RTL: RTL}.get(sub_i)
             return self.ap.set_mode(mode) if mode else UNSUPPORTED
         return self.ap.set_mode(Mode(main_i, sub_i))
+
+    def _manual_control(self, msg) -> None:
+        """MANUAL_CONTROL as QGroundControl sends it: x pitch, y roll, r yaw in +-1000, z throttle 0..1000."""
+        if msg.target not in (0, SYSTEM_ID):
+            return
+        values = (msg.x, msg.y, msg.z, msg.r)
+        if not all(-1000 <= v <= 1000 for v in values):
+            self.counters.ignored += 1
+            return
+        self.ap.manual_control(Sticks(forward=msg.x / 1000, right=msg.y / 1000,
+                                      throttle=min(max(msg.z / 1000, 0.0), 1.0), yaw=msg.r / 1000))
+
+    def _reposition(self, msg) -> int:
+        """DO_REPOSITION: latitude/longitude (NaN or 0 keeps the current one), altitude AMSL
+        (or relative to home in a *_RELATIVE_ALT frame), yaw in degrees (NaN keeps it)."""
+        if msg.get_type() == "COMMAND_INT":
+            lat = msg.x / 1e7 if msg.x else math.nan
+            lon = msg.y / 1e7 if msg.y else math.nan
+            relative = msg.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        else:
+            lat, lon, relative = msg.param5, msg.param6, False
+        alt = msg.z if msg.get_type() == "COMMAND_INT" else msg.param7
+        lat0, lon0, alt0 = self.home
+        east = north = up = math.nan
+        if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
+            north = math.radians(lat - lat0) * EARTH_RADIUS_M
+            east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        if math.isfinite(alt):
+            up = alt if relative else alt - alt0
+        yaw_deg = msg.param4
+        yaw = yaw_ned_to_enu(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
+        return self.ap.reposition(np.array([east, north, up]), yaw)
 
     def _setpoint(self, msg) -> None:
         if msg.target_system not in (0, SYSTEM_ID):
@@ -322,6 +362,8 @@ class MavlinkEndpoint:
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
             if ap.armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            if ap.mode.main == MAIN_POSCTL:
+                base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             if ap.mode.main in (MAIN_AUTO, MAIN_OFFBOARD):
                 base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
             status = mavlink.MAV_STATE_EMERGENCY if ap.crashed else (

@@ -38,6 +38,7 @@ class SitlConfig:
     camera: bool = True
     camera_rate_hz: float = 15.0
     camera_size: tuple[int, int] = (320, 240)
+    renderer: str = "analytic"  # or "open3d" (Embree, the reference)
     duration_s: float | None = None  # simulated seconds, then exit (tests, benchmarks)
     wait_for_sensors: bool = False  # start the clock when the first sensor client connects
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, ENU
@@ -157,7 +158,8 @@ class Sitl:
         if self.config.camera or self.config.sensors:
             from sitl.camera import DepthCamera
 
-            self.camera = DepthCamera(self.world, size=self.config.camera_size, rng=self.rng) \
+            self.camera = DepthCamera(self.world, size=self.config.camera_size, rng=self.rng,
+                                      renderer=self.config.renderer) \
                 if self.config.camera else None
         if self.config.sensors:
             from sitl.sensor_server import SensorServer

@@ -117,6 +117,38 @@ def test_detections_of_a_moving_obstacle_in_view():
     assert depth[depth.shape[0] // 2, depth.shape[1] // 2] == pytest.approx(3.5, abs=0.02)  # its near side
 
 
+@pytest.mark.parametrize("name", ["indoor-unstructured-3d", "indoor-dynamic-3d", "forest-3d"])
+def test_analytic_renderer_agrees_with_open3d_raycasting(name):
+    """The compiled analytic renderer against Open3D's Embree scene, from random free poses."""
+    from mapping.resolve import resolve_world
+
+    world = resolve_world(name)
+    fast = DepthCamera(world, renderer="analytic")
+    reference = DepthCamera(world, renderer="open3d")
+    rng = np.random.default_rng(3)
+    compared = 0
+    while compared < 25:
+        p = rng.uniform(world.bounds_min + 0.3, world.bounds_max - 0.3)
+        if min(o.distance(p[None])[0] for o in world.obstacles) < 0.3:
+            continue  # inside or touching a solid: Embree sees inner faces, the kernel reports contact
+        state = VehicleState(position_m=p, yaw_rad=rng.uniform(-math.pi, math.pi),
+                             pitch_rad=rng.uniform(-0.3, 0.3), roll_rad=rng.uniform(-0.3, 0.3))
+        T, t = fast.pose(state), rng.uniform(0, 30)
+        a, b = fast.render(T, t), reference.render(T, t)
+        both = (a > 0) & (b > 0)
+        assert ((a > 0) != (b > 0)).mean() < 0.01  # silhouettes of tessellated curves may differ
+        if both.mean() < 0.1:
+            continue  # looking at nothing in range: nothing to compare
+        assert np.median(np.abs(a[both] - b[both])) < 0.005
+        assert (np.abs(a[both] - b[both]) > 0.05).mean() < 0.01
+        compared += 1
+
+
+def test_unknown_renderer_is_refused():
+    with pytest.raises(ValueError, match="renderer"):
+        DepthCamera(wall_world(), renderer="gpu")
+
+
 def test_referee_catches_a_deliberate_collision():
     world = wall_world()
     ap = Autopilot(np.array([8.0, 5.0, 1.5]))
@@ -204,3 +236,24 @@ def test_wind_pushes_and_the_integrator_holds_position():
         drift.append(ap.state.position_m[0] - 2.0)
     assert max(drift) > 0.05  # the gusts and the wind push it
     assert abs(np.mean(drift[-int(5 / DT):])) < 0.15  # and it holds its point on average
+
+
+def test_reposition_needs_a_flying_vehicle_and_a_near_target():
+    from sitl.autopilot import POSCTL, Sticks
+
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    assert ap.reposition(np.array([4.0, 5.0, 1.5])) == DENIED  # on the ground
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 6)
+    assert ap.reposition(np.array([50_000.0, 5.0, 1.5])) == DENIED
+    assert ap.reposition(np.array([np.nan, 7.0, np.nan])) == ACCEPTED  # keep x and height
+    fly(ap, 10)
+    np.testing.assert_allclose(ap.state.position_m, [2.0, 7.0, 1.5], atol=0.1)
+    assert ap.set_mode(POSCTL) == DENIED  # no sticks yet
+    ap.manual_control(Sticks(throttle=1.0))
+    assert ap.set_mode(POSCTL) == ACCEPTED
+    for _ in range(int(1.0 / DT)):
+        ap.manual_control(Sticks(throttle=1.0))
+        ap.update(DT)
+    assert ap.state.position_m[2] > 2.3  # full throttle climbs
