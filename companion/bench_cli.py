@@ -1,4 +1,4 @@
-"""`trilha bench planners` (and `trilha bench mapping`, see bench_mapping.py).
+"""`trilha bench planners` (and `bench mapping`, `bench sitl`, `bench flights` in their modules).
 
 Planners: median planning time and path length per world and planner.
 
@@ -31,10 +31,11 @@ def register(sub) -> None:
     pl.add_argument("--risk-zone", type=float, default=0.0, metavar="M")
     pl.add_argument("--out", default="out/bench", metavar="DIR", help="where runs.csv and summary.md go")
     pl.set_defaults(handler=run_planners)
-    from companion import bench_mapping, bench_sitl
+    from companion import bench_flights, bench_mapping, bench_sitl
 
     bench_mapping.register_into(bsub)
     bench_sitl.register_into(bsub)
+    bench_flights.register_into(bsub)
 
 
 def _select(spec: str, names: list[str], what: str) -> list[str]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -56,10 +57,11 @@ async def _fly(world, args, mav_port: int, sensor_port: int, mission=None):
         if mission is None:
             config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
                                   replanner=args.replanner, speed_m_s=args.flight_speed,
-                                  robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]))
+                                  robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]),
+                                  seed=args.seed)
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
         else:
-            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max)
+            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max, seed=args.seed)
             if config.takeoff_altitude_m is None:
                 config.takeoff_altitude_m = float(world.start[2])
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end)
@@ -102,6 +104,7 @@ def run(args) -> int:
          "--speed", str(args.speed), "--seed", str(args.seed), "--report", str(sitl_report)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     wall0 = time.monotonic()
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
         log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission))
         error = None
@@ -114,7 +117,9 @@ def run(args) -> int:
         except subprocess.TimeoutExpired:
             sitl.kill()
     referee = json.loads(sitl_report.read_text()) if sitl_report.exists() else {}
-    report = _report(world, log, referee, error, time.monotonic() - wall0)
+    usage = _usage(cpu0, time.monotonic() - wall0)
+    report = _report(world, log, referee, error, time.monotonic() - wall0, usage,
+                     flight.config.speed_m_s if flight else args.flight_speed)
     out.write_text(json.dumps(report, indent=1))
     if log is not None and args.png:
         from mapping.plot import plot_world
@@ -135,11 +140,60 @@ def run(args) -> int:
     return 0 if report["success"] else 1
 
 
-def _report(world, log, referee: dict, error: str | None, wall_s: float) -> dict:
+def _usage(before, wall_s: float) -> dict:
+    """CPU and peak memory of the companion (this process) and of the SITL (its child)."""
+    me, child = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (me.ru_utime + me.ru_stime) - (before.ru_utime + before.ru_stime)
+    return {"cpu_percent_mean": round(100 * cpu_s / max(wall_s, 1e-9), 1),
+            "max_rss_mb": round(me.ru_maxrss / 1024, 1),  # Linux reports KiB
+            "sitl_cpu_percent_mean": round(100 * (child.ru_utime + child.ru_stime) / max(wall_s, 1e-9), 1),
+            "sitl_max_rss_mb": round(child.ru_maxrss / 1024, 1)}
+
+
+def _percentile(values, q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 4) if len(values) else None
+
+
+def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict:
+    """Replan latency, setpoint period jitter and how close the cruise came to length / speed.
+
+    The cruise runs from the first trajectory to the goal; its ideal time is the track's
+    length over that span divided by the cruise speed. Waiting for a moving obstacle is
+    counted in `cruise_time_ratio` and taken out in `cruise_time_ratio_without_waits`.
+    Jitter is |period - nominal| of the setpoints' wall-clock send times, the nominal period
+    being 1 / rate of vehicle time divided by the vehicle clock's speed factor.
+    """
+    out: dict = {"replan_latencies_s": [round(v, 4) for v in log.replan_latencies_s],
+                 "replan_latency_p95_s": _percentile(log.replan_latencies_s, 95)}
+    wall, vehicle = np.array(log.setpoint_wall_s), np.array(log.setpoint_vehicle_s)
+    if len(wall) > 10:
+        dw, dv = np.diff(wall), np.diff(vehicle)
+        rate = np.clip(np.median(dv) / max(np.median(dw), 1e-9), 1e-3, None)  # the speed factor seen
+        jitter = np.abs(dw - (1.0 / setpoint_rate_hz) / rate)
+        out["setpoint_jitter_p99_ms"] = round(float(np.percentile(jitter, 99)) * 1000, 2)
+        out["setpoint_period_ms"] = round(float(np.median(dw)) * 1000, 2)
+    else:
+        out["setpoint_jitter_p99_ms"] = out["setpoint_period_ms"] = None
+    track = np.array(log.track) if log.track else np.zeros((0, 4))
+    if log.cruise_start_s is not None and log.goal_time_s is not None and len(track) > 2:
+        span = track[(track[:, 0] >= log.cruise_start_s) & (track[:, 0] <= log.goal_time_s)]
+        length = float(np.linalg.norm(np.diff(span[:, 1:], axis=0), axis=1).sum()) if len(span) > 1 else 0.0
+        cruise_s = log.goal_time_s - log.cruise_start_s
+        ideal = length / speed_m_s
+        out.update(cruise_time_s=round(cruise_s, 2), cruise_length_m=round(length, 2),
+                   cruise_time_ratio=round(cruise_s / ideal, 3) if ideal > 0 else None,
+                   cruise_time_ratio_without_waits=round((cruise_s - log.waited_s) / ideal, 3) if ideal > 0 else None,
+                   stalled_s=round(log.stalled_s, 2))
+    return out
+
+
+def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: dict | None = None,
+            speed_m_s: float = 1.0) -> dict:
     collisions = referee.get("collisions", [])
     track = log.track if log else []
     times = [t for t, *_ in track]
     plan_times = log.plan_times_s if log else []
+    timing = flight_timing(log, speed_m_s) if log else {}
     return {
         "world": world.name,
         "success": bool(log and log.reached_goal and log.landed and not collisions and not error),
@@ -159,6 +213,9 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float) -> dict
         "events": log.events if log else [],
         "failsafes": log.failsafes if log else [],
         "waits_for_moving_obstacles": log.waits if log else 0,
+        "waited_s": round(log.waited_s, 2) if log else 0.0,
+        **timing,
+        **(usage or {}),
         "error": error,
         "track": [[round(v, 3) for v in p] for p in track[::5]],
     }

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -34,6 +35,9 @@ from planners import PlanningError, create
 from planners.trajectory import Trajectory, time_parametrise
 
 
+PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicle will be then
+
+
 @dataclass
 class FlightConfig:
     bounds_min: tuple[float, float, float]
@@ -41,6 +45,8 @@ class FlightConfig:
     planner: str = "astar"
     replanner: str = "astar"
     speed_m_s: float = 1.0
+    accel_m_s2: float = 1.5  # along the path; PX4's MPC_ACC_HOR default is 3
+    lateral_accel_m_s2: float = 1.5  # in turns: a 1 m/s cruise keeps its speed on a 0.7 m radius
     robot_radius_m: float = 0.3
     risk_zone_m: float = 0.0
     resolution_m: float = 0.1
@@ -57,6 +63,7 @@ class FlightConfig:
     link_timeout_s: float = 3.0  # wall seconds without telemetry: the autopilot is lost
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
+    seed: int = 0  # planners' seeds are seed * 1000 + the plan's number, so runs reproduce
 
 
     @classmethod
@@ -88,6 +95,14 @@ class FlightLog:
     waits: int = 0
     waited_s: float = 0.0
     failsafes: list[str] = field(default_factory=list)  # which fired, and why
+    # For the benchmarks: when each setpoint went out (wall and vehicle clocks), how long
+    # each replan took from the arrival of the frame that revealed the blockage to the
+    # first setpoint of the new trajectory, and when the first trajectory started.
+    setpoint_wall_s: list[float] = field(default_factory=list)
+    setpoint_vehicle_s: list[float] = field(default_factory=list)
+    replan_latencies_s: list[float] = field(default_factory=list)
+    cruise_start_s: float | None = None
+    stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
 
 
 class Flight:
@@ -106,8 +121,12 @@ class Flight:
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
         self._last_tick: float | None = None
-        self._last_frame_t = -np.inf
+        self._last_frame_t = -np.inf  # vehicle time of the newest frame received
+        self._mapped_frame_t = -np.inf  # ... and of the newest frame in the map
         self._sensor_lost = False
+        self._map_lagging = False
+        self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
+        self._new_trajectory_wall: float | None = None  # arrival of the frame the new trajectory answers
         self.paused = False  # an operator's hold (the service's POST /command)
         self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
@@ -125,7 +144,7 @@ class Flight:
 
     async def _on_depth(self, frame: DepthFrame) -> None:
         self._last_frame_t = frame.time_s
-        self._pending_frame = frame  # only the newest frame waits
+        self._pending_frame = (frame, time.perf_counter())  # only the newest frame waits
         self._frame_ready.set()
 
     async def _on_detections(self, detections) -> None:
@@ -135,14 +154,17 @@ class Flight:
         while not self._done.is_set():
             await self._frame_ready.wait()
             self._frame_ready.clear()
-            frame, self._pending_frame = self._pending_frame, None
-            if frame is None:
+            pending, self._pending_frame = self._pending_frame, None
+            if pending is None:
                 continue
+            frame, arrived_wall = pending
             async with self._map_lock:
                 await asyncio.to_thread(self.map.insert_depth, frame.depth_m, frame.intrinsics,
                                         frame.T_world_camera, frame.max_range_m)
-            if self.trajectory is not None and self._ahead_blocked():
+            self._mapped_frame_t = max(self._mapped_frame_t, frame.time_s)
+            if self.trajectory is not None and self._replan_asked is None and self._ahead_blocked():
                 self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
+                self._replan_asked = (self.clock.now(), arrived_wall)
                 self._need_plan.set()
 
     def _ahead_blocked(self) -> bool:
@@ -172,7 +194,7 @@ class Flight:
     def _plan_sync(self, start: np.ndarray, planner_name: str) -> np.ndarray:
         grid = self.map.occupied_grid()
         problem = problem_from_grid(grid, start, self.goal, self.config.robot_radius_m, self.config.risk_zone_m,
-                                    seed=len(self.log.plan_times_s), time_limit_s=self.config.plan_time_limit_s)
+                                    seed=self.config.seed * 1000 + len(self.log.plan_times_s), time_limit_s=self.config.plan_time_limit_s)
         if not problem.points_free(start)[0]:
             # Conservative inflation can leave the vehicle's own cell blocked: step to the
             # nearest free cell first (a short move away from what it is near).
@@ -199,8 +221,9 @@ class Flight:
         while not self._done.is_set():
             await self._need_plan.wait()
             self._need_plan.clear()
-            lead_s = 0.3  # plan from where the vehicle will be when the plan is ready
+            lead_s = PLAN_LEAD_S  # plan from where the vehicle will be when the plan is ready
             now = self.clock.now()
+            asked = self._replan_asked
             if self.trajectory is not None:
                 start = self.trajectory.sample(now + lead_s - self.trajectory_t0).position_m
                 speed = float(np.linalg.norm(self.trajectory.sample(now + lead_s - self.trajectory_t0).velocity_m_s))
@@ -215,6 +238,7 @@ class Flight:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
                 self._hold_here()
+                self._replan_asked = None
                 if self.log.plan_failures >= self.config.max_plan_failures:
                     self.log.events.append("too many failed plans: giving up")
                     self._done.set()
@@ -223,14 +247,22 @@ class Flight:
                 self._need_plan.set()
                 continue
             self.log.plan_times_s.append(time.perf_counter() - t0)
-            traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, start_speed_m_s=speed)
+            late = self.clock.now() > now + lead_s  # the vehicle has been held at the splice point
+            traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
+                                    lateral_accel_m_s2=self.config.lateral_accel_m_s2,
+                                    start_speed_m_s=0.0 if late else speed)
             self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
             if not first:
                 self.log.replans += 1
             first = False
-            # Splice: the new trajectory starts where the old one is `lead_s` from now.
-            self.trajectory, self.trajectory_t0 = traj, now + lead_s
+            # Splice: the new trajectory starts where the old one is `lead_s` after the plan
+            # began; a late plan found the vehicle held there, so it starts now, from rest.
+            self.trajectory, self.trajectory_t0 = traj, (self.clock.now() if late else now + lead_s)
             self.hold_point = None
+            self._replan_asked = None
+            self._new_trajectory_wall = asked[1] if asked else None
+            if self.log.cruise_start_s is None:
+                self.log.cruise_start_s = self.trajectory_t0
 
     def _hold_here(self) -> None:
         self.trajectory = None
@@ -273,12 +305,30 @@ class Flight:
         self._sensor_lost = lost
         return lost
 
+    def _map_lags(self, now: float) -> bool:
+        """Frames arrive but the map is behind them (an overloaded machine): do not fly on blind."""
+        lagging = not self._sensor_lost and now - self._mapped_frame_t > self.config.sensor_timeout_s
+        if lagging and not self._map_lagging:
+            self.log.events.append(f"t={now:.1f}s: the map lags {now - self._mapped_frame_t:.1f}s behind: holding")
+        self._map_lagging = lagging
+        return lagging
+
+    def _stall(self, now: float) -> bool:
+        """Hold the trajectory's clock: sensors lost, map lagging, an operator's hold, or a
+        replan that is late, in which case the vehicle stops where the new plan will start."""
+        if self._sensors_lost(now) or self._map_lags(now) or self.paused:
+            return True
+        if self._replan_asked is not None:
+            return now > self._replan_asked[0] + PLAN_LEAD_S
+        return False
+
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
-        if self.trajectory is not None and (self._sensors_lost(self.clock.now()) or self.paused):
+        if self.trajectory is not None and self._stall(self.clock.now()):
             now = self.clock.now()
             last, self._last_tick = self._last_tick, now
             if last is not None:
                 self.trajectory_t0 += now - last  # the trajectory waits where it is
+                self.log.stalled_s += now - last
             return self.trajectory.sample(now - self.trajectory_t0).position_m, np.zeros(3), self._yaw
         if self.trajectory is None:
             self._last_tick = None
@@ -294,10 +344,18 @@ class Flight:
 
     async def _setpoint_job(self) -> None:
         period = 1.0 / self.config.setpoint_rate_hz
+        loop = asyncio.get_running_loop()
+        next_wall = loop.time()
         while not self._done.is_set():
             p, v, yaw = self._setpoint()
             await self.link.send_setpoint(p, v, yaw)
+            sent = time.perf_counter()
+            if self._new_trajectory_wall is not None:
+                self.log.replan_latencies_s.append(sent - self._new_trajectory_wall)
+                self._new_trajectory_wall = None
             now = self.clock.now()
+            self.log.setpoint_wall_s.append(sent)
+            self.log.setpoint_vehicle_s.append(now)
             pos = self.link.position_m
             self.log.track.append((now, *map(float, pos)))
             if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
@@ -327,7 +385,13 @@ class Flight:
             if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
                 self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
                 self._done.set()
-            await self.clock.sleep(period)
+            # A fixed rate of vehicle time: the next tick is due one period after the last
+            # one was due, not after this one's work; a tick missed by a whole period is dropped.
+            next_wall += period / max(self.clock.rate, 1e-3)
+            delay = next_wall - loop.time()
+            if delay < -period / max(self.clock.rate, 1e-3):
+                next_wall, delay = loop.time(), 0.0
+            await asyncio.sleep(max(delay, 0.0))
 
     def finish(self, end: str, why: str) -> None:
         """End the mission now (an operator's land, return or abort)."""
@@ -338,6 +402,9 @@ class Flight:
     # --- the whole flight ------------------------------------------------------------
 
     async def fly(self) -> FlightLog:
+        # Worker threads (map, plans) hand the GIL back to the setpoint loop every 1 ms
+        # instead of Python's default 5 ms: a late setpoint is worse than a slower plan.
+        sys.setswitchinterval(0.001)
         sensor_task = asyncio.create_task(self.sensors.run())
         jobs: list[asyncio.Task] = []
         try:

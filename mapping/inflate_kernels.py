@@ -5,6 +5,9 @@ distance) up to a cut-off radius, but it only visits the surface cells of the oc
 and the ball around each: for maps, whose occupied voxels are thin surfaces, that is
 several times faster than a distance transform over the whole grid, which mattered for
 replanning in flight.
+
+The kernels release the GIL (`nogil`): the companion runs them in worker threads beside
+its setpoint stream, which must not wait for them.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ def ball_offsets(radius_cells: float) -> tuple[np.ndarray, np.ndarray]:
     return k[keep][order].astype(np.int64), gap[keep][order].astype(np.float32)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def stamp_clearance(occupied, offsets, gaps, out):
     """`out` (float32, inf where far) gets, per cell, the smallest gap to an occupied cell."""
     nx, ny, nz = occupied.shape

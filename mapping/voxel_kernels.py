@@ -4,6 +4,9 @@ Written by hand (numba) because Open3D has no occupancy map with free-space clea
 a per-ray Python loop would be hundreds of times too slow. Both kernels touch only the
 voxels a frame sees, using a per-voxel stamp instead of clearing arrays every frame.
 Coordinates are in cell units: a point `p` in metres is `(p - origin) / resolution`.
+
+The kernels release the GIL (`nogil`): the companion runs them in worker threads beside
+its setpoint stream, which must not wait for them.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def split_depth(depth, ray_len, max_range):
     """One pass over a depth image: (depth with only in-range returns, flat indices of
     returns beyond `max_range`, count of no-return pixels, count of +inf pixels).
@@ -45,7 +48,7 @@ def split_depth(depth, ray_len, max_range):
     return near, far[:n_far], no_return, infinite
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def denoise_depth(depth, radius, rel_tol, min_support):
     """Edge-preserving smoothing and speckle removal of a depth image (0 = no return).
 
@@ -80,7 +83,7 @@ def denoise_depth(depth, radius, rel_tol, min_support):
     return out, dropped
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bin_points(points, map_origin, resolution, shape, stamp, mark, slot):
     """Group a frame's returns by voxel.
 
@@ -121,7 +124,7 @@ def bin_points(points, map_origin, resolution, shape, stamp, mark, slot):
     return voxels[:m], counts[:m], centroids, outside[:k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clear_ends(points, map_origin, resolution, sensor, shape, clear_stamp, clear_mark):
     """Clearing end points (cell units) for rays to `points` (metres) that count as free
     all the way (returns beyond range or outside the map): cut at the map's edge, one per
@@ -154,7 +157,7 @@ def clear_ends(points, map_origin, resolution, sensor, shape, clear_stamp, clear
     return ends[:k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clip(o, e, shape):
     """Parameter interval [t0, t1] of the segment o->e inside the box [0, shape]; t0 > t1 if none."""
     t0 = 0.0
@@ -174,7 +177,7 @@ def _clip(o, e, shape):
     return t0, t1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _walk_miss(logodds, stamp, hit_mark, miss_mark, l_miss, l_min, o, e, include_end, shape):
     """Lower the log-odds of every voxel the ray o->e crosses (once per frame)."""
     t0, t1 = _clip(o, e, shape)
@@ -237,7 +240,7 @@ def _walk_miss(logodds, stamp, hit_mark, miss_mark, l_miss, l_min, o, e, include
     return updated
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def integrate(logodds, stamp, hit_mark, miss_mark, shape, origin, hit_voxels, hit_ends, clear_ends, edge_ends,
               l_hit, l_miss, l_min, l_max):
     """One frame: raise every hit voxel once, then lower every voxel rays cross once.

@@ -5,6 +5,9 @@ in cell units (a point `p` in metres is `(p - origin) / resolution`). numba comp
 on first use and caches the machine code next to this file, so later runs start fast.
 Written by hand because no maintained library offers a grid A* or APF with a risk cost
 layer and a resumable time budget; a pure-Python heapq A* takes ~1.7 s on a 1M-cell room.
+
+The kernels release the GIL (`nogil`): the companion runs them in worker threads beside
+its setpoint stream, which must not wait for them.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ def _via_offsets():
 _VIA, _VIA_COUNT = _via_offsets()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def move_allowed(grid, x, y, z, k, offsets, via, via_count):
     """True when the move from (x, y, z) by offsets[k] stays in free cells without corner cutting."""
     nx, ny, nz = grid.shape
@@ -69,7 +72,7 @@ SEARCH_EXHAUSTED = 2
 _TIE_T = 1e-9  # crossings closer than this (in segment parameter) count as simultaneous
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blocked_at(grid, x, y, z):
     nx, ny, nz = grid.shape
     if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
@@ -77,7 +80,7 @@ def _blocked_at(grid, x, y, z):
     return grid[x, y, z] != 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_risk(grid, risk, use_risk, ax, ay, az, bx, by, bz):
     """Walk the cells the segment a-b touches (Amanatides-Woo): -1 if one is blocked,
     else the largest risk cost among them (0 without `use_risk`).
@@ -142,13 +145,13 @@ def segment_risk(grid, risk, use_risk, ax, ay, az, bx, by, bz):
 _NO_RISK = np.zeros((1, 1, 1), dtype=np.float32)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_free(grid, ax, ay, az, bx, by, bz):
     """True when every cell the segment a-b touches is free (see `segment_risk`)."""
     return segment_risk(grid, _NO_RISK, False, ax, ay, az, bx, by, bz) >= 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def polyline_free(grid, pts):
     """True when every segment of the polyline `pts` (M, 3), in cell units, is free."""
     for i in range(pts.shape[0] - 1):
@@ -157,13 +160,13 @@ def polyline_free(grid, pts):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _visible(grid, risk, use_risk, p, q, allowed_risk):
     r = segment_risk(grid, risk, use_risk, p[0], p[1], p[2], q[0], q[1], q[2])
     return r >= 0.0 and r <= allowed_risk + 1e-6
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def shortcut(grid, risk, use_risk, pts):
     """Curve minimisation (Alg. 12): keep a point only where line of sight breaks.
 
@@ -207,7 +210,7 @@ def shortcut(grid, risk, use_risk, pts):
     return keep[:count]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_risks(grid, risk, use_risk, pts):
     """Per segment of `pts`: -1 where blocked, else the largest risk cost it touches."""
     out = np.zeros(max(pts.shape[0] - 1, 0), dtype=np.float64)
@@ -219,7 +222,7 @@ def segment_risks(grid, risk, use_risk, pts):
 # --- a binary min-heap over parallel arrays (key, item), grown on demand -------------
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_push(keys, items, size, key, item):
     if size == keys.shape[0]:
         new_keys = np.empty(keys.shape[0] * 2, dtype=keys.dtype)
@@ -241,7 +244,7 @@ def _heap_push(keys, items, size, key, item):
     return keys, items, size + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heap_pop(keys, items, size):
     """Remove the minimum; returns (key, item, new_size). The caller checks size > 0."""
     key = keys[0]
@@ -298,7 +301,7 @@ _NO_G = np.int32(2**31 - 1)
 _NO_MOVE = np.uint8(255)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _octile_milli(dx, dy, dz):
     """Exact 26-connected grid distance in milli-cells with the rounded step costs."""
     a = abs(dx)
@@ -330,7 +333,7 @@ def bucket_count(max_step_cost: int) -> int:
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar_init(blocked, start, start_h, n_buckets):
     """A* state over a flat padded grid: flags, g, the move into each cell, the bucket queue.
 
@@ -353,7 +356,7 @@ def astar_init(blocked, start, start_h, n_buckets):
     return flags, g, parent, heads, pool_cell, pool_next, state
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar_run(flags, risk, use_risk, padded_shape, goal, g, parent, heads, pool_cell, pool_next, state,
               max_expansions, deltas, via_mask, step_cost):
     """Expand up to `max_expansions` nodes. Returns (status, pool_cell, pool_next, expanded).
@@ -441,7 +444,7 @@ def astar_run(flags, risk, use_risk, padded_shape, goal, g, parent, heads, pool_
     return status, pool_cell, pool_next, expanded
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_moves(parent, deltas, goal):
     """Flat cell indices from the start to `goal`, walking back the recorded moves."""
     count = 1
@@ -458,7 +461,7 @@ def trace_moves(parent, deltas, goal):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_parents(parent, goal):
     """Flat cell indices from the start to `goal`, following `parent` links."""
     count = 1
@@ -477,7 +480,7 @@ def trace_parents(parent, goal):
 # --- artificial potential field --------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal):
     """Attraction (Eq. 4.3) plus the goal-scaled repulsion of the improved APF (Eqs. 4.15-4.17).
 
@@ -497,7 +500,7 @@ def _potential(clear, x, y, z, tx, ty, tz, k_att, eta, influence, n_goal):
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _append_cell(path, count, x, y, z):
     """Append a cell to a growable (cap, 3) path; returns (path, count)."""
     if count + 1 > path.shape[0]:
@@ -510,7 +513,7 @@ def _append_cell(path, count, x, y, z):
     return path, count + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apf_descend(grid, clear, sx, sy, sz, tx, ty, tz, k_att, eta, influence, n_goal, allow_escape,
                 los_every, max_steps, visit_stamp, parent, offsets, via, via_count):
     """Steepest descent of the potential from s toward t over free cells.

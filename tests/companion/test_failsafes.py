@@ -51,9 +51,53 @@ def make_flight(**config):
     return f, link
 
 
+def frames_seen(f, vehicle_time_s, mapped=True):
+    """Frames received up to `vehicle_time_s` (and integrated into the map, unless not `mapped`)."""
+    f._last_frame_t = vehicle_time_s
+    if mapped:
+        f._mapped_frame_t = vehicle_time_s
+
+
+def test_a_lagging_map_holds_the_trajectory_until_it_catches_up():
+    f, _ = make_flight()
+    frames_seen(f, 0.4)
+    f.clock.t = 0.5
+    _, v1, _ = f._setpoint()
+    assert np.linalg.norm(v1) > 0
+    frames_seen(f, 1.9, mapped=False)  # frames arrive; the map is still at 0.4 s
+    f.clock.t = 2.0
+    p2, v2, _ = f._setpoint()
+    f.clock.t = 2.5
+    p3, v3, _ = f._setpoint()
+    assert np.allclose(v2, 0) and np.allclose(p2, p3)
+    assert any("map lags" in e for e in f.log.events)
+    assert not any("sensor stream lost" in e for e in f.log.failsafes)
+    frames_seen(f, 2.55)
+    f.clock.t = 2.6
+    f._setpoint()
+    f.clock.t = 3.6
+    frames_seen(f, 3.5)
+    p4, _, _ = f._setpoint()
+    assert np.linalg.norm(p4 - p3) > 0.5  # caught up: flying again
+
+
+def test_a_late_replan_stops_the_vehicle_where_the_new_plan_starts():
+    f, _ = make_flight()
+    frames_seen(f, 1e9)
+    f.clock.t = 1.0
+    f._setpoint()
+    f._replan_asked = (1.0, 0.0)  # a blockage seen at t = 1.0 s
+    f.clock.t = 1.0 + flight_module.PLAN_LEAD_S
+    splice, _, _ = f._setpoint()
+    f.clock.t = 3.0  # the plan is late
+    p_late, v_late, _ = f._setpoint()
+    assert np.allclose(v_late, 0) and np.allclose(p_late, splice, atol=1e-6)
+    assert f.log.stalled_s > 1.0
+
+
 def test_sensor_stream_lost_holds_then_continues():
     f, _ = make_flight()
-    f._last_frame_t = 0.0
+    frames_seen(f, 0.0)
     f.clock.t = 0.5
     p1, v1, _ = f._setpoint()
     assert np.linalg.norm(v1) > 0  # flying
@@ -63,11 +107,11 @@ def test_sensor_stream_lost_holds_then_continues():
     p3, v3, _ = f._setpoint()
     assert np.allclose(v2, 0) and np.allclose(v3, 0) and np.allclose(p2, p3)  # holding
     assert any("sensor stream lost" in text for text in f.log.failsafes)
-    f._last_frame_t = 3.1  # frames are back
+    frames_seen(f, 3.1)  # frames are back
     f.clock.t = 3.2
     p4, v4, _ = f._setpoint()
     f.clock.t = 4.2
-    f._last_frame_t = 4.1
+    frames_seen(f, 4.1)
     p5, _, _ = f._setpoint()
     assert np.linalg.norm(p5 - p4) > 0.1  # moving on from where it held
     assert any("sensor stream back" in text for text in f.log.events)
@@ -106,7 +150,7 @@ def test_both_planners_failing_raises(monkeypatch):
 
 def test_low_battery_ends_the_mission():
     f, link = make_flight()
-    f._last_frame_t = 1e9  # frames keep coming
+    frames_seen(f, 1e9)  # frames keep coming
     link.battery_remaining = 0.15
 
     async def run():
@@ -122,7 +166,7 @@ def test_autopilot_link_lost_stops_streaming_and_does_not_resume():
     import time
 
     f, link = make_flight()
-    f._last_frame_t = 1e9
+    frames_seen(f, 1e9)
     link.last_telemetry_wall = time.monotonic() - 5.0  # nothing heard for 5 s
 
     async def run():
