@@ -213,6 +213,7 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "events": log.events if log else [],
         "failsafes": log.failsafes if log else [],
         "waits_for_moving_obstacles": log.waits if log else 0,
+        "detours_around_moving_obstacles": log.detours if log else 0,
         "waited_s": round(log.waited_s, 2) if log else 0.0,
         **timing,
         **(usage or {}),

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion.planning import problem_from_grid
+from companion.planning import problem_from_grid, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
-from companion.tracking import ObstacleTracker
+from companion.tracking import ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import VoxelMap
 from mapping.sensor_wire import DepthFrame
@@ -55,7 +55,8 @@ class FlightConfig:
     takeoff_altitude_m: float | None = None
     plan_time_limit_s: float = 2.0
     goal_tolerance_m: float = 0.3
-    max_plan_failures: int = 20
+    max_plan_failures: int = 20  # in a row, 0.5 s apart: then the goal counts as unreachable
+    unreachable_action: str = "land"  # or "return"
     mission_timeout_s: float = 300.0  # vehicle time
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
     sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
@@ -74,7 +75,7 @@ class FlightConfig:
             bounds_max=tuple(mission.bounds_max or default_bounds_max),
             planner=mission.planner, replanner=mission.replanner, speed_m_s=mission.speed_m_s,
             robot_radius_m=mission.robot_radius_m, risk_zone_m=mission.risk_zone_m, horizon_m=mission.horizon_m,
-            takeoff_altitude_m=mission.takeoff_altitude_m,
+            takeoff_altitude_m=mission.takeoff_altitude_m, unreachable_action=mission.on_unreachable,
         )
         settings.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**settings)
@@ -94,6 +95,8 @@ class FlightLog:
     goal_time_s: float | None = None
     waits: int = 0
     waited_s: float = 0.0
+    detours: int = 0  # side-steps and replans around moving obstacles
+    unreachable: bool = False
     failsafes: list[str] = field(default_factory=list)  # which fired, and why
     # For the benchmarks: when each setpoint went out (wall and vehicle clocks), how long
     # each replan took from the arrival of the frame that revealed the blockage to the
@@ -120,6 +123,8 @@ class Flight:
         self.tracker = ObstacleTracker()
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
+        self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
+        self._detour_pending = False  # asked for until the planning job has answered it
         self._last_tick: float | None = None
         self._last_frame_t = -np.inf  # vehicle time of the newest frame received
         self._mapped_frame_t = -np.inf  # ... and of the newest frame in the map
@@ -191,14 +196,33 @@ class Flight:
 
     # --- planning --------------------------------------------------------------------
 
-    def _plan_sync(self, start: np.ndarray, planner_name: str) -> np.ndarray:
+    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=()) -> np.ndarray:
+        """A path from `start` to the current goal in the map as it is now.
+
+        `swept`: moving obstacles' predicted sweeps, planned around. `evade`: side-step
+        points out of a moving obstacle's way; the path goes to the first one that is free
+        (and off the sweep) before heading for the goal.
+        """
         grid = self.map.occupied_grid()
-        problem = problem_from_grid(grid, start, self.goal, self.config.robot_radius_m, self.config.risk_zone_m,
-                                    seed=self.config.seed * 1000 + len(self.log.plan_times_s), time_limit_s=self.config.plan_time_limit_s)
+        c = self.config
+
+        def make(g, at):
+            return problem_from_grid(g, at, self.goal, c.robot_radius_m, c.risk_zone_m,
+                                     seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s)
+
+        problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
+        if len(evade):
+            static = make(grid, start)
+            for target in evade:
+                if static.points_free(target)[0] and problem.points_free(target)[0] \
+                        and static.segment_free(start, target):
+                    rest = self._plan_with_fallback(dataclasses.replace(problem, start=target), planner_name)
+                    return np.vstack([start, rest])
+            raise PlanningError("no_path", "no free side-step out of the moving obstacle's way")
         if not problem.points_free(start)[0]:
-            # Conservative inflation can leave the vehicle's own cell blocked: step to the
-            # nearest free cell first (a short move away from what it is near).
-            start_free = _nearest_free(problem, start, max_m=1.0)
+            # Conservative inflation (or a moving obstacle's sweep) can leave the vehicle's
+            # own cell blocked: step to the nearest free cell first.
+            start_free = _nearest_free(problem, start, max_m=1.5 if swept else 1.0)
             if start_free is None:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
             problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
@@ -218,10 +242,15 @@ class Flight:
 
     async def _planning_job(self) -> None:
         first = True
+        failures_in_a_row = 0
         while not self._done.is_set():
             await self._need_plan.wait()
             self._need_plan.clear()
-            lead_s = PLAN_LEAD_S  # plan from where the vehicle will be when the plan is ready
+            # Plan from where the vehicle will be when the plan is ready; a held trajectory
+            # (waiting, detouring, paused) stays where it is, so plan from there, at rest.
+            held = self._detour_pending or self._waiting_since is not None or self.paused \
+                or self._sensor_lost or self._map_lagging
+            lead_s = 0.0 if held else PLAN_LEAD_S
             now = self.clock.now()
             asked = self._replan_asked
             if self.trajectory is not None:
@@ -230,24 +259,40 @@ class Flight:
             else:
                 start, speed = self.link.position_m.copy(), 0.0
             name = self.config.planner if first else self.config.replanner
+            swept, evade = (), ()
+            moving, self._moving_plan = self._moving_plan, None
+            if moving is not None:
+                kind, track = moving
+                swept = self.tracker.swept(now + lead_s)
+                if kind == "evade":
+                    clearance = track.radius_m + self.config.robot_radius_m + self._moving_margin() + 0.3
+                    evade = evasion_targets(track, start, now + lead_s, clearance)
             t0 = time.perf_counter()
             try:
                 async with self._map_lock:
-                    path = await asyncio.to_thread(self._plan_sync, start, name)
+                    path = await asyncio.to_thread(self._plan_sync, start, name, swept, evade)
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
                 self._hold_here()
                 self._replan_asked = None
-                if self.log.plan_failures >= self.config.max_plan_failures:
-                    self.log.events.append("too many failed plans: giving up")
+                self._detour_pending = False
+                failures_in_a_row += 1
+                if failures_in_a_row >= self.config.max_plan_failures:
+                    action = self.config.unreachable_action
+                    self.log.failsafes.append(
+                        f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: held while "
+                        f"{failures_in_a_row} plans failed (last: {exc.status.value}); {action}")
+                    self.log.unreachable = True
+                    self.end = action
                     self._done.set()
                     return
                 await self.clock.sleep(0.5)
                 self._need_plan.set()
                 continue
             self.log.plan_times_s.append(time.perf_counter() - t0)
-            late = self.clock.now() > now + lead_s  # the vehicle has been held at the splice point
+            failures_in_a_row = 0
+            late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed)
@@ -260,6 +305,7 @@ class Flight:
             self.trajectory, self.trajectory_t0 = traj, (self.clock.now() if late else now + lead_s)
             self.hold_point = None
             self._replan_asked = None
+            self._detour_pending = False
             self._new_trajectory_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
@@ -270,30 +316,59 @@ class Flight:
 
     # --- setpoints -------------------------------------------------------------------
 
+    def _moving_margin(self) -> float:
+        return max(self.config.dynamic_margin_m, self.config.risk_zone_m)
+
     def _give_way(self, now: float) -> bool:
-        """Wait (the trajectory's clock stops) while a moving obstacle is predicted to cross it."""
+        """Deal with moving obstacles predicted to cross the timed trajectory.
+
+        Wait (the trajectory's clock stops) if the point where the vehicle is stays clear of
+        the prediction; if the obstacle is coming at that point, side-step out of its way
+        and replan around its sweep; a wait that lasts too long replans around it too.
+        Returns True while the trajectory is held.
+        """
         last, self._last_tick = self._last_tick, now
-        track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, self.config.robot_radius_m,
-                                      max(self.config.dynamic_margin_m, self.config.risk_zone_m))
+        if self._detour_pending:  # a detour is being planned: hold meanwhile
+            if last is not None:
+                self.trajectory_t0 += now - last
+            return True
+        r, margin = self.config.robot_radius_m, self._moving_margin()
+        track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, r, margin)
         if track is None:
             if self._waiting_since is not None:
                 self.log.waited_s += now - self._waiting_since
                 self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing")
                 self._waiting_since = None
             return False
-        if self._waiting_since is None:
+        # Waiting is only worth it if the obstacle will not come to where the vehicle waits
+        # within as long as it would wait.
+        threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=self.config.max_wait_s)
+        if threat is not None:
+            self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the vehicle: "
+                                   f"side-stepping")
+            self.log.detours += 1
+            self._end_wait(now)
+            self._moving_plan, self._detour_pending = ("evade", threat), True
+            self._need_plan.set()
+        elif self._waiting_since is None:
             self._waiting_since = now
             self.log.waits += 1
             self._waiting_for = track.id
             self.log.events.append(f"t={now:.1f}s: moving obstacle {track.id} will cross the path: waiting")
         elif now - self._waiting_since > self.config.max_wait_s:
             self.log.events.append(f"t={now:.1f}s: obstacle {track.id} does not clear: replanning around it")
-            self._waiting_since = None
+            self.log.detours += 1
+            self._end_wait(now)
+            self._moving_plan, self._detour_pending = ("avoid", track), True
             self._need_plan.set()
-            return False
         if last is not None:
             self.trajectory_t0 += now - last  # hold the trajectory where it is
         return True
+
+    def _end_wait(self, now: float) -> None:
+        if self._waiting_since is not None:
+            self.log.waited_s += now - self._waiting_since
+            self._waiting_since = None
 
     def _sensors_lost(self, now: float) -> bool:
         """Hold while the depth stream is silent: flying on into what it cannot see is unsafe."""

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 MISSION_FORMAT = "trilha-mission/1"
+UNREACHABLE_ACTIONS = ("land", "return")
 END_ACTIONS = ("land", "hold", "return")
 EARTH_RADIUS_M = 6_378_137.0
 
@@ -43,6 +44,7 @@ class Mission:
     horizon_m: float = 4.0
     takeoff_altitude_m: float | None = None
     end: str = "land"
+    on_unreachable: str = "land"  # when the goal cannot be reached: hold and report, then this
     name: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -83,7 +85,7 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
     if not isinstance(data, dict):
         raise MissionError([("", "a mission must be a JSON object")], source)
     known = {"format", "name", "waypoints", "bounds", "planner", "replanner", "speed_m_s", "robot_radius_m",
-             "risk_zone_m", "horizon_m", "takeoff_altitude_m", "end"}
+             "risk_zone_m", "horizon_m", "takeoff_altitude_m", "end", "on_unreachable"}
     for key in data:
         if key not in known:
             problems.append((key, f"unknown field (expected one of: {', '.join(sorted(known))})"))
@@ -151,6 +153,9 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
     end = data.get("end", "land")
     if end not in END_ACTIONS:
         problems.append(("end", f"must be one of {', '.join(END_ACTIONS)}, got {end!r}"))
+    on_unreachable = data.get("on_unreachable", "land")
+    if on_unreachable not in UNREACHABLE_ACTIONS:
+        problems.append(("on_unreachable", f"must be one of {', '.join(UNREACHABLE_ACTIONS)}, got {on_unreachable!r}"))
     if "name" in data and not isinstance(data["name"], str):
         problems.append(("name", "must be a string"))
     if problems:
@@ -158,7 +163,8 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
     return Mission(
         waypoints=tuple(wp for _, wp in waypoints), bounds_min=bounds_min, bounds_max=bounds_max,
         planner=data.get("planner", "astar"), replanner=data.get("replanner", "astar"),
-        **{k: v for k, v in values.items() if v is not None}, end=end, name=data.get("name", ""),
+        **{k: v for k, v in values.items() if v is not None}, end=end, on_unreachable=on_unreachable,
+        name=data.get("name", ""),
     )
 
 

@@ -33,6 +33,29 @@ def problem_from_grid(
     )
 
 
+def with_moving_obstacles(grid: OccupancyGrid, swept) -> OccupancyGrid:
+    """A copy of `grid` with the predicted sweep of moving obstacles marked occupied.
+
+    `swept` is a list of (centres (K, 3), radius): where each obstacle will be over the
+    next seconds. Planning around the sweep is the time-agnostic, conservative way of
+    keeping clear of something that moves; inflation by the robot radius follows as usual.
+    """
+    occupied = grid.occupied.copy()
+    res, origin = grid.resolution_m, np.asarray(grid.origin_m, dtype=float)
+    shape = np.array(occupied.shape)
+    for centres, radius in swept:
+        for c in np.atleast_2d(centres)[:, : occupied.ndim]:
+            lo = np.clip(np.floor((c - radius - origin) / res).astype(int), 0, shape)
+            hi = np.clip(np.ceil((c + radius - origin) / res).astype(int) + 1, 0, shape)
+            if np.any(hi <= lo):
+                continue
+            axes = [origin[d] + (np.arange(lo[d], hi[d]) + 0.5) * res - c[d] for d in range(occupied.ndim)]
+            dist2 = sum(np.meshgrid(*[a * a for a in axes], indexing="ij"))
+            window = tuple(slice(a, b) for a, b in zip(lo, hi))
+            occupied[window] |= dist2 <= (radius + res * np.sqrt(occupied.ndim) / 2) ** 2
+    return OccupancyGrid(occupied, origin.copy(), res)
+
+
 def problem_from_world(
     world: World,
     resolution_m: float | None = None,

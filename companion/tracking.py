@@ -6,6 +6,12 @@ short history; its velocity is the least-squares slope of position over time, an
 predicted forward at constant velocity (the world format's obstacles move in straight
 lines). A conflict is a predicted pass within the robot radius plus the obstacle's radius
 plus a margin (the risk zone) of where the vehicle's timed trajectory will be then.
+
+What the companion does about one (Sec. 5.8's "deviate or wait", with time in it): wait
+when the point it would wait at stays clear of the prediction; when the obstacle is
+coming at that point, side-step out of its way (`evasion_targets`, perpendicular to its
+motion) and replan around its predicted sweep (`swept`), which is also what a wait that
+lasts too long turns into.
 """
 
 from __future__ import annotations
@@ -58,6 +64,25 @@ class ObstacleTracker:
         for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
             del self.tracks[ident]  # out of view for a while: no longer predicted
 
+    def trusted(self) -> list[Track]:
+        return [t for t in self.tracks.values() if len(t.history) >= 3]  # enough to trust a velocity
+
+    def threatens(self, point_m: np.ndarray, now_s: float, robot_radius_m: float, margin_m: float,
+                  lookahead_s: float = 4.0, step_s: float = 0.1) -> Track | None:
+        """The first track predicted to pass too close to a vehicle holding at `point_m`."""
+        times = np.arange(now_s, now_s + lookahead_s, step_s)
+        for track in self.trusted():
+            obstacle = np.array([track.predict(t) for t in times])
+            gap = np.linalg.norm(obstacle - point_m, axis=1) - track.radius_m - robot_radius_m
+            if (gap < margin_m).any():
+                return track
+        return None
+
+    def swept(self, now_s: float, horizon_s: float = 4.0, step_s: float = 0.2) -> list[tuple[np.ndarray, float]]:
+        """Each trusted track's predicted centres over the horizon, with its radius."""
+        times = np.arange(now_s, now_s + horizon_s + 1e-9, step_s)
+        return [(np.array([t.predict(x) for x in times]), t.radius_m) for t in self.trusted()]
+
     def conflict(self, trajectory: Trajectory, trajectory_t0: float, now_s: float, robot_radius_m: float,
                  margin_m: float, lookahead_s: float = 4.0, step_s: float = 0.1) -> Track | None:
         """The first track predicted to come too close to the vehicle within `lookahead_s`."""
@@ -65,11 +90,42 @@ class ObstacleTracker:
             return None
         times = np.arange(now_s, now_s + lookahead_s, step_s)
         vehicle = np.array([trajectory.sample(t - trajectory_t0).position_m for t in times])
-        for track in self.tracks.values():
-            if len(track.history) < 3:
-                continue  # not enough to trust a velocity yet
+        for track in self.trusted():
             obstacle = np.array([track.predict(t) for t in times])
             gap = np.linalg.norm(vehicle - obstacle, axis=1) - track.radius_m - robot_radius_m
             if (gap < margin_m).any():
                 return track
         return None
+
+
+def evasion_targets(track: Track, position_m: np.ndarray, now_s: float, clearance_m: float) -> list[np.ndarray]:
+    """Points `clearance_m` beyond the obstacle's predicted line, perpendicular to its motion.
+
+    The side the vehicle already is on comes first, then the other side, then above and
+    below; the caller keeps the first one its map says is free.
+    """
+    o = track.predict(now_s)
+    u = track.velocity_m_s
+    speed = float(np.linalg.norm(u))
+    if speed < 0.05:  # not moving: step directly away from it
+        away = position_m - o
+        n = away / max(np.linalg.norm(away), 1e-9)
+        return [o + n * clearance_m]
+    u = u / speed
+    rel = position_m - o
+    perp = rel - u * float(rel @ u)  # the vehicle's offset from the obstacle's line
+    side = np.cross(u, [0.0, 0.0, 1.0])
+    if np.linalg.norm(side) < 1e-6:  # a vertical mover: any horizontal direction is across it
+        side = np.array([1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    if float(perp @ side) < 0:
+        side = -side
+    up = np.cross(side, u)
+    up = up if up[2] >= 0 else -up
+    nearest_on_line = o + u * float(rel @ u)
+    out = []
+    for direction in (side, -side, up, -up):
+        # keep the offset across `direction`, set the one along it to the clearance
+        keep = perp - direction * float(perp @ direction)
+        out.append(nearest_on_line + keep + direction * clearance_m)
+    return out

@@ -191,3 +191,35 @@ def test_a_start_cell_blocked_by_inflation_steps_to_the_nearest_free_cell():
     np.testing.assert_allclose(path[0], start)
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
     assert np.linalg.norm(path[1] - start) <= 1.0  # first a short step away
+
+
+@pytest.mark.parametrize("action", ["land", "return"])
+def test_unreachable_goal_holds_reports_then_acts_as_configured(monkeypatch, action):
+    f, link = make_flight(max_plan_failures=3, unreachable_action=action)
+    f.trajectory = None  # hovering, about to plan
+
+    class Sealed:
+        def plan(self, problem):
+            raise PlanningError(PlanStatus.NO_PATH, "the goal is walled in")
+
+    monkeypatch.setattr(flight_module, "create", lambda name, **kw: Sealed())
+
+    async def run():
+        f._need_plan.set()
+        await asyncio.wait_for(f._planning_job(), 5)
+
+    asyncio.run(run())
+    assert f._done.is_set() and f.log.unreachable and f.end == action
+    assert f.trajectory is None and f.hold_point is not None  # it held meanwhile
+    assert any("unreachable" in text and text.endswith(action) for text in f.log.failsafes)
+    assert f.log.plan_failures == 3
+
+
+def test_mission_on_unreachable_reaches_the_flight_config():
+    from companion.mission import MissionError, parse_mission
+
+    mission = parse_mission({"format": "trilha-mission/1", "waypoints": [[1, 1, 1]], "on_unreachable": "return"},
+                            "m.json")
+    assert FlightConfig.for_mission(mission, (0, 0, 0), (10, 10, 3)).unreachable_action == "return"
+    with pytest.raises(MissionError, match="on_unreachable"):
+        parse_mission({"format": "trilha-mission/1", "waypoints": [[1, 1, 1]], "on_unreachable": "panic"}, "m.json")

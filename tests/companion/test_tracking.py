@@ -39,3 +39,43 @@ def test_tracks_are_forgotten_when_out_of_view():
     _feed(tracker, [0, 0, 0], [1, 0, 0], [0.0, 0.1, 0.2])
     tracker.update(5.0, [])
     assert not tracker.tracks
+
+
+def test_an_obstacle_coming_at_a_holding_vehicle_is_a_threat_and_a_crossing_one_is_not():
+    at = np.array([5.0, 5.0, 1.5])
+    head_on, passing = ObstacleTracker(), ObstacleTracker()
+    _feed(head_on, [12.0, 5.0, 1.5], [-0.8, 0.0, 0.0], np.arange(0, 0.5, 0.1))
+    _feed(passing, [8.0, 0.0, 1.5], [0.0, 0.8, 0.0], np.arange(0, 0.5, 0.1))  # crosses x = 8, 3 m away
+    assert head_on.threatens(at, 0.4, 0.3, 0.3, lookahead_s=10.0) is not None
+    assert head_on.threatens(at, 0.4, 0.3, 0.3, lookahead_s=4.0) is None  # too far to matter yet
+    assert passing.threatens(at, 0.4, 0.3, 0.3, lookahead_s=10.0) is None
+
+
+def test_evasion_targets_clear_the_obstacle_line_by_the_clearance():
+    from companion.tracking import evasion_targets
+
+    tracker = ObstacleTracker()
+    _feed(tracker, [12.0, 5.0, 1.5], [-0.8, 0.0, 0.0], np.arange(0, 0.5, 0.1))
+    track = tracker.tracks[1]
+    vehicle = np.array([5.0, 5.2, 1.5])  # slightly north of the obstacle's line
+    targets = evasion_targets(track, vehicle, 0.4, clearance_m=1.3)
+    assert len(targets) == 4
+    first = targets[0]
+    assert first[1] > 5.0 + 1.29 and abs(first[0] - 5.0) < 1e-6  # north side first, same x
+    for t in targets:  # every one is the clearance away from the obstacle's line (y = 5, z = 1.5)
+        assert np.hypot(t[1] - 5.0, t[2] - 1.5) >= 1.3 - 1e-6
+
+
+def test_moving_obstacle_sweep_is_marked_occupied():
+    from companion.planning import with_moving_obstacles
+    from mapping import OccupancyGrid
+
+    grid = OccupancyGrid(np.zeros((100, 50, 20), dtype=bool), np.zeros(3), 0.1)
+    tracker = ObstacleTracker()
+    _feed(tracker, [8.0, 2.5, 1.0], [-1.0, 0.0, 0.0], np.arange(0, 0.5, 0.1))
+    swept = tracker.swept(0.4, horizon_s=2.0)
+    marked = with_moving_obstacles(grid, swept)
+    assert not grid.occupied.any()  # the map itself is untouched
+    cell = lambda p: tuple(np.floor(np.asarray(p) / 0.1).astype(int))
+    assert marked.occupied[cell([7.6, 2.5, 1.0])] and marked.occupied[cell([5.7, 2.5, 1.0])]  # along the sweep
+    assert not marked.occupied[cell([7.6, 3.2, 1.0])] and not marked.occupied[cell([4.5, 2.5, 1.0])]

@@ -15,7 +15,8 @@ import sys
 import pytest
 
 
-@pytest.mark.parametrize("world,speed", [("indoor-simple-3d", 3.0), ("indoor-unstructured-3d", 2.0)])
+@pytest.mark.parametrize("world,speed", [("indoor-simple-3d", 3.0), ("indoor-unstructured-3d", 2.0),
+                                         ("indoor-dynamic-3d", 2.0)])
 def test_demo_flies_to_the_goal_without_collision(tmp_path, world, speed):
     report = tmp_path / "report.json"
     png = tmp_path / "flight.png"
@@ -33,6 +34,21 @@ def test_demo_flies_to_the_goal_without_collision(tmp_path, world, speed):
     assert png.stat().st_size > 10_000
     referee = json.loads((tmp_path / "report-referee.json").read_text())
     assert not referee["crashed"]
+
+
+def test_side_steps_an_obstacle_flying_straight_at_it(tmp_path):
+    """Waiting would be hit: the sphere flies along the vehicle's path towards it."""
+    world = os.path.join(os.path.dirname(__file__), "..", "data", "head-on-3d.json")
+    report = tmp_path / "report.json"
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", "2",
+                          "--report", str(report), "--png", ""],
+                         capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert report.exists(), out.stderr[-3000:]
+    data = json.loads(report.read_text())
+    assert out.returncode == 0, (out.stdout[-2000:], data["events"], data["error"])
+    assert data["collisions"] == [] and data["reached_goal"]
+    assert any("side-stepping" in e for e in data["events"])
+    assert data["min_clearance_m"] > 0.1
 
 
 def test_demo_flies_a_two_waypoint_mission(tmp_path):
