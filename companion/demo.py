@@ -33,6 +33,9 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
     p.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, metavar="FILE", help="companion settings, TOML or JSON")
+    p.add_argument("--prior-map", default=None, metavar="FILE",
+                   help="give the companion a prior map (a world .json or a .pcd/.ply cloud): a known-map flight")
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
@@ -47,7 +50,7 @@ def _free_port(kind) -> int:
 SITL_HOME = (47.397742, 8.545594, 488.0)  # the SITL's default home, which the demo launches it with
 
 
-async def _fly(world, args, mav_port: int, sensor_port: int, mission=None):
+async def _fly(world, args, mav_port: int, sensor_port: int, mission=None, settings=None, prior=None):
     from companion.flight import Flight, FlightConfig
     from companion.vehicle_link import VehicleLink
 
@@ -58,13 +61,15 @@ async def _fly(world, args, mav_port: int, sensor_port: int, mission=None):
             config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
                                   replanner=args.replanner, speed_m_s=args.flight_speed,
                                   robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]),
-                                  seed=args.seed)
-            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config)
+                                  **{**(settings or {}), "seed": args.seed})
+            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config, prior_points=prior)
         else:
-            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max, seed=args.seed)
+            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max,
+                                              **{**(settings or {}), "seed": args.seed})
             if config.takeoff_altitude_m is None:
                 config.takeoff_altitude_m = float(world.start[2])
-            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end)
+            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end,
+                            prior_points=prior)
         log = await flight.fly()
         return log, flight
     finally:
@@ -94,6 +99,9 @@ def run(args) -> int:
             mission = load_mission(args.mission, home=SITL_HOME, planners=available())
         except MissionError as exc:
             raise UserError(str(exc)) from None
+    from companion.service import load_settings
+
+    settings, prior = load_settings(args.config, args.prior_map, None)
     mav_port, sensor_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
     out = Path(args.report)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -106,7 +114,7 @@ def run(args) -> int:
     wall0 = time.monotonic()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission))
+        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission, settings, prior))
         error = None
     except Exception as exc:  # the flight failed: still report what happened, and exit 1
         log, flight, error = None, None, f"{type(exc).__name__}: {exc}"

@@ -109,8 +109,10 @@ class FlightLog:
 
 
 class Flight:
-    def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land"):
-        """`goal_enu` is one point (3,) or the mission's waypoints in order (N, 3)."""
+    def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land",
+                 prior_points: np.ndarray | None = None):
+        """`goal_enu` is one point (3,) or the mission's waypoints in order (N, 3); `prior_points`
+        are obstacle points known before the flight (a prior map), which the sensors may correct."""
         self.link = link
         self.config = config
         goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
@@ -136,6 +138,9 @@ class Flight:
         self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
+        if prior_points is not None and len(prior_points):
+            marked = self.map.add_prior(prior_points)
+            self.log.events.append(f"prior map: {marked} occupied voxels before take-off")
         self.trajectory: Trajectory | None = None
         self.trajectory_t0 = 0.0
         self.hold_point: np.ndarray | None = None

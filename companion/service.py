@@ -31,14 +31,48 @@ def register(sub) -> None:
     p.add_argument("--token", default=None, help="required when --api is not on loopback")
     p.add_argument("--bounds", default="-25,-25,0,25,25,8", metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX",
                    help="operating area mapped when a mission gives none (ENU m)")
-    p.add_argument("--resolution", type=float, default=0.1, metavar="M")
+    p.add_argument("--resolution", type=float, default=None, metavar="M", help="map voxel size (default 0.1)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="companion settings, TOML or JSON (see companion/config.py)")
+    p.add_argument("--prior-map", default=None, metavar="FILE",
+                   help="obstacles known before flying: a trilha-world/1 .json or a .pcd/.ply cloud")
     p.set_defaults(handler=run)
 
 
+def load_settings(config_path: str | None, prior_map: str | None, resolution_m: float | None) -> tuple[dict, object]:
+    """Settings from `--config` (CLI flags win) and the prior map's points; UserError on bad files."""
+    from companion.config import ConfigError, load_config
+    from mapping.prior import prior_points
+    from planners import available
+
+    settings: dict = {}
+    if config_path:
+        try:
+            settings = load_config(config_path, available())
+        except ConfigError as exc:
+            raise UserError(str(exc)) from None
+    if resolution_m is not None:
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise UserError(f"--resolution must be positive, got {resolution_m}")
+        settings["resolution_m"] = resolution_m
+    prior = prior_map or settings.pop("prior_map", None)
+    settings.pop("prior_map", None)
+    points = None
+    if prior:
+        try:
+            points = prior_points(prior, settings.get("resolution_m", 0.1))
+        except ValueError as exc:
+            raise UserError(f"prior map: {exc}") from None
+    return settings, points
+
+
 class CompanionService:
-    def __init__(self, connect_url: str, sensors_url: str, bounds: tuple, resolution_m: float, token: str | None):
+    def __init__(self, connect_url: str, sensors_url: str, bounds: tuple, token: str | None,
+                 settings: dict | None = None, prior_points=None):
         self.connect_url, self.sensors_url = connect_url, sensors_url
-        self.bounds, self.resolution_m, self.token = bounds, resolution_m, token
+        self.bounds, self.token = bounds, token
+        self.settings = settings or {}  # FlightConfig fields from --config and the flags
+        self.prior_points = prior_points
         self.state = "connecting"
         self.link = None
         self.flight = None
@@ -157,8 +191,9 @@ class CompanionService:
     async def _fly(self, mission) -> None:
         from companion.flight import Flight, FlightConfig
 
-        config = FlightConfig.for_mission(mission, self.bounds[:3], self.bounds[3:], resolution_m=self.resolution_m)
-        self.flight = Flight(self.link, self.sensors_url, np.array(mission.waypoints), config, mission.end)
+        config = FlightConfig.for_mission(mission, self.bounds[:3], self.bounds[3:], **self.settings)
+        self.flight = Flight(self.link, self.sensors_url, np.array(mission.waypoints), config, mission.end,
+                             prior_points=self.prior_points)
         self.state = "flying"
         self.last_error = None
         try:
@@ -205,7 +240,8 @@ def run(args) -> int:
             raise ValueError
     except ValueError:
         raise UserError(f"--bounds expects XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with min < max, got {args.bounds!r}") from None
-    service = CompanionService(args.connect, args.sensors, bounds, args.resolution, args.token)
+    settings, prior = load_settings(args.config, args.prior_map, args.resolution)
+    service = CompanionService(args.connect, args.sensors, bounds, args.token, settings, prior)
     try:
         asyncio.run(service.run(host, port_i))
     except KeyboardInterrupt:

@@ -165,6 +165,23 @@ class VoxelMap:
 
     # --- updates ---------------------------------------------------------------------
 
+    def add_prior(self, points_world) -> int:
+        """Mark the voxels holding `points_world` (N, 3) occupied, as a known map would.
+
+        They get the hit log-odds of a few observations, not the clamp: what the sensors see
+        later can still clear a prior that is wrong. Points outside the map or not finite
+        are ignored. Returns how many voxels were marked.
+        """
+        pts = np.atleast_2d(np.asarray(points_world, dtype=float))
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"prior points must be (N, 3), got shape {pts.shape}")
+        idx = np.floor((pts[np.all(np.isfinite(pts), axis=1)] - self.origin_m) / self.resolution_m).astype(np.int64)
+        idx = idx[np.all((idx >= 0) & (idx < self._shape_arr), axis=1)]
+        flat = np.unique(np.ravel_multi_index(tuple(idx.T), self.shape)) if len(idx) else np.zeros(0, np.int64)
+        self._logodds[flat] = np.maximum(self._logodds[flat], min(3 * self._l_hit, self._l_max))
+        self._stamp[flat] = np.maximum(self._stamp[flat], 1)
+        return int(len(flat))
+
     def insert_depth(self, depth_m, intrinsics, T_world_camera, max_range_m: float = 8.0) -> InsertStats:
         """Integrate one depth frame (z-depth in metres; 0 or NaN = no return)."""
         depth = np.asarray(depth_m)
