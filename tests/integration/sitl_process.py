@@ -19,6 +19,12 @@ def free_port(kind=socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+class SitlHandle(tuple):
+    """(mavlink_port, sensor_port, report_path), with the process as `.process`."""
+
+    process: subprocess.Popen
+
+
 @contextmanager
 def sitl(world: str, tmp_path: Path, speed: float = 4.0, camera: bool = False, extra=()):
     """Yields (mavlink_port, sensor_port, report_path); stops the process (SIGTERM) at exit."""
@@ -32,8 +38,10 @@ def sitl(world: str, tmp_path: Path, speed: float = 4.0, camera: bool = False, e
         args.append("--no-camera")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    handle = SitlHandle((mav_port, sensor_port, report))
+    handle.process = proc
     try:
-        yield mav_port, sensor_port, report
+        yield handle
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)

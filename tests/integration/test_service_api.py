@@ -78,3 +78,39 @@ def test_service_flies_a_posted_mission(tmp_path):
             serve.wait(timeout=20)
     report = read_report(report_path)
     assert report["collisions"] == [] and not report["crashed"]
+
+
+def test_autopilot_link_loss_stops_the_mission_and_it_does_not_resume(tmp_path):
+    import signal
+
+    api = free_port(socket.SOCK_STREAM)
+    with sitl("indoor-simple-3d", tmp_path, speed=2.0, camera=True) as handle:
+        mav_port, sensor_port, report_path = handle
+        serve = subprocess.Popen(
+            [sys.executable, "-m", "companion", "serve", "--connect", f"udpin://127.0.0.1:{mav_port}",
+             "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--api", f"127.0.0.1:{api}", "--bounds", "0,0,0,20,10,5"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        try:
+            _wait_status(api, lambda s: s["state"] == "idle", 60)
+            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
+                                                        "waypoints": [[18.0, 8.0, 2.0]]})
+            assert code == 200, body
+            _wait_status(api, lambda s: s["state"] == "flying" and s.get("plans", 0) >= 1, 120)
+            handle.process.send_signal(signal.SIGSTOP)  # the autopilot goes silent
+            try:
+                status = _wait_status(api, lambda s: s["state"] != "flying", 30)
+            finally:
+                handle.process.send_signal(signal.SIGCONT)
+            assert status["state"] == "failed" and "link lost" in status["error"]
+            assert any("autopilot link lost" in f for f in status["failsafes"])
+            time.sleep(4.0)  # the autopilot is back and talking again
+            status = _wait_status(api, lambda s: True, 10)
+            assert status["state"] == "failed"  # no resume without a new mission or command
+            assert not status["reached_goal"]
+        finally:
+            serve.terminate()
+            serve.wait(timeout=20)
+    report = read_report(report_path)
+    modes = [m["mode"] for m in report["modes"]]
+    assert "OFFBOARD" in modes and modes[-1] == "AUTO.LOITER"  # PX4's own offboard-loss hold took over
+    assert report["collisions"] == [] and not report["crashed"]
