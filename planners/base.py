@@ -89,7 +89,9 @@ class Planner(ABC):
         raw = np.asarray(raw, dtype=float)
         raw[0], raw[-1] = problem.start, problem.goal
         if not problem.path_free(raw):
-            raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle; rejected")
+            # counted apart from "found nothing": the dissertation's collision-prevention column
+            raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle; rejected",
+                                raw_collided=True)
         path = postprocess.refine(problem, raw, self.corner_radius_m) if self.smooth else raw
         if not problem.path_free(path):  # refine falls back to free polylines; this is the guard
             raise PlanningError(PlanStatus.NO_PATH, f"{self.name}: smoothed path crosses an obstacle; rejected")
@@ -100,4 +102,5 @@ class Planner(ABC):
             plan_time_s=deadline.elapsed_s,
             iterations=iterations,
             smoothed=self.smooth,
+            info=dict(getattr(self, "last_info", {})),
         )

@@ -142,6 +142,82 @@ def segment_risk(grid, risk, use_risk, ax, ay, az, bx, by, bz):
             tmz += tdz
 
 
+@njit(cache=True, nogil=True)
+def segments_cost(grid, depth, risk, use_risk, a, b):
+    """For each segment a[k]-b[k] (cell units): (blocked cells it touches, weighted by
+    1 + their depth in cells; the risk cost summed over the cells it touches).
+
+    The same walk as `segment_risk`, edges and corners included, but it counts instead of
+    stopping: an optimiser gets a penalty that grows with how far a path cuts into
+    obstacles, and cannot slip between sample points through a corner.
+    """
+    k_n = a.shape[0]
+    out_blocked = np.zeros(k_n)
+    out_risk = np.zeros(k_n)
+    for k in range(k_n):
+        ax, ay, az = a[k, 0], a[k, 1], a[k, 2]
+        bx, by, bz = b[k, 0], b[k, 1], b[k, 2]
+        ix = int(math.floor(ax))
+        iy = int(math.floor(ay))
+        iz = int(math.floor(az))
+        blocked = 0.0
+        rsum = 0.0
+        if _blocked_at(grid, ix, iy, iz):
+            blocked += 1.0 + _depth_at(depth, ix, iy, iz)
+        elif use_risk:
+            rsum += risk[ix, iy, iz]
+        dx = bx - ax
+        dy = by - ay
+        dz = bz - az
+        inf = np.inf
+        sx = 1 if dx > 0 else -1
+        sy = 1 if dy > 0 else -1
+        sz = 1 if dz > 0 else -1
+        tmx = ((ix + (1 if dx > 0 else 0)) - ax) / dx if dx != 0.0 else inf
+        tmy = ((iy + (1 if dy > 0 else 0)) - ay) / dy if dy != 0.0 else inf
+        tmz = ((iz + (1 if dz > 0 else 0)) - az) / dz if dz != 0.0 else inf
+        tdx = abs(1.0 / dx) if dx != 0.0 else inf
+        tdy = abs(1.0 / dy) if dy != 0.0 else inf
+        tdz = abs(1.0 / dz) if dz != 0.0 else inf
+        while True:
+            t = min(tmx, tmy, tmz)
+            if t > 1.0:
+                break
+            step_x = tmx <= t + _TIE_T
+            step_y = tmy <= t + _TIE_T
+            step_z = tmz <= t + _TIE_T
+            for mx in range(2 if step_x else 1):
+                for my in range(2 if step_y else 1):
+                    for mz in range(2 if step_z else 1):
+                        if mx + my + mz == 0:
+                            continue
+                        cx, cy, cz = ix + mx * sx, iy + my * sy, iz + mz * sz
+                        if _blocked_at(grid, cx, cy, cz):
+                            blocked += 1.0 + _depth_at(depth, cx, cy, cz)
+                        elif use_risk:
+                            rsum += risk[cx, cy, cz]
+            if step_x:
+                ix += sx
+                tmx += tdx
+            if step_y:
+                iy += sy
+                tmy += tdy
+            if step_z:
+                iz += sz
+                tmz += tdz
+        out_blocked[k] = blocked
+        out_risk[k] = rsum
+    return out_blocked, out_risk
+
+
+@njit(cache=True, nogil=True)
+def _depth_at(depth, x, y, z):
+    nx, ny, nz = depth.shape
+    if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
+        return 1.0  # outside the map: blocked, one cell deep
+    return depth[x, y, z]
+
+
 _NO_RISK = np.zeros((1, 1, 1), dtype=np.float32)
 
 

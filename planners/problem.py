@@ -27,8 +27,9 @@ class PlanStatus(str, enum.Enum):
 class PlanningError(RuntimeError):
     """Planning did not produce a path; `status` says why."""
 
-    def __init__(self, status: PlanStatus, message: str):
+    def __init__(self, status: PlanStatus, message: str, raw_collided: bool = False):
         self.status = PlanStatus(status)
+        self.raw_collided = raw_collided  # the planner's own answer crossed an obstacle and was rejected
         super().__init__(message)
 
 
@@ -190,6 +191,7 @@ class PlanResult:
     iterations: int
     smoothed: bool
     status: PlanStatus = PlanStatus.OK
+    info: dict = field(default_factory=dict)  # planner-specific facts (e.g. a swarm's raw optimum)
 
     @property
     def length_m(self) -> float:
@@ -209,4 +211,5 @@ class PlanResult:
             "plan_time_s": round(self.plan_time_s, 6),
             "iterations": int(self.iterations),
             "smoothed": self.smoothed,
+            "info": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in self.info.items()},
         }

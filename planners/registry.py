@@ -29,7 +29,7 @@ def register(name: str, description: str = ""):
 
 def _load_builtin() -> None:
     # Importing the modules registers their planners.
-    from planners import apf, astar, sampling  # noqa: F401
+    from planners import apf, astar, qlearning, sampling, swarm  # noqa: F401
 
 
 def available() -> list[str]:
@@ -41,6 +41,15 @@ def available() -> list[str]:
 def describe() -> dict[str, str]:
     _load_builtin()
     return dict(_DESCRIPTIONS)
+
+
+def parameters(name: str) -> list[str]:
+    """The keyword parameters planner `name` takes (its own, then the common ones)."""
+    _load_builtin()
+    if name not in _FACTORIES:
+        raise ValueError(f"unknown planner {name!r}; available: {', '.join(_FACTORIES)}")
+    own = [p for p in inspect.signature(_FACTORIES[name]).parameters if p not in ("self", "args", "kwargs")]
+    return own + list(COMMON_PARAMS)
 
 
 def create(name: str, **params) -> Planner:

@@ -20,7 +20,9 @@ def warm_up() -> None:
     _done = True  # set first: the planners below call plan(), which calls warm_up()
     from planners.apf import ArtificialPotentialField
     from planners.astar import AStar
-    from planners.problem import Problem
+    from planners.problem import PlanningError, Problem
+    from planners.qlearning import QLearning
+    from planners.swarm import PSO
 
     occupied = np.zeros((8, 8, 4), dtype=bool)
     occupied[4, :6, :] = True
@@ -31,5 +33,8 @@ def warm_up() -> None:
         start, goal = np.full(dims, 0.5), np.array([7.5, 0.5, 0.5][:dims])
         for risk_cost in (None, rsk):
             problem = Problem(occ, np.zeros(dims), 1.0, start, goal, risk_cost=risk_cost, time_limit_s=60.0)
-            for planner in (AStar(), ArtificialPotentialField()):
-                planner.plan(problem)
+            for planner in (AStar(), ArtificialPotentialField(), PSO(iterations=2), QLearning(episodes=200)):
+                try:
+                    planner.plan(problem)
+                except PlanningError:  # compiled either way; the tiny problem's answer does not matter
+                    pass
