@@ -168,14 +168,18 @@ class Flight:
             if pending is None:
                 continue
             frame, arrived_wall = pending
-            async with self._map_lock:
-                await asyncio.to_thread(self.map.insert_depth, frame.depth_m, frame.intrinsics,
-                                        frame.T_world_camera, frame.max_range_m)
+            check = self.trajectory is not None and self._replan_asked is None
+            async with self._map_lock:  # integrate and check in a worker: the setpoint loop runs meanwhile
+                blocked = await asyncio.to_thread(self._integrate_and_check, frame, check)
             self._mapped_frame_t = max(self._mapped_frame_t, frame.time_s)
-            if self.trajectory is not None and self._replan_asked is None and self._ahead_blocked():
+            if blocked and self.trajectory is not None and self._replan_asked is None:
                 self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
                 self._replan_asked = (self.clock.now(), arrived_wall)
                 self._need_plan.set()
+
+    def _integrate_and_check(self, frame: DepthFrame, check: bool) -> bool:
+        self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
+        return check and self.trajectory is not None and self._ahead_blocked()
 
     def _ahead_blocked(self) -> bool:
         """True when occupied voxels come within the robot radius of the next `horizon_m` of path."""
