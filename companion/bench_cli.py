@@ -1,17 +1,15 @@
-"""`trilha bench planners` (and `bench mapping`, `bench sitl`, `bench flights` in their modules).
+"""`trilha bench planners` and `trilha bench report` (and `bench mapping`, `bench sitl`,
+`bench flights` in their modules).
 
-Planners: median planning time and path length per world and planner.
-
-Every run is seeded (seed = run index) on the world as a known map. Timings are wall
-clock for the whole `plan()` call (search plus post-processing), after one warm-up run
-per planner so numba's cached machine code is loaded before anything is timed.
+Planners: every world x planner, N seeded runs (seed = run index), each cell in its own
+worker process (`companion.evaluation`). Times are the whole `plan()` call (search plus
+post-processing) after one warm-up plan per cell, so numba's cached machine code is
+loaded before anything is timed; with `--unknown`, the sum of a run's plans.
 """
 
 from __future__ import annotations
 
-import csv
 import fnmatch
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -22,18 +20,34 @@ from companion.cli import UserError
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks (see `trilha bench planners -h`)")
     bsub = p.add_subparsers(dest="bench_command", metavar="SUITE", required=True)
-    pl = bsub.add_parser("planners", help="planning time and path length per world x planner")
-    pl.add_argument("--scenarios", default="indoor-unstructured-3d,large-unstructured-2d-2",
-                    help="comma-separated built-in world names or globs (default: the two in the foundation issue)")
+    pl = bsub.add_parser("planners", help="every planner x scenario, N seeded runs: time, length, CPU, memory, "
+                                          "collision prevention, completeness, beside the dissertation's tables")
+    pl.add_argument("--scenarios", default="static",
+                    help="comma-separated built-in world names or globs; 'static' = every world without moving "
+                         "obstacles (default)")
     pl.add_argument("--planners", default="all", help="comma-separated planner names, or all")
     pl.add_argument("--runs", type=int, default=5)
+    mode = pl.add_mutually_exclusive_group()
+    mode.add_argument("--known", dest="mode", action="store_const", const="known",
+                      help="plan once on the whole map (default; the dissertation's Stage 2)")
+    mode.add_argument("--unknown", dest="mode", action="store_const", const="unknown",
+                      help="reveal the map by line of sight while advancing 1 m a step, replanning (Stage 1)")
+    pl.set_defaults(mode="known")
+    pl.add_argument("--workers", type=int, default=2, metavar="K", help="cells run in K processes at once")
+    pl.add_argument("--executor", choices=("local", "ray"), default="local")
+    pl.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     pl.add_argument("--time-limit", type=float, default=10.0, metavar="S")
     pl.add_argument("--risk-zone", type=float, default=0.0, metavar="M")
     pl.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                     help="planner parameter for every planner that takes it, e.g. init=random (the "
                          "dissertation's swarms); repeatable")
-    pl.add_argument("--out", default="out/bench", metavar="DIR", help="where runs.csv and summary.md go")
+    pl.add_argument("--no-figures", action="store_true", help="tables only")
+    pl.add_argument("--out", default="out/bench", metavar="DIR", help="runs.csv, paths.jsonl, summary.md, figures")
     pl.set_defaults(handler=run_planners)
+    rp = bsub.add_parser("report", help="remake summary.md and the figures of a sweep from its runs.csv")
+    rp.add_argument("dir", metavar="DIR")
+    rp.add_argument("--no-figures", action="store_true")
+    rp.set_defaults(handler=run_report)
     from companion import bench_flights, bench_mapping, bench_sitl
 
     bench_mapping.register_into(bsub)
@@ -75,21 +89,6 @@ def _takes(name: str, key: str) -> bool:
     return key in parameters(name)
 
 
-def _astar_length(world_name: str, args) -> float | None:
-    """A*'s length on the world (the reference for the "vs A*" column)."""
-    from mapping import resolve_world
-    from planners import PlanningError, create
-
-    from companion.planning import problem_from_world
-
-    try:
-        problem = problem_from_world(resolve_world(world_name), seed=0, time_limit_s=args.time_limit,
-                                     risk_zone_m=args.risk_zone)
-        return create("astar").plan(problem).length_m
-    except PlanningError:
-        return None
-
-
 def _progress(done: int, total: int, label: str) -> None:
     if not sys.stderr.isatty():
         return
@@ -102,82 +101,62 @@ def _progress(done: int, total: int, label: str) -> None:
 
 
 def run_planners(args) -> int:
+    from companion.evaluation.report import make_report, write_runs
+    from companion.evaluation.sweep import sweep
     from mapping import resolve_world, scenarios
-    from planners import PlanningError, available, create
+    from planners import available
 
-    from companion.planning import problem_from_world
-
-    if args.runs < 1:
-        raise UserError("--runs must be at least 1")
-    worlds = _select(args.scenarios, scenarios.names(), "built-in world")
-    names = available() if args.planners == "all" else _select(args.planners, available(), "planner")
+    if args.runs < 1 or args.workers < 1:
+        raise UserError("--runs and --workers must be at least 1")
+    if not (args.time_limit > 0 and args.risk_zone >= 0):
+        raise UserError("--time-limit must be positive and --risk-zone not negative")
+    names = scenarios.names()
+    if args.scenarios == "static":
+        worlds = [n for n in names if not resolve_world(n).dynamic_obstacles]
+    else:
+        worlds = _select(args.scenarios, names, "built-in world")
+    planners = available() if args.planners == "all" else _select(args.planners, available(), "planner")
     params = _parse_params(args.param)
-
-    def make(name):
-        from planners import create
-
-        accepted = {k: v for k, v in params.items() if _takes(name, k)}
-        return create(name, **accepted)
+    specs = [dict(world=w, planner=p, runs=args.runs, mode=args.mode, time_limit_s=args.time_limit,
+                  risk_zone_m=args.risk_zone, params={k: v for k, v in params.items() if _takes(p, k)})
+             for w in worlds for p in planners]
+    t0 = time.monotonic()
+    try:
+        rows = sweep(specs, workers=args.workers, progress=_progress, executor=args.executor, address=args.address)
+    except RuntimeError as exc:
+        raise UserError(str(exc)) from None
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    total = len(worlds) * len(names) * args.runs
-    done = 0
-    for world_name in worlds:
-        world = resolve_world(world_name)
-        for name in names:
-            warm = problem_from_world(world, seed=10_000, time_limit_s=args.time_limit, risk_zone_m=args.risk_zone)
-            try:
-                make(name).plan(warm)
-            except PlanningError:
-                pass
-            for run in range(args.runs):
-                problem = problem_from_world(world, seed=run, time_limit_s=args.time_limit, risk_zone_m=args.risk_zone)
-                t0 = time.perf_counter()
-                try:
-                    result = make(name).plan(problem)
-                    status, length, raw = "ok", result.length_m, result.raw_length_m
-                    raw_collided = bool(result.info.get("raw_optimum_collided", False))
-                except PlanningError as exc:
-                    status, length, raw = exc.status.value, float("nan"), float("nan")
-                    raw_collided = exc.raw_collided
-                elapsed = time.perf_counter() - t0
-                rows.append(dict(world=world_name, planner=name, run=run, status=status,
-                                 plan_time_s=elapsed, length_m=length, raw_length_m=raw,
-                                 raw_collided=raw_collided))
-                done += 1
-                _progress(done, total, f"{world_name} {name}")
-
-    with open(out / "runs.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = [
-        f"runs per cell: {args.runs}, time limit {args.time_limit} s, risk zone {args.risk_zone} m"
-        + (f", parameters {params}" if params else ""),
-        "",
-        "found = runs that returned a path (completeness); raw collided = runs whose planner's own answer "
-        "crossed an obstacle (rejected, or replaced by a verified candidate); vs A* = median length over A*'s",
-        "",
-        "| world | planner | found | raw collided | median time ms | min ms | max ms | median length m | vs A* | "
-        "median raw length m |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for world_name in worlds:
-        astar_len = _astar_length(world_name, args)
-        for name in names:
-            cell = [r for r in rows if r["world"] == world_name and r["planner"] == name]
-            ok = [r for r in cell if r["status"] == "ok"]
-            times = [r["plan_time_s"] * 1000 for r in cell]
-            med = statistics.median(r["length_m"] for r in ok) if ok else None
-            med_len = f"{med:.2f}" if ok else "-"
-            ratio = f"{med / astar_len:.3f}" if ok and astar_len else "-"
-            med_raw = f"{statistics.median(r['raw_length_m'] for r in ok):.2f}" if ok else "-"
-            lines.append(f"| {world_name} | {name} | {len(ok)}/{len(cell)} | {sum(r['raw_collided'] for r in cell)} | "
-                         f"{statistics.median(times):.1f} | {min(times):.1f} | {max(times):.1f} | {med_len} | "
-                         f"{ratio} | {med_raw} |")
-    summary = "\n".join(lines)
-    (out / "summary.md").write_text(summary + "\n")
-    print(summary)
-    print(f"\nwritten: {out / 'runs.csv'}, {out / 'summary.md'}")
+    write_runs(rows, out)
+    header = (f"# trilha bench planners\n\n{len(worlds)} worlds x {len(planners)} planners x {args.runs} runs, "
+              f"{args.mode} map, time limit {args.time_limit:g} s, risk zone {args.risk_zone:g} m"
+              + (f", parameters {params}" if params else "") + f", {args.workers} worker processes, "
+              f"{time.monotonic() - t0:.0f} s, commit {_commit()}")
+    summary = make_report(out, header, with_figures=not args.no_figures)
+    print(summary.read_text().split("\n## Figures")[0])
+    print(f"written: {out / 'runs.csv'}, {out / 'paths.jsonl'}, {summary}")
     return 0
+
+
+def run_report(args) -> int:
+    from companion.evaluation.report import make_report
+
+    out = Path(args.dir)
+    if not (out / "runs.csv").is_file():
+        raise UserError(f"{out}: no runs.csv (run `trilha bench planners --out {out}` first)")
+    text = (out / "summary.md").read_text() if (out / "summary.md").exists() else ""
+    header = text.split("\n## Every cell")[0].strip() if text.startswith("# ") else "# trilha bench"
+    print(make_report(out, header, with_figures=not args.no_figures))
+    return 0
+
+
+def _commit() -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=5, cwd=Path(__file__).resolve().parent).stdout.strip()
+        return (out.stdout.strip() or "unknown") + ("+changes" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

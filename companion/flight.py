@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion.planning import problem_from_grid, with_moving_obstacles
+from companion.planning import nearest_free, problem_from_grid, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.tracking import ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
@@ -231,7 +231,7 @@ class Flight:
         if not problem.points_free(start)[0]:
             # Conservative inflation (or a moving obstacle's sweep) can leave the vehicle's
             # own cell blocked: step to the nearest free cell first.
-            start_free = _nearest_free(problem, start, max_m=1.5 if swept else 1.0)
+            start_free = nearest_free(problem, start, max_m=1.5 if swept else 1.0)
             if start_free is None:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
             problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
@@ -534,18 +534,3 @@ class Flight:
                 except (asyncio.CancelledError, Exception):
                     pass
         return self.log
-
-
-def _nearest_free(problem, point: np.ndarray, max_m: float) -> np.ndarray | None:
-    res = problem.resolution_m
-    c = np.array(problem.cell_index(point))
-    r = int(math.ceil(max_m / res))
-    lo = np.maximum(c - r, 0)
-    hi = np.minimum(c + r + 1, np.array(problem.shape))
-    window = problem.occupied[tuple(slice(a, b) for a, b in zip(lo, hi))]
-    free = np.argwhere(~window)
-    if not len(free):
-        return None
-    centres = problem.origin_m + (free + lo + 0.5) * res
-    best = centres[np.argmin(np.linalg.norm(centres - point, axis=1))]
-    return best if np.linalg.norm(best - point) <= max_m else None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mapping import OccupancyGrid, World, planning_layers, rasterise
@@ -77,3 +79,22 @@ def problem_from_world(
         time_limit_s,
         world.name,
     )
+
+
+def nearest_free(problem: Problem, point: np.ndarray, max_m: float) -> np.ndarray | None:
+    """The centre of the free cell nearest `point` within `max_m`, or None.
+
+    Conservative inflation can leave a vehicle's own cell blocked when it has just seen
+    something close: a plan then starts with a short step to here."""
+    res = problem.resolution_m
+    c = np.array(problem.cell_index(point))
+    r = int(math.ceil(max_m / res))
+    lo = np.maximum(c - r, 0)
+    hi = np.minimum(c + r + 1, np.array(problem.shape))
+    window = problem.occupied[tuple(slice(a, b) for a, b in zip(lo, hi))]
+    free = np.argwhere(~window)
+    if not len(free):
+        return None
+    centres = problem.origin_m + (free + lo + 0.5) * res
+    best = centres[np.argmin(np.linalg.norm(centres - point, axis=1))]
+    return best if np.linalg.norm(best - point) <= max_m else None

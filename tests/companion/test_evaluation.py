@@ -1,0 +1,74 @@
+"""The benchmark suite on a tiny configuration: sweeps, the unknown-map stage, reports."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from companion.evaluation.report import cell_stats, make_report, markdown, read_runs, write_runs
+from companion.evaluation.sweep import run_cell_process, sweep
+from companion.evaluation.unknown import fly_unknown, ray_directions, reveal, walk
+from tests.companion.test_plan_cli import trilha
+from tests.conftest import world
+
+
+def test_unknown_stage_reveals_the_map_and_replans_around_what_it_sees():
+    w = world("small-unstructured-2d")
+    run = fly_unknown(w, "astar", seed=0)
+    assert run.status == "ok" and run.plans > 1  # it had to replan: the map was unknown
+    np.testing.assert_allclose(run.flown_m[0], w.start)
+    np.testing.assert_allclose(run.flown_m[-1], w.goal)
+    dense = np.vstack([run.flown_m[i] + (run.flown_m[i + 1] - run.flown_m[i]) * t
+                       for i in range(len(run.flown_m) - 1) for t in np.linspace(0, 1, 20)[:, None]])
+    assert (w.clearance(dense) > w.robot_radius_m).all()  # flown without touching the real obstacles
+
+
+def test_line_of_sight_reveal_stops_at_the_first_obstacle():
+    from mapping import OccupancyGrid
+
+    occ = np.zeros((20, 20), dtype=bool)
+    occ[10, :] = True  # a wall at x = 10
+    occ[15, :] = True  # and one behind it
+    truth = OccupancyGrid(occ, np.zeros(2), 1.0)
+    known = np.zeros_like(occ)
+    reveal(truth, known, np.array([5.5, 10.5]), ray_directions(2, 360), 30.0)
+    assert known[10].sum() > 5 and not known[15].any()
+    piece, rest = walk(np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]), 4.0)
+    np.testing.assert_allclose(piece[-1], [3.0, 1.0])
+    np.testing.assert_allclose(rest[0], [3.0, 1.0])
+
+
+def test_a_crashing_cell_is_recorded_and_the_sweep_goes_on():
+    good = dict(world="small-simple-2d", planner="astar", runs=2, mode="known", time_limit_s=5.0)
+    bad = dict(good, world="no-such-world")
+    rows = sweep([bad, good], workers=2)
+    assert [r["status"] for r in rows[:2]] == ["crashed", "crashed"] and "no-such-world" in rows[0]["world"]
+    assert [r["status"] for r in rows[2:]] == ["ok", "ok"]
+    assert all(r["collision_free"] for r in rows[2:]) and rows[2]["peak_rss_mb"] > 0
+
+
+def test_report_from_csv_alone_with_the_dissertations_columns(tmp_path):
+    rows = run_cell_process(dict(world="small-simple-2d", planner="astar", runs=3, mode="unknown"))
+    rows += run_cell_process(dict(world="small-simple-2d", planner="pso", runs=2, mode="unknown",
+                                  params={"init": "random", "iterations": 30}))
+    write_runs(rows, tmp_path)
+    back = read_runs(tmp_path)
+    assert len(back) == 5 and {r["planner"] for r in back} == {"astar", "pso"}
+    stats = cell_stats(back)
+    astar = stats[("small-simple-2d", "astar", "unknown")]
+    assert astar["found"] == 3 and astar["completeness_pct"] == 100 and astar["time_best_s"] <= astar["time_worst_s"]
+    text = markdown(stats)
+    assert "Table 6.1" in text and "| astar |" in text
+    assert "1.18" in text  # the dissertation's A* mean time on this map sits beside ours
+    summary = make_report(tmp_path, "# tiny")
+    assert (tmp_path / "small-simple-2d-unknown-paths.png").stat().st_size > 10_000
+    assert "![small-simple-2d-unknown-distributions]" in summary.read_text()
+
+
+def test_bench_cli_refuses_bad_options_in_one_line(tmp_path):
+    out = trilha("bench", "planners", "--runs", "0")
+    assert out.returncode == 2 and "--runs" in out.stderr and "Traceback" not in out.stderr
+    out = trilha("bench", "report", str(tmp_path))
+    assert out.returncode == 2 and "runs.csv" in out.stderr
