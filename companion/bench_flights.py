@@ -29,7 +29,30 @@ from companion.cli import UserError
 DEFAULT_WORLDS = "indoor-simple-3d,indoor-unstructured-3d,indoor-dynamic-3d"
 
 
+def _add_common(s, speed: float) -> None:
+    s.add_argument("--speed", type=float, default=speed, metavar="K", help="SITL speed factor")
+    s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
+
+
 def register_into(bsub) -> None:
+    r = bsub.add_parser("risk", help="Stage 3: risk zones 0, 1, 2 m on indoor-unstructured-3d with wind and sensor "
+                                     "noise: planned vs flown length and per-axis deviation")
+    r.add_argument("--world", default="indoor-unstructured-3d")
+    r.add_argument("--zones", default="0,1,2", metavar="M,M,...")
+    r.add_argument("--runs", type=int, default=1)
+    r.add_argument("--wind", default="0.5,0.3,0", metavar="E,N,U")
+    r.add_argument("--gusts", type=float, default=0.3, metavar="M_S")
+    r.add_argument("--position-noise", type=float, default=0.02, metavar="M")
+    r.add_argument("--out", default="out/bench-risk", metavar="DIR")
+    _add_common(r, 2.0)
+    r.set_defaults(handler=run_risk)
+    d = bsub.add_parser("dynamic", help="the four dynamic crossings (2D worlds extruded to 3D) and indoor-dynamic-3d: "
+                                        "success, minimum distance to the moving obstacle, detour length")
+    d.add_argument("--scenarios", default="dynamic-*-2d,indoor-dynamic-3d")
+    d.add_argument("--runs", type=int, default=1)
+    d.add_argument("--out", default="out/bench-dynamic", metavar="DIR")
+    _add_common(d, 3.0)
+    d.set_defaults(handler=run_dynamic)
     s = bsub.add_parser("flights", help="full missions through the SITL and the companion, per world x planner")
     s.add_argument("--scenarios", default=DEFAULT_WORLDS, help="comma-separated 3D built-in worlds or globs")
     s.add_argument("--planners", default="astar,rrtconnect", help="used for the first plan and for replanning")
@@ -40,10 +63,11 @@ def register_into(bsub) -> None:
     s.set_defaults(handler=run_flights)
 
 
-def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float) -> dict:
+def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
+             extra: tuple = ()) -> dict:
     """One `trilha demo` run; its report, or a failure record when it crashed or hung."""
     cmd = [sys.executable, "-m", "companion", "demo", "--world", world, "--planner", planner, "--replanner", planner,
-           "--seed", str(seed), "--speed", str(speed), "--report", str(report), "--png", ""]
+           "--seed", str(seed), "--speed", str(speed), "--report", str(report), "--png", "", *extra]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
                               env=dict(os.environ, PYTHONWARNINGS="ignore"))
@@ -65,6 +89,8 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 min_clearance_m=r.get("min_clearance_m"), waited_s=r.get("waited_s", 0.0),
                 median_plan_time_s=r.get("median_plan_time_s"), cpu_percent_mean=r.get("cpu_percent_mean"),
                 max_rss_mb=r.get("max_rss_mb"), error=r.get("error") or "",
+                plan_time_mean_s=r.get("plan_time_mean_s"), plan_time_std_s=r.get("plan_time_std_s"),
+                battery_used_pct=r.get("battery_used_pct"),
                 latencies=r.get("replan_latencies_s") or [])
 
 
@@ -92,12 +118,45 @@ def summarise(rows: list[dict], speed: float) -> str:
             f"{_fmt(np.percentile(lat, 95) if lat else None, '.0f', 1000)} | {_fmt(max(jit) if jit else None)} | "
             f"{_fmt(np.mean(ratio) if ratio else None, '.2f')} ({_fmt(max(ratio) if ratio else None, '.2f')}) | "
             f"{_fmt(np.mean(nowait) if nowait else None, '.2f')} | {_fmt(min(clear) if clear else None, '.3f')} |")
+    lines += _dissertation_flights(rows)
     failures = [r for r in rows if not r["success"]]
     if failures:
         lines += ["", "Failed runs:"]
         lines += [f"- {r['world']} {r['planner']} seed {r['seed']}: collisions {r['collisions']}, "
                   f"reached goal {r['reached_goal']}, {r['error'] or 'no error text'}" for r in failures]
     return "\n".join(lines)
+
+
+def _dissertation_flights(rows: list[dict]) -> list[str]:
+    """Tables 6.8 and 6.11 (one Gazebo flight per planner) beside the mean of our runs."""
+    from companion.evaluation.report import DISSERTATION
+
+    diss = json.loads(DISSERTATION.read_text())["tables"]
+    out = []
+    for table, world in (("6.8", "indoor-simple-3d"), ("6.11", "indoor-unstructured-3d")):
+        cells = {r["planner"] for r in rows if r["world"] == world}
+        if not cells or table not in diss:
+            continue
+        out += ["", f"Table {table} ({world}; dissertation: {diss[table]['stage']}; Trilha: mean of its runs "
+                    "in the SITL, flight time from take-off command to landed)", "",
+                "| planner | flight time s: Trilha | diss. | planning time mean s: Trilha | diss. | flown m: Trilha | "
+                "diss. | CPU: Trilha % | diss. MHz | memory: Trilha peak RSS MB | diss. MB | battery %: Trilha | diss. |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for planner in sorted(cells | set(diss[table]["rows"])):
+            mine = [r for r in rows if r["world"] == world and r["planner"] == planner]
+            t = diss[table]["rows"].get(planner, {})
+
+            def mean(key):
+                vals = [r[key] for r in mine if r.get(key) is not None]
+                return float(np.mean(vals)) if vals else None
+
+            out.append(f"| {planner} | {_fmt(mean('flight_time_s'))} | {_fmt(t.get('flight_time_s'))} | "
+                       f"{_fmt(mean('plan_time_mean_s'), '.3f')} | {_fmt(t.get('planning_time_mean_s'), '.2f')} | "
+                       f"{_fmt(mean('flown_length_m'))} | {_fmt(t.get('length_m'))} | "
+                       f"{_fmt(mean('cpu_percent_mean'), '.0f')} | {_fmt(t.get('cpu_mhz'))} | "
+                       f"{_fmt(mean('max_rss_mb'), '.0f')} | {_fmt(t.get('memory_mb'))} | "
+                       f"{_fmt(mean('battery_used_pct'))} | {_fmt(t.get('battery_pct'), '.0f')} |")
+    return out
 
 
 def run_flights(args) -> int:
@@ -132,3 +191,172 @@ def run_flights(args) -> int:
     print(f"\n{len(jobs)} flights in {time.monotonic() - t0:.0f} s; written: {out / 'runs.csv'}, {out / 'summary.md'}")
     return 0 if all(r["success"] for r in rows) else 1
 
+
+
+def _deviation(track: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """Per-axis |flown - nearest planned point| for every flown point (the dissertation's robustness)."""
+    from scipy.spatial import cKDTree
+
+    seg = np.diff(planned, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / 0.02), 1).astype(int)
+    dense = np.vstack([planned[i] + seg[i] * (np.arange(n[i])[:, None] / n[i]) for i in range(len(seg))]
+                      + [planned[-1:]])
+    _, idx = cKDTree(dense).query(track)
+    return np.abs(track - dense[idx])
+
+
+def run_risk(args) -> int:
+    """Stage 3: known-map A* flights at each risk zone, with wind, gusts and position noise."""
+    from mapping import resolve_world
+
+    try:
+        zones = [float(z) for z in args.zones.split(",")]
+        if not zones or any(z < 0 for z in zones):
+            raise ValueError
+    except ValueError:
+        raise UserError(f"--zones expects metres like 0,1,2, got {args.zones!r}") from None
+    world = resolve_world(args.world)
+    out = Path(args.out)
+    (out / "reports").mkdir(parents=True, exist_ok=True)
+    rows = []
+    jobs = [(z, seed) for z in zones for seed in range(args.runs)]
+    for i, (zone, seed) in enumerate(jobs):
+        _progress(i, len(jobs), f"risk zone {zone:g} m seed {seed}")
+        report = out / "reports" / f"risk-{zone:g}-{seed}.json"
+        report.unlink(missing_ok=True)
+        extra = ("--risk-zone", str(zone), "--prior-map", world.path or args.world, "--wind", args.wind,
+                 "--gusts", str(args.gusts), "--position-noise", str(args.position_noise))
+        r = fly_once(args.world, "astar", seed, args.speed, report, args.timeout, extra)
+        row = dict(zone_m=zone, seed=seed, success=bool(r.get("success")), collisions=len(r.get("collisions") or []),
+                   planned_m=r.get("planned_length_m"), flown_m=r.get("flown_length_m"),
+                   flight_time_s=r.get("flight_time_s"), replans=r.get("replans"), error=r.get("error") or "")
+        track = np.array([p[1:] for p in r.get("track") or []])
+        planned = np.array(r.get("first_plan_path") or [])
+        if len(track) > 2 and len(planned) > 1:
+            dev = _deviation(track, planned)
+            row.update({f"deviation_{a}_mean_m": float(dev[:, k].mean()) for k, a in enumerate("xyz")})
+            row.update({f"deviation_{a}_max_m": float(dev[:, k].max()) for k, a in enumerate("xyz")})
+        rows.append(row)
+    _progress(len(jobs), len(jobs), "done")
+    from companion.evaluation.report import DISSERTATION
+
+    diss = json.loads(DISSERTATION.read_text())["tables"]
+    lines = [f"{world.name}, known map (prior), A*, wind {args.wind} m/s, gusts {args.gusts} m/s, position noise "
+             f"{args.position_noise} m, SITL x{args.speed:g}; dissertation: Tables 6.12-6.13 (planner / Gazebo / "
+             "real Bebop 2 flight lengths)", "",
+             "| risk zone m | success | collisions | planned m | flown m | flight time s | mean deviation x / y / z m | "
+             "max deviation x / y / z m | diss. planner m | diss. simulator m | diss. real m | diss. real time s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for zone in zones:
+        cell = [r for r in rows if r["zone_m"] == zone]
+        t13 = diss.get("6.13", {}).get("rows", {}).get(f"{zone:g}m", {})
+        t12 = diss.get("6.12", {}).get("rows", {}).get(f"{zone:g}m", {})
+
+        def mean(key):
+            vals = [r[key] for r in cell if r.get(key) is not None]
+            return float(np.mean(vals)) if vals else None
+
+        lines.append(f"| {zone:g} | {sum(r['success'] for r in cell)}/{len(cell)} | {sum(r['collisions'] for r in cell)} | "
+                     f"{_fmt(mean('planned_m'), '.2f')} | {_fmt(mean('flown_m'), '.2f')} | {_fmt(mean('flight_time_s'))} | "
+                     + " / ".join(_fmt(mean(f"deviation_{a}_mean_m"), ".3f") for a in "xyz") + " | "
+                     + " / ".join(_fmt(mean(f"deviation_{a}_max_m"), ".3f") for a in "xyz") + " | "
+                     f"{_fmt(t13.get('length_planner_m'), '.2f')} | {_fmt(t13.get('length_simulator_m'), '.2f')} | "
+                     f"{_fmt(t13.get('length_real_m'), '.2f')} | {_fmt(t12.get('flight_time_s'))} |")
+    _write(out, rows, "\n".join(lines))
+    return 0 if all(r["success"] for r in rows) else 1
+
+
+def extrude(world, height_m: float = 4.0, flight_z_m: float = 1.5) -> dict:
+    """A 2D world as a 3D one: discs become pillars, boxes walls, movers pillars moving in the plane."""
+    def xy(p):
+        return [float(v) for v in p[:2]]
+
+    obstacles = []
+    for o in world.obstacles:
+        if o.type == "box":
+            obstacles.append({"type": "box", "min": [*xy(o.min), 0.0], "max": [*xy(o.max), height_m]})
+        elif o.type == "cylinder":
+            obstacles.append({"type": "cylinder", "center": xy(o.center), "radius": float(o.radius), "z": [0.0, height_m]})
+    movers = [{"id": d.id, "type": "cylinder", "radius": float(d.shape.radius), "position": [*xy(d.position_m), flight_z_m],
+               "velocity": [*xy(d.velocity_m_s), 0.0], "start_time": float(d.start_time_s), "motion": d.motion,
+               "z": [0.0, height_m]} for d in world.dynamic_obstacles]
+    return {"format": "trilha-world/1", "name": world.name + "-extruded", "dims": 3,
+            "bounds": {"min": [*xy(world.bounds_min), 0.0], "max": [*xy(world.bounds_max), height_m]},
+            "resolution": 0.2, "robot_radius": float(world.robot_radius_m),
+            "start": [*xy(world.start), flight_z_m], "goal": [*xy(world.goal), flight_z_m],
+            "obstacles": obstacles, "dynamic_obstacles": movers}
+
+
+def _min_distance_to_movers(world, track: np.ndarray) -> float | None:
+    """Smallest gap between the vehicle's centre and a moving obstacle's surface along the track."""
+    if not world.dynamic_obstacles or len(track) == 0:
+        return None
+    best = np.inf
+    for t, *p in track:
+        for d in world.dynamic_obstacles:
+            c = d.position_at(t, world.bounds_min, world.bounds_max)
+            gap = (np.linalg.norm(np.asarray(p)[:2] - c[:2]) if len(c) == 2 or d.shape.type == "cylinder"
+                   else np.linalg.norm(np.asarray(p) - c)) - d.shape.radius
+            best = min(best, gap)
+    return float(best)
+
+
+def run_dynamic(args) -> int:
+    """The dissertation's four crossings (Figs. 6.44-6.47) and the indoor pacing sphere, flown in the SITL."""
+    from mapping import parse_world, resolve_world, scenarios
+
+    names = _select(args.scenarios, scenarios.names(), "built-in world")
+    out = Path(args.out)
+    (out / "reports").mkdir(parents=True, exist_ok=True)
+    rows = []
+    jobs = [(n, s) for n in names for s in range(args.runs)]
+    for i, (name, seed) in enumerate(jobs):
+        _progress(i, len(jobs), f"{name} seed {seed}")
+        world = resolve_world(name)
+        path, extra = world.path or name, ()
+        if world.dims == 2:
+            data = extrude(world)
+            path = str(out / f"{data['name']}.json")
+            Path(path).write_text(json.dumps(data, indent=1))
+            world = parse_world(data, path)
+            config = out / "open-field.toml"  # a 50 x 50 m field: 0.25 m voxels keep the map at 640k cells
+            config.write_text("resolution_m = 0.25\n")
+            extra = ("--config", str(config))
+        report = out / "reports" / f"{name}-{seed}.json"
+        report.unlink(missing_ok=True)
+        r = fly_once(path, "astar", seed, args.speed, report, args.timeout, extra)
+        track = np.array(r.get("track") or [])
+        planned = r.get("planned_length_m")
+        cruise = r.get("cruise_length_m")
+        rows.append(dict(world=name, seed=seed, success=bool(r.get("success")),
+                         collisions=len(r.get("collisions") or []), reached_goal=bool(r.get("reached_goal")),
+                         min_distance_to_mover_m=_min_distance_to_movers(world, track),
+                         detour_m=(cruise - planned) if cruise is not None and planned is not None else None,
+                         waits=r.get("waits_for_moving_obstacles", 0), detours=r.get("detours_around_moving_obstacles", 0),
+                         flown_m=r.get("flown_length_m"), error=r.get("error") or ""))
+    _progress(len(jobs), len(jobs), "done")
+    lines = ["2D crossings are flown as 3D worlds (discs extruded to 4 m pillars, the vehicle at 1.5 m); minimum "
+             "distance is from the vehicle's centre to the mover's surface along the flown track (vehicle clock); "
+             "detour = cruise length - first planned length", "",
+             "| world | success | collisions | min distance to mover m | detour m | waits | side-steps/replans around |",
+             "|---|---|---|---|---|---|---|"]
+    for name in names:
+        cell = [r for r in rows if r["world"] == name]
+        dists = [r["min_distance_to_mover_m"] for r in cell if r["min_distance_to_mover_m"] is not None]
+        det = [r["detour_m"] for r in cell if r["detour_m"] is not None]
+        lines.append(f"| {name} | {sum(r['success'] for r in cell)}/{len(cell)} | {sum(r['collisions'] for r in cell)} | "
+                     f"{_fmt(min(dists) if dists else None, '.2f')} | {_fmt(np.mean(det) if det else None, '.2f')} | "
+                     f"{sum(r['waits'] for r in cell)} | {sum(r['detours'] for r in cell)} |")
+    _write(out, rows, "\n".join(lines))
+    return 0 if all(r["success"] for r in rows) else 1
+
+
+def _write(out: Path, rows: list[dict], summary: str) -> None:
+    with open(out / "runs.csv", "w", newline="") as fh:
+        fields = sorted({k for r in rows for k in r})
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "summary.md").write_text(summary + "\n")
+    print(summary)
+    print(f"\nwritten: {out / 'runs.csv'}, {out / 'summary.md'}")

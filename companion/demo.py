@@ -33,6 +33,11 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
     p.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--risk-zone", type=float, default=0.0, metavar="M", help="risk zone around obstacles (Sec. 5.6)")
+    p.add_argument("--wind", default="0,0,0", metavar="E,N,U", help="the SITL's mean wind, m/s")
+    p.add_argument("--gusts", type=float, default=0.0, metavar="M_S", help="the SITL's gusts (std dev), seeded")
+    p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
+                   help="std dev of the position the SITL reports, seeded")
     p.add_argument("--config", default=None, metavar="FILE", help="companion settings, TOML or JSON")
     p.add_argument("--prior-map", default=None, metavar="FILE",
                    help="give the companion a prior map (a world .json or a .pcd/.ply cloud): a known-map flight")
@@ -47,7 +52,8 @@ def _free_port(kind) -> int:
         return s.getsockname()[1]
 
 
-SITL_HOME = (47.397742, 8.545594, 488.0)  # the SITL's default home, which the demo launches it with
+SITL_HOME = (47.397742, 8.545594, 488.0)
+SITL_NICENESS = 5  # the SITL's default home, which the demo launches it with
 
 
 async def _fly(world, args, mav_port: int, sensor_port: int, mission=None, settings=None, prior=None):
@@ -61,6 +67,7 @@ async def _fly(world, args, mav_port: int, sensor_port: int, mission=None, setti
             config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
                                   replanner=args.replanner, speed_m_s=args.flight_speed,
                                   robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]),
+                                  risk_zone_m=args.risk_zone,
                                   **{**(settings or {}), "seed": args.seed})
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config, prior_points=prior)
         else:
@@ -91,6 +98,14 @@ def run(args) -> int:
             raise UserError(f"unknown planner {name!r}; available: {', '.join(available())}")
     if not (args.speed > 0 and args.flight_speed > 0):
         raise UserError("--speed and --flight-speed must be positive")
+    if not (args.risk_zone >= 0 and args.gusts >= 0 and args.position_noise >= 0):
+        raise UserError("--risk-zone, --gusts and --position-noise must not be negative")
+    try:
+        wind = [float(v) for v in args.wind.split(",")]
+        if len(wind) != 3 or not all(np.isfinite(wind)):
+            raise ValueError
+    except ValueError:
+        raise UserError(f"--wind expects E,N,U in m/s, got {args.wind!r}") from None
     mission = None
     if args.mission:
         from companion.mission import MissionError, load_mission
@@ -109,8 +124,12 @@ def run(args) -> int:
     sitl = subprocess.Popen(
         [sys.executable, "-m", "companion", "sitl", "--world", world.path or args.world,
          "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--sensors", f"tcp:127.0.0.1:{sensor_port}",
-         "--speed", str(args.speed), "--seed", str(args.seed), "--report", str(sitl_report)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+         "--speed", str(args.speed), "--seed", str(args.seed), "--report", str(sitl_report),
+         "--wind", args.wind, "--gusts", str(args.gusts), "--position-noise", str(args.position_noise)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"),
+        # The simulated world runs at a lower priority than the companion it tests: on a
+        # vehicle the autopilot has its own processor, here they share two cores.
+        preexec_fn=lambda: os.nice(SITL_NICENESS))
     wall0 = time.monotonic()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
@@ -213,6 +232,8 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "flown_length_m": referee.get("path_length_m", 0.0),
         "planned_length_m": round(log.planned_lengths_m[0], 3) if log and log.planned_lengths_m else None,
         "plan_times_s": [round(t, 4) for t in plan_times],
+        "plan_time_mean_s": round(float(np.mean(plan_times)), 4) if plan_times else None,
+        "plan_time_std_s": round(float(np.std(plan_times)), 4) if plan_times else None,
         "median_plan_time_s": float(np.median(plan_times)) if plan_times else 0.0,
         "replans": log.replans if log else 0,
         "battery_used_pct": round(100 * (1 - referee.get("battery_remaining", 1.0)), 2),
@@ -226,5 +247,6 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         **timing,
         **(usage or {}),
         "error": error,
+        "first_plan_path": log.first_path_m if log else [],
         "track": [[round(v, 3) for v in p] for p in track[::5]],
     }

@@ -84,6 +84,7 @@ class FlightConfig:
 @dataclass
 class FlightLog:
     plan_times_s: list[float] = field(default_factory=list)
+    first_path_m: list = field(default_factory=list)  # the first plan's path, for planned-vs-flown comparisons
     planned_lengths_m: list[float] = field(default_factory=list)
     replans: int = 0
     plan_failures: int = 0
@@ -306,6 +307,8 @@ class Flight:
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed)
             self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+            if not self.log.first_path_m:
+                self.log.first_path_m = np.round(path, 3).tolist()
             if not first:
                 self.log.replans += 1
             first = False

@@ -29,9 +29,12 @@ def write_runs(rows: list[dict], out: Path) -> None:
         writer.writeheader()
         for row in rows:
             writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
-    with open(out / "paths.jsonl", "w") as fh:
+    with open(out / "paths.jsonl", "w") as fh:  # the first found path of each cell: what the figures draw
+        seen = set()
         for row in rows:
-            if row.get("path") is not None:
+            key = (row["world"], row["planner"], row["mode"])
+            if row.get("path") is not None and key not in seen:
+                seen.add(key)
                 fh.write(json.dumps({k: row[k] for k in ("world", "planner", "mode", "run", "path")}) + "\n")
 
 

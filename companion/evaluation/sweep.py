@@ -67,8 +67,20 @@ def _sweep_ray(specs: list[dict], address: str | None, progress) -> list[dict]:
         import ray
     except ImportError:
         raise RuntimeError("--executor ray needs Ray: pip install 'ray[default]'") from None
-    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    task = ray.remote(run_cell_process)
+    started_here = not ray.is_initialized()
+    if address:  # an existing cluster: its nodes need Trilha installed, as this machine has
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    else:  # a local instance, for one machine (and for the tests)
+        ray.init(ignore_reinit_error=True, log_to_driver=False, include_dashboard=False)
+    try:
+        return _ray_tasks(ray, specs, progress)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _ray_tasks(ray, specs: list[dict], progress) -> list[dict]:
+    task = ray.remote(num_cpus=1)(run_cell_process)
     pending = {task.remote(spec): i for i, spec in enumerate(specs)}
     results: dict[int, list[dict]] = {}
     while pending:

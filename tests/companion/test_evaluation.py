@@ -72,3 +72,10 @@ def test_bench_cli_refuses_bad_options_in_one_line(tmp_path):
     assert out.returncode == 2 and "--runs" in out.stderr and "Traceback" not in out.stderr
     out = trilha("bench", "report", str(tmp_path))
     assert out.returncode == 2 and "runs.csv" in out.stderr
+
+
+def test_the_same_sweep_runs_on_a_local_ray_instance():
+    spec = dict(world="small-simple-2d", planner="astar", runs=2, mode="known", time_limit_s=5.0)
+    rows = sweep([spec, dict(spec, planner="rrtconnect")], executor="ray")
+    assert [(r["planner"], r["status"]) for r in rows] == [("astar", "ok")] * 2 + [("rrtconnect", "ok")] * 2
+    assert all(r["collision_free"] for r in rows)
