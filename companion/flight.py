@@ -170,19 +170,20 @@ class Flight:
                 continue
             frame, arrived_wall = pending
             check = self.trajectory is not None and self._replan_asked is None
+            movers = self.tracker.current(self.clock.now())  # a snapshot: the tracker changes on this loop
             async with self._map_lock:  # integrate and check in a worker: the setpoint loop runs meanwhile
-                blocked = await asyncio.to_thread(self._integrate_and_check, frame, check)
+                blocked = await asyncio.to_thread(self._integrate_and_check, frame, check, movers)
             self._mapped_frame_t = max(self._mapped_frame_t, frame.time_s)
             if blocked and self.trajectory is not None and self._replan_asked is None:
                 self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
                 self._replan_asked = (self.clock.now(), arrived_wall)
                 self._need_plan.set()
 
-    def _integrate_and_check(self, frame: DepthFrame, check: bool) -> bool:
+    def _integrate_and_check(self, frame: DepthFrame, check: bool, movers=()) -> bool:
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
-        return check and self.trajectory is not None and self._ahead_blocked()
+        return check and self.trajectory is not None and self._ahead_blocked(movers)
 
-    def _ahead_blocked(self) -> bool:
+    def _ahead_blocked(self, movers=()) -> bool:
         """True when occupied voxels come within the robot radius of the next `horizon_m` of path."""
         t = self.clock.now() - self.trajectory_t0
         traj = self.trajectory
@@ -196,7 +197,10 @@ class Flight:
         lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         lo, hi = np.clip(lo, 0, self.map.shape), np.clip(hi, 0, self.map.shape)
-        window = self.map.occupied_grid().occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        grid = self.map.occupied_grid()
+        if movers:  # a tracked mover's voxels are the give-way logic's business, not a blockage
+            grid = with_moving_obstacles(grid, clear=movers)
+        window = grid.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         cells = np.argwhere(window)
         if not len(cells):
             return False
@@ -206,15 +210,18 @@ class Flight:
 
     # --- planning --------------------------------------------------------------------
 
-    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=()) -> np.ndarray:
+    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=()) -> np.ndarray:
         """A path from `start` to the current goal in the map as it is now.
 
         `swept`: moving obstacles' predicted sweeps, planned around. `evade`: side-step
         points out of a moving obstacle's way; the path goes to the first one that is free
-        (and off the sweep) before heading for the goal.
+        (and off the sweep) before heading for the goal. `movers`: tracked obstacles where
+        they are now, whose voxels are taken out of the map (time handles them).
         """
-        grid = self.map.occupied_grid()
         c = self.config
+        grid = self.map.occupied_grid()
+        if movers:  # tracked movers are handled in time, not as walls where they were seen
+            grid = with_moving_obstacles(grid, clear=movers)
 
         def make(g, at):
             return problem_from_grid(g, at, self.goal, c.robot_radius_m, c.risk_zone_m,
@@ -280,7 +287,8 @@ class Flight:
             t0 = time.perf_counter()
             try:
                 async with self._map_lock:
-                    path = await asyncio.to_thread(self._plan_sync, start, name, swept, evade)
+                    path = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                   self.tracker.current(now))
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")

@@ -35,27 +35,49 @@ def problem_from_grid(
     )
 
 
-def with_moving_obstacles(grid: OccupancyGrid, swept) -> OccupancyGrid:
-    """A copy of `grid` with the predicted sweep of moving obstacles marked occupied.
+MOVER_HALF_HEIGHT_M = 3.0  # a detection gives a centre and a radius, not a height: assume a tall one
 
-    `swept` is a list of (centres (K, 3), radius): where each obstacle will be over the
-    next seconds. Planning around the sweep is the time-agnostic, conservative way of
-    keeping clear of something that moves; inflation by the robot radius follows as usual.
+
+def with_moving_obstacles(grid: OccupancyGrid, swept=(), clear=()) -> OccupancyGrid:
+    """A copy of `grid` without the voxels of tracked moving obstacles where they are now
+    (`clear`: (centre, radius) pairs), and with their predicted sweep marked occupied
+    (`swept`: (centres (K, 3), radius) pairs: where each will be over the next seconds).
+
+    The map sees a moving obstacle as voxels where it was; planning around those would
+    chase it. Its motion is handled in time instead (waiting, side-stepping), and a
+    detour plans around the sweep. A detection has no height, so both are tall discs:
+    the radius across, `MOVER_HALF_HEIGHT_M` up and down.
     """
     occupied = grid.occupied.copy()
     res, origin = grid.resolution_m, np.asarray(grid.origin_m, dtype=float)
-    shape = np.array(occupied.shape)
+    for centre, radius in clear:
+        _stamp_disc(occupied, origin, res, np.asarray(centre, dtype=float), float(radius) + 2 * res, False)
     for centres, radius in swept:
-        for c in np.atleast_2d(centres)[:, : occupied.ndim]:
-            lo = np.clip(np.floor((c - radius - origin) / res).astype(int), 0, shape)
-            hi = np.clip(np.ceil((c + radius - origin) / res).astype(int) + 1, 0, shape)
-            if np.any(hi <= lo):
-                continue
-            axes = [origin[d] + (np.arange(lo[d], hi[d]) + 0.5) * res - c[d] for d in range(occupied.ndim)]
-            dist2 = sum(np.meshgrid(*[a * a for a in axes], indexing="ij"))
-            window = tuple(slice(a, b) for a, b in zip(lo, hi))
-            occupied[window] |= dist2 <= (radius + res * np.sqrt(occupied.ndim) / 2) ** 2
+        for c in np.atleast_2d(centres):
+            _stamp_disc(occupied, origin, res, c, float(radius), True)
     return OccupancyGrid(occupied, origin.copy(), res)
+
+
+def _stamp_disc(occupied: np.ndarray, origin: np.ndarray, res: float, centre: np.ndarray, radius: float,
+                value: bool) -> None:
+    dims = occupied.ndim
+    c = centre[:dims]
+    reach = np.array([radius, radius, MOVER_HALF_HEIGHT_M][:dims])
+    shape = np.array(occupied.shape)
+    lo = np.clip(np.floor((c - reach - origin) / res).astype(int), 0, shape)
+    hi = np.clip(np.ceil((c + reach - origin) / res).astype(int) + 1, 0, shape)
+    if np.any(hi <= lo):
+        return
+    axes = [origin[d] + (np.arange(lo[d], hi[d]) + 0.5) * res - c[d] for d in range(2)]
+    dist2 = axes[0][:, None] ** 2 + axes[1][None, :] ** 2
+    disc = dist2 <= (radius + res * np.sqrt(2) / 2) ** 2
+    window = tuple(slice(a, b) for a, b in zip(lo, hi))
+    if dims == 3:
+        disc = np.broadcast_to(disc[:, :, None], tuple(hi - lo))
+    if value:
+        occupied[window] |= disc
+    else:
+        occupied[window] &= ~disc
 
 
 def problem_from_world(

@@ -78,6 +78,17 @@ class ObstacleTracker:
                 return track
         return None
 
+    def current(self, now_s: float) -> list[tuple[np.ndarray, float]]:
+        """Where each tracked obstacle is predicted to be now and where it was seen lately,
+        with its radius: the voxels it left in the map are its trail, not walls (recent
+        tracks count even before their velocity is trusted)."""
+        out = []
+        for t in self.tracks.values():
+            out += [(p, t.radius_m) for _, p in t.history]
+            if len(t.history) >= 3:
+                out.append((t.predict(now_s), t.radius_m))
+        return out
+
     def swept(self, now_s: float, horizon_s: float = 4.0, step_s: float = 0.2) -> list[tuple[np.ndarray, float]]:
         """Each trusted track's predicted centres over the horizon, with its radius."""
         times = np.arange(now_s, now_s + horizon_s + 1e-9, step_s)

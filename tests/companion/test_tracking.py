@@ -79,3 +79,18 @@ def test_moving_obstacle_sweep_is_marked_occupied():
     cell = lambda p: tuple(np.floor(np.asarray(p) / 0.1).astype(int))
     assert marked.occupied[cell([7.6, 2.5, 1.0])] and marked.occupied[cell([5.7, 2.5, 1.0])]  # along the sweep
     assert not marked.occupied[cell([7.6, 3.2, 1.0])] and not marked.occupied[cell([4.5, 2.5, 1.0])]
+
+
+def test_a_tracked_movers_voxels_and_trail_are_taken_out_of_the_plan_map():
+    from companion.planning import with_moving_obstacles
+    from mapping import OccupancyGrid
+
+    occupied = np.zeros((100, 50, 20), dtype=bool)
+    occupied[40:44, 10:30, 0:20] = True  # a static wall
+    occupied[75:85, 20:30, 5:15] = True  # where the mover was seen
+    tracker = ObstacleTracker()
+    _feed(tracker, [8.0, 2.5, 1.0], [0.0, 0.0, 0.0], np.arange(0, 0.5, 0.1), radius=0.5)
+    cleaned = with_moving_obstacles(OccupancyGrid(occupied, np.zeros(3), 0.1), clear=tracker.current(0.5))
+    assert not cleaned.occupied[75:85, 20:30, 5:15].any()  # the mover's own voxels are gone
+    assert cleaned.occupied[40:44, 10:30, 0:20].all()  # the wall stays
+    assert occupied[75:85, 20:30, 5:15].all()  # and the map itself is untouched
