@@ -138,7 +138,8 @@ def _dissertation_flights(rows: list[dict]) -> list[str]:
         if not cells or table not in diss:
             continue
         out += ["", f"Table {table} ({world}; dissertation: {diss[table]['stage']}; Trilha: mean of its runs "
-                    "in the SITL, flight time from take-off command to landed)", "",
+                    "in the SITL; flight time from the first setpoint to the goal, flown length from the referee, "
+                    "take-off and landing included)", "",
                 "| planner | flight time s: Trilha | diss. | planning time mean s: Trilha | diss. | flown m: Trilha | "
                 "diss. | CPU: Trilha % | diss. MHz | memory: Trilha peak RSS MB | diss. MB | battery %: Trilha | diss. |",
                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -50,10 +50,17 @@ class Track:
         return p_last + self.velocity_m_s * (time_s - t_last)
 
 
+TRAIL_SPACING_M = 0.25
+MAX_TRAIL_POINTS = 4000
+
+
 class ObstacleTracker:
     def __init__(self, forget_after_s: float = 2.0):
         self.tracks: dict[int, Track] = {}
         self.forget_after_s = forget_after_s
+        # Where each mover has been seen, kept after its track is forgotten: the voxels it
+        # left there are not walls (the camera may never look back to clear them).
+        self.trails: dict[int, tuple[float, list[np.ndarray]]] = {}
 
     def update(self, time_s: float, detections) -> None:
         for det in detections:
@@ -61,6 +68,10 @@ class ObstacleTracker:
             if track is None:
                 track = self.tracks[det.id] = Track(det.id, float(det.radius_m))
             track.add(time_s, det.position_m)
+            radius, trail = self.trails.setdefault(det.id, (float(det.radius_m), []))
+            p = np.asarray(det.position_m, dtype=float)
+            if (not trail or np.linalg.norm(p - trail[-1]) >= TRAIL_SPACING_M) and len(trail) < MAX_TRAIL_POINTS:
+                trail.append(p)
         for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
             del self.tracks[ident]  # out of view for a while: no longer predicted
 
@@ -79,14 +90,16 @@ class ObstacleTracker:
         return None
 
     def current(self, now_s: float) -> list[tuple[np.ndarray, float]]:
-        """Where each tracked obstacle is predicted to be now and where it was seen lately,
-        with its radius: the voxels it left in the map are its trail, not walls (recent
-        tracks count even before their velocity is trusted)."""
+        """Where each tracked obstacle is predicted to be now and everywhere a mover has been
+        seen, with its radius: the voxels it left in the map are its trail, not walls
+        (recent tracks count even before their velocity is trusted)."""
         out = []
         for t in self.tracks.values():
             out += [(p, t.radius_m) for _, p in t.history]
             if len(t.history) >= 3:
                 out.append((t.predict(now_s), t.radius_m))
+        for radius, trail in self.trails.values():
+            out += [(p, radius) for p in trail]
         return out
 
     def swept(self, now_s: float, horizon_s: float = 4.0, step_s: float = 0.2) -> list[tuple[np.ndarray, float]]:
