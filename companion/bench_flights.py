@@ -94,6 +94,10 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 latencies=r.get("replan_latencies_s") or [])
 
 
+def _ratio(ours, theirs) -> str:
+    return "-" if ours is None or not theirs else f"{ours / theirs:.3g}"
+
+
 def _fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:
     return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else format(value * scale, spec)
 
@@ -140,9 +144,10 @@ def _dissertation_flights(rows: list[dict]) -> list[str]:
         out += ["", f"Table {table} ({world}; dissertation: {diss[table]['stage']}; Trilha: mean of its runs "
                     "in the SITL; flight time from the first setpoint to the goal, flown length from the referee, "
                     "take-off and landing included)", "",
-                "| planner | flight time s: Trilha | diss. | planning time mean s: Trilha | diss. | flown m: Trilha | "
-                "diss. | CPU: Trilha % | diss. MHz | memory: Trilha peak RSS MB | diss. MB | battery %: Trilha | diss. |",
-                "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                "| planner | flight time s: Trilha | diss. | ratio | planning time mean s: Trilha | diss. | ratio | "
+                "flown m: Trilha | diss. | ratio | CPU: Trilha % | diss. MHz | memory: Trilha peak RSS MB | diss. MB | "
+                "battery %: Trilha | diss. |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for planner in sorted(cells | set(diss[table]["rows"])):
             mine = [r for r in rows if r["world"] == world and r["planner"] == planner]
             t = diss[table]["rows"].get(planner, {})
@@ -152,8 +157,11 @@ def _dissertation_flights(rows: list[dict]) -> list[str]:
                 return float(np.mean(vals)) if vals else None
 
             out.append(f"| {planner} | {_fmt(mean('flight_time_s'))} | {_fmt(t.get('flight_time_s'))} | "
+                       f"{_ratio(mean('flight_time_s'), t.get('flight_time_s'))} | "
                        f"{_fmt(mean('plan_time_mean_s'), '.3f')} | {_fmt(t.get('planning_time_mean_s'), '.2f')} | "
+                       f"{_ratio(mean('plan_time_mean_s'), t.get('planning_time_mean_s'))} | "
                        f"{_fmt(mean('flown_length_m'))} | {_fmt(t.get('length_m'))} | "
+                       f"{_ratio(mean('flown_length_m'), t.get('length_m'))} | "
                        f"{_fmt(mean('cpu_percent_mean'), '.0f')} | {_fmt(t.get('cpu_mhz'))} | "
                        f"{_fmt(mean('max_rss_mb'), '.0f')} | {_fmt(t.get('memory_mb'))} | "
                        f"{_fmt(mean('battery_used_pct'))} | {_fmt(t.get('battery_pct'), '.0f')} |")
@@ -206,6 +214,38 @@ def _deviation(track: np.ndarray, planned: np.ndarray) -> np.ndarray:
     return np.abs(track - dense[idx])
 
 
+def risk_summary(rows: list[dict], zones: list[float], world_name: str, wind: str, gusts: float, noise: float,
+                 speed: float) -> list[str]:
+    """The risk-zone table beside Tables 6.12-6.13 (also remade from runs.csv)."""
+    from companion.evaluation.report import DISSERTATION
+
+    diss = json.loads(DISSERTATION.read_text())["tables"]
+    lines = [f"{world_name}, known map (prior), A*, wind {wind} m/s, gusts {gusts} m/s, position noise "
+             f"{noise} m, SITL x{speed:g}; dissertation: Tables 6.12-6.13 (planner / Gazebo / "
+             "real Bebop 2 flight lengths)", "",
+             "| risk zone m | success | collisions | planned m | flown m | flight time s | mean deviation x / y / z m | "
+             "max deviation x / y / z m | diss. planner m | ratio | diss. simulator m | ratio (flown) | diss. real m | "
+             "diss. real time s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for zone in zones:
+        cell = [r for r in rows if r["zone_m"] == zone]
+        t13 = diss.get("6.13", {}).get("rows", {}).get(f"{zone:g}m", {})
+        t12 = diss.get("6.12", {}).get("rows", {}).get(f"{zone:g}m", {})
+
+        def mean(key):
+            vals = [r[key] for r in cell if r.get(key) is not None]
+            return float(np.mean(vals)) if vals else None
+
+        lines.append(f"| {zone:g} | {sum(r['success'] for r in cell)}/{len(cell)} | {sum(r['collisions'] for r in cell)} | "
+                     f"{_fmt(mean('planned_m'), '.2f')} | {_fmt(mean('flown_m'), '.2f')} | {_fmt(mean('flight_time_s'))} | "
+                     + " / ".join(_fmt(mean(f"deviation_{a}_mean_m"), ".3f") for a in "xyz") + " | "
+                     + " / ".join(_fmt(mean(f"deviation_{a}_max_m"), ".3f") for a in "xyz") + " | "
+                     f"{_fmt(t13.get('length_planner_m'), '.2f')} | {_ratio(mean('planned_m'), t13.get('length_planner_m'))} | "
+                     f"{_fmt(t13.get('length_simulator_m'), '.2f')} | {_ratio(mean('flown_m'), t13.get('length_simulator_m'))} | "
+                     f"{_fmt(t13.get('length_real_m'), '.2f')} | {_fmt(t12.get('flight_time_s'))} |")
+    return lines
+
+
 def run_risk(args) -> int:
     """Stage 3: known-map A* flights at each risk zone, with wind, gusts and position noise."""
     from mapping import resolve_world
@@ -239,30 +279,7 @@ def run_risk(args) -> int:
             row.update({f"deviation_{a}_max_m": float(dev[:, k].max()) for k, a in enumerate("xyz")})
         rows.append(row)
     _progress(len(jobs), len(jobs), "done")
-    from companion.evaluation.report import DISSERTATION
-
-    diss = json.loads(DISSERTATION.read_text())["tables"]
-    lines = [f"{world.name}, known map (prior), A*, wind {args.wind} m/s, gusts {args.gusts} m/s, position noise "
-             f"{args.position_noise} m, SITL x{args.speed:g}; dissertation: Tables 6.12-6.13 (planner / Gazebo / "
-             "real Bebop 2 flight lengths)", "",
-             "| risk zone m | success | collisions | planned m | flown m | flight time s | mean deviation x / y / z m | "
-             "max deviation x / y / z m | diss. planner m | diss. simulator m | diss. real m | diss. real time s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for zone in zones:
-        cell = [r for r in rows if r["zone_m"] == zone]
-        t13 = diss.get("6.13", {}).get("rows", {}).get(f"{zone:g}m", {})
-        t12 = diss.get("6.12", {}).get("rows", {}).get(f"{zone:g}m", {})
-
-        def mean(key):
-            vals = [r[key] for r in cell if r.get(key) is not None]
-            return float(np.mean(vals)) if vals else None
-
-        lines.append(f"| {zone:g} | {sum(r['success'] for r in cell)}/{len(cell)} | {sum(r['collisions'] for r in cell)} | "
-                     f"{_fmt(mean('planned_m'), '.2f')} | {_fmt(mean('flown_m'), '.2f')} | {_fmt(mean('flight_time_s'))} | "
-                     + " / ".join(_fmt(mean(f"deviation_{a}_mean_m"), ".3f") for a in "xyz") + " | "
-                     + " / ".join(_fmt(mean(f"deviation_{a}_max_m"), ".3f") for a in "xyz") + " | "
-                     f"{_fmt(t13.get('length_planner_m'), '.2f')} | {_fmt(t13.get('length_simulator_m'), '.2f')} | "
-                     f"{_fmt(t13.get('length_real_m'), '.2f')} | {_fmt(t12.get('flight_time_s'))} |")
+    lines = risk_summary(rows, zones, world.name, args.wind, args.gusts, args.position_noise, args.speed)
     _write(out, rows, "\n".join(lines))
     return 0 if all(r["success"] for r in rows) else 1
 
