@@ -188,6 +188,7 @@ def run_flights(args) -> int:
         report = out / "reports" / f"{world}-{planner}-{seed}.json"
         report.unlink(missing_ok=True)
         rows.append(_row(world, planner, seed, fly_once(world, planner, seed, args.speed, report, args.timeout)))
+        rows[-1]["report"] = str(report) if report.exists() else ""
     _progress(len(jobs), len(jobs), "done")
     with open(out / "runs.csv", "w", newline="") as fh:
         fields = [k for k in rows[0] if k != "latencies"]
@@ -195,6 +196,8 @@ def run_flights(args) -> int:
         writer.writeheader()
         writer.writerows(rows)
     summary = summarise(rows, args.speed)
+    figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
+    summary += "\n\n" + "\n".join(f"![{f.stem}]({f.name})" for f in figs)
     (out / "summary.md").write_text(summary + "\n")
     print(summary)
     print(f"\n{len(jobs)} flights in {time.monotonic() - t0:.0f} s; written: {out / 'runs.csv'}, {out / 'summary.md'}")
@@ -268,7 +271,8 @@ def run_risk(args) -> int:
         extra = ("--risk-zone", str(zone), "--prior-map", world.path or args.world, "--wind", args.wind,
                  "--gusts", str(args.gusts), "--position-noise", str(args.position_noise))
         r = fly_once(args.world, "astar", seed, args.speed, report, args.timeout, extra)
-        row = dict(zone_m=zone, seed=seed, success=bool(r.get("success")), collisions=len(r.get("collisions") or []),
+        row = dict(zone_m=zone, seed=seed, world=world.name, report=str(report) if report.exists() else "",
+                   success=bool(r.get("success")), collisions=len(r.get("collisions") or []),
                    planned_m=r.get("planned_length_m"), flown_m=r.get("flown_length_m"),
                    flight_time_s=r.get("flight_time_s"), replans=r.get("replans"), error=r.get("error") or "")
         track = np.array([p[1:] for p in r.get("track") or []])
@@ -280,6 +284,8 @@ def run_risk(args) -> int:
         rows.append(row)
     _progress(len(jobs), len(jobs), "done")
     lines = risk_summary(rows, zones, world.name, args.wind, args.gusts, args.position_noise, args.speed)
+    figs = write_tracks(out, *_first_tracks(rows, lambda r: f"risk zone {r['zone_m']:g} m", lambda r: r["world"]))
+    lines += [""] + [f"![{f.stem}]({f.name})" for f in figs]
     _write(out, rows, "\n".join(lines))
     return 0 if all(r["success"] for r in rows) else 1
 
@@ -346,7 +352,8 @@ def run_dynamic(args) -> int:
         track = np.array(r.get("track") or [])
         planned = r.get("planned_length_m")
         cruise = r.get("cruise_length_m")
-        rows.append(dict(world=name, seed=seed, success=bool(r.get("success")),
+        rows.append(dict(world=name, seed=seed, world_path=path, report=str(report) if report.exists() else "",
+                         success=bool(r.get("success")),
                          collisions=len(r.get("collisions") or []), reached_goal=bool(r.get("reached_goal")),
                          min_distance_to_mover_m=_min_distance_to_movers(world, track),
                          detour_m=(cruise - planned) if cruise is not None and planned is not None else None,
@@ -365,6 +372,8 @@ def run_dynamic(args) -> int:
         lines.append(f"| {name} | {sum(r['success'] for r in cell)}/{len(cell)} | {sum(r['collisions'] for r in cell)} | "
                      f"{_fmt(min(dists) if dists else None, '.2f')} | {_fmt(np.mean(det) if det else None, '.2f')} | "
                      f"{sum(r['waits'] for r in cell)} | {sum(r['detours'] for r in cell)} |")
+    figs = write_tracks(out, *_first_tracks(rows, lambda r: r["world"], lambda r: r["world"]))
+    lines += [""] + [f"![{f.stem}]({f.name})" for f in figs]
     _write(out, rows, "\n".join(lines))
     return 0 if all(r["success"] for r in rows) else 1
 
@@ -378,3 +387,38 @@ def _write(out: Path, rows: list[dict], summary: str) -> None:
     (out / "summary.md").write_text(summary + "\n")
     print(summary)
     print(f"\nwritten: {out / 'runs.csv'}, {out / 'summary.md'}")
+
+
+def write_tracks(out: Path, cells: dict, worlds: dict) -> list[Path]:
+    """`tracks.jsonl` (the first flown track of each cell) and one picture per world with
+    every cell's track on the map (top and side views): what the dissertation's flight
+    figures show. `cells` maps a label to (world name, track (N, 4): t, x, y, z)."""
+    from mapping.plot import plot_world
+
+    with open(out / "tracks.jsonl", "w") as fh:
+        for label, (world_name, track) in cells.items():
+            fh.write(json.dumps({"label": label, "world": world_name, "track": np.round(track, 3).tolist()}) + "\n")
+    written = []
+    for world_name, world in worlds.items():
+        paths = {label: np.asarray(track)[:, 1:] for label, (w, track) in cells.items() if w == world_name and len(track)}
+        if paths:
+            target = out / f"{world_name}-tracks.png"
+            plot_world(world, paths, target, title=f"{world_name}: flown tracks (first run of each)")
+            written.append(target)
+    return written
+
+
+def _first_tracks(rows: list[dict], label_of, world_of) -> tuple[dict, dict]:
+    """The first successful run's track per label, read back from the saved demo reports."""
+    from mapping import resolve_world
+
+    cells, worlds = {}, {}
+    for row in rows:
+        label = label_of(row)
+        if label in cells or not row.get("success") or not row.get("report"):
+            continue
+        report = json.loads(Path(row["report"]).read_text())
+        cells[label] = (world_of(row), np.array(report.get("track") or []))
+        if world_of(row) not in worlds:
+            worlds[world_of(row)] = resolve_world(row.get("world_path") or world_of(row))
+    return cells, worlds

@@ -79,3 +79,18 @@ def test_the_same_sweep_runs_on_a_local_ray_instance():
     rows = sweep([spec, dict(spec, planner="rrtconnect")], executor="ray")
     assert [(r["planner"], r["status"]) for r in rows] == [("astar", "ok")] * 2 + [("rrtconnect", "ok")] * 2
     assert all(r["collision_free"] for r in rows)
+
+
+def test_flight_suites_draw_the_first_track_of_each_cell(tmp_path):
+    from companion.bench_flights import _first_tracks, write_tracks
+
+    report = tmp_path / "r.json"
+    report.write_text(json.dumps({"track": [[0.0, 2.0, 4.0, 1.0], [5.0, 6.0, 5.0, 1.5], [9.0, 19.0, 9.0, 3.0]]}))
+    rows = [dict(world="indoor-simple-3d", planner="astar", success=True, report=str(report)),
+            dict(world="indoor-simple-3d", planner="astar", success=True, report="/nonexistent"),  # not read: 2nd run
+            dict(world="indoor-simple-3d", planner="pso", success=False, report="")]
+    cells, worlds = _first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"])
+    assert list(cells) == ["indoor-simple-3d astar"] and list(worlds) == ["indoor-simple-3d"]
+    figs = write_tracks(tmp_path, cells, worlds)
+    assert figs[0].stat().st_size > 10_000
+    assert json.loads((tmp_path / "tracks.jsonl").read_text().splitlines()[0])["label"] == "indoor-simple-3d astar"
