@@ -25,6 +25,7 @@ import numpy as np
 
 from companion.bench_cli import _progress, _select
 from companion.cli import UserError
+from companion.evaluation.report import _ratio
 
 DEFAULT_WORLDS = "indoor-simple-3d,indoor-unstructured-3d,indoor-dynamic-3d"
 
@@ -92,10 +93,6 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 plan_time_mean_s=r.get("plan_time_mean_s"), plan_time_std_s=r.get("plan_time_std_s"),
                 battery_used_pct=r.get("battery_used_pct"),
                 latencies=r.get("replan_latencies_s") or [])
-
-
-def _ratio(ours, theirs) -> str:
-    return "-" if ours is None or not theirs else f"{ours / theirs:.3g}"
 
 
 def _fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:

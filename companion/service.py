@@ -55,8 +55,8 @@ def load_settings(config_path: str | None, prior_map: str | None, resolution_m: 
         if not (np.isfinite(resolution_m) and resolution_m > 0):
             raise UserError(f"--resolution must be positive, got {resolution_m}")
         settings["resolution_m"] = resolution_m
-    prior = prior_map or settings.pop("prior_map", None)
-    settings.pop("prior_map", None)
+    from_config = settings.pop("prior_map", None)  # not a FlightConfig field
+    prior = prior_map or from_config
     points = None
     if prior:
         try:

@@ -40,13 +40,18 @@ def _wait_status(port, cond, timeout_s):
     raise AssertionError(f"status never matched; last {last}")
 
 
+def _serve(mav_port: int, sensor_port: int, api: int) -> subprocess.Popen:
+    """`trilha serve` as a process, on the SITL's ports, mapping indoor-simple-3d's box."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "companion", "serve", "--connect", f"udpin://127.0.0.1:{mav_port}",
+         "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--api", f"127.0.0.1:{api}", "--bounds", "0,0,0,20,10,5"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+
+
 def test_service_flies_a_posted_mission(tmp_path):
     api = free_port(socket.SOCK_STREAM)
     with sitl("indoor-simple-3d", tmp_path, speed=3.0, camera=True) as (mav_port, sensor_port, report_path):
-        serve = subprocess.Popen(
-            [sys.executable, "-m", "companion", "serve", "--connect", f"udpin://127.0.0.1:{mav_port}",
-             "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--api", f"127.0.0.1:{api}", "--bounds", "0,0,0,20,10,5"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        serve = _serve(mav_port, sensor_port, api)
         try:
             _wait_status(api, lambda s: s["state"] == "idle", 60)
             code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1", "waypoints": [[1, 2]],
@@ -86,10 +91,7 @@ def test_autopilot_link_loss_stops_the_mission_and_it_does_not_resume(tmp_path):
     api = free_port(socket.SOCK_STREAM)
     with sitl("indoor-simple-3d", tmp_path, speed=2.0, camera=True) as handle:
         mav_port, sensor_port, report_path = handle
-        serve = subprocess.Popen(
-            [sys.executable, "-m", "companion", "serve", "--connect", f"udpin://127.0.0.1:{mav_port}",
-             "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--api", f"127.0.0.1:{api}", "--bounds", "0,0,0,20,10,5"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        serve = _serve(mav_port, sensor_port, api)
         try:
             _wait_status(api, lambda s: s["state"] == "idle", 60)
             code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
