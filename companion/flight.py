@@ -1,9 +1,10 @@
 """The decision loop (the dissertation's Fig. 5.9): map, plan, stream, check, replan.
 
-Three concurrent jobs on the event loop, none blocking another:
-- setpoints: at a fixed rate of vehicle time, the current trajectory sampled at "now"
-  (position, velocity feed-forward, yaw along the path), or a hold point when there is no
-  trajectory;
+Three concurrent jobs on the event loop, none blocking another, and one thread:
+- decisions: at the setpoint rate, publish what the vehicle follows (the trajectory, the
+  trajectory held, or a hold point) and watch for the mission's end and for failsafes; the
+  setpoint stream's thread samples it at "now" (position, velocity feed-forward, yaw
+  along the path) at a fixed rate of vehicle time (`companion.setpoint_stream`);
 - mapping: each depth frame goes into the voxel map in a worker thread (a newer frame
   replaces one still waiting), then the trajectory ahead, within the replanning horizon,
   is checked against the occupied voxels;
@@ -27,6 +28,7 @@ from scipy.spatial import cKDTree
 
 from companion.planning import nearest_free, problem_from_grid, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
+from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import VoxelMap
@@ -134,7 +136,10 @@ class Flight:
         self._sensor_lost = False
         self._map_lagging = False
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
-        self._new_trajectory_wall: float | None = None  # arrival of the frame the new trajectory answers
+        self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
+        self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
+        self._stream: SetpointStream | None = None
+        self._reported_send_error: str | None = None
         self.paused = False  # an operator's hold (the service's POST /command)
         self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
@@ -326,13 +331,15 @@ class Flight:
             self.hold_point = None
             self._replan_asked = None
             self._detour_pending = False
-            self._new_trajectory_wall = asked[1] if asked else None
+            self._trajectory_answers_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
+            self._publish()
 
     def _hold_here(self) -> None:
         self.trajectory = None
         self.hold_point = self.link.position_m.copy()
+        self._publish()
 
     # --- setpoints -------------------------------------------------------------------
 
@@ -417,76 +424,103 @@ class Flight:
             return now > self._replan_asked[0] + PLAN_LEAD_S
         return False
 
-    def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
-        if self.trajectory is not None and self._stall(self.clock.now()):
-            now = self.clock.now()
+    def _reference(self) -> Reference:
+        """What the setpoints follow now: the trajectory, the trajectory held (stalled or
+        giving way), or a hold point. Runs on the event loop, the only writer of this state."""
+        now = self.clock.now()
+        if self.trajectory is not None and self._stall(now):
             last, self._last_tick = self._last_tick, now
             if last is not None:
                 self.trajectory_t0 += now - last  # the trajectory waits where it is
                 self.log.stalled_s += now - last
-            return self.trajectory.sample(now - self.trajectory_t0).position_m, np.zeros(3), self._yaw
+            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw)
         if self.trajectory is None:
             self._last_tick = None
-            p = self.hold_point if self.hold_point is not None else self.link.position_m
-            return p, np.zeros(3), self._yaw
-        now = self.clock.now()
+            p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
+            return Reference(hold_point_m=p, yaw_deg=self._yaw)
         if self._give_way(now):
-            return self.trajectory.sample(now - self.trajectory_t0).position_m, np.zeros(3), self._yaw
+            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw)
         sample = self.trajectory.sample(now - self.trajectory_t0)
         if np.linalg.norm(sample.velocity_m_s[:2]) > 0.2:
             self._yaw = sample.yaw_deg
-        return sample.position_m, sample.velocity_m_s, self._yaw
+        return Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw,
+                         answers_frame_wall=self._trajectory_answers_wall)
 
-    async def _setpoint_job(self) -> None:
-        period = 1.0 / self.config.setpoint_rate_hz
-        loop = asyncio.get_running_loop()
-        next_wall = loop.time()
-        while not self._done.is_set():
-            p, v, yaw = self._setpoint()
-            await self.link.send_setpoint(p, v, yaw)
-            sent = time.perf_counter()
-            if self._new_trajectory_wall is not None:
-                self.log.replan_latencies_s.append(sent - self._new_trajectory_wall)
-                self._new_trajectory_wall = None
-            now = self.clock.now()
-            self.log.setpoint_wall_s.append(sent)
-            self.log.setpoint_vehicle_s.append(now)
-            pos = self.link.position_m
-            self.log.track.append((now, *map(float, pos)))
-            if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
-                    and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:
-                if self.waypoint_index + 1 < len(self.waypoints):
-                    self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
-                    self.waypoint_index += 1
-                    self.goal = self.waypoints[self.waypoint_index]
-                    self.hold_point = self.trajectory.positions_m[-1].copy()
-                    self.trajectory = None
-                    self._need_plan.set()
-                else:
-                    self.log.reached_goal = True
-                    self.log.goal_time_s = now
+    def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The setpoint the stream would send now (position, velocity, yaw; ENU)."""
+        return self._reference().setpoint(self.clock.now())
+
+    def _publish(self) -> None:
+        """Hand the stream the current reference (every tick, and at once on a new plan)."""
+        stream = self._stream
+        if stream is None:
+            return
+        held_s = stream.held_for_s()
+        if held_s > 0 and self.trajectory is not None:
+            # The stream held on its own while this loop was silent: resume from there.
+            self.trajectory_t0 += held_s
+            self.log.stalled_s += held_s
+            self.log.events.append(f"t={self.clock.now():.1f}s: the decision loop was silent for {held_s:.2f}s: "
+                                   f"the setpoint stream held meanwhile")
+        stream.publish(self._reference())
+
+    def _on_sent(self, wall_s: float, vehicle_s: float, reference: Reference) -> None:
+        """The stream's log of each setpoint sent; runs on the stream's thread (appends only)."""
+        answers = reference.answers_frame_wall
+        if answers is not None and answers != self._last_answered_wall:
+            self._last_answered_wall = answers
+            self.log.replan_latencies_s.append(wall_s - answers)
+        self.log.setpoint_wall_s.append(wall_s)
+        self.log.setpoint_vehicle_s.append(vehicle_s)
+        self.log.track.append((vehicle_s, *map(float, self.link.position_m)))
+
+    async def _decision_job(self) -> None:
+        """Publish the reference to the setpoint stream at its rate and watch for the end of the
+        mission and for failsafes; the stream itself runs on its own thread."""
+        self._stream = SetpointStream(self.link.send_setpoint_blocking, self.clock, self.config.setpoint_rate_hz,
+                                      on_sent=self._on_sent)
+        self._publish()
+        self._stream.start()
+        try:
+            while not self._done.is_set():
+                self._publish()
+                now = self.clock.now()
+                pos = self.link.position_m
+                if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
+                        and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:
+                    if self.waypoint_index + 1 < len(self.waypoints):
+                        self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
+                        self.waypoint_index += 1
+                        self.goal = self.waypoints[self.waypoint_index]
+                        self.hold_point = self.trajectory.positions_m[-1].copy()
+                        self.trajectory = None
+                        self._publish()
+                        self._need_plan.set()
+                    else:
+                        self.log.reached_goal = True
+                        self.log.goal_time_s = now
+                        self._done.set()
+                if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
+                    self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
                     self._done.set()
-            if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
-                self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
-                self._done.set()
-            if time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s:
-                # Stop: no more setpoints (the autopilot's own offboard-loss failsafe takes over),
-                # report, and do not resume on reconnect: a new mission or command is needed.
-                self.link_lost = True
-                self.log.failsafes.append(f"t={now:.1f}s: autopilot link lost: stopped streaming; "
-                                          f"no resume without a new command")
-                self._done.set()
-                return
-            if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
-                self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
-                self._done.set()
-            # A fixed rate of vehicle time: the next tick is due one period after the last
-            # one was due, not after this one's work; a tick missed by a whole period is dropped.
-            next_wall += period / max(self.clock.rate, 1e-3)
-            delay = next_wall - loop.time()
-            if delay < -period / max(self.clock.rate, 1e-3):
-                next_wall, delay = loop.time(), 0.0
-            await asyncio.sleep(max(delay, 0.0))
+                if time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s:
+                    # Stop: no more setpoints (the autopilot's own offboard-loss failsafe takes over),
+                    # report, and do not resume on reconnect: a new mission or command is needed.
+                    self._stream.stop()
+                    self.link_lost = True
+                    self.log.failsafes.append(f"t={now:.1f}s: autopilot link lost: stopped streaming; "
+                                              f"no resume without a new command")
+                    self._done.set()
+                    return
+                if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
+                    self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
+                    self._done.set()
+                if self._stream.send_errors and self._stream.last_error != self._reported_send_error:
+                    self._reported_send_error = self._stream.last_error
+                    self.log.events.append(f"t={now:.1f}s: setpoint not accepted: {self._stream.last_error}")
+                await self.clock.sleep(self._stream.period_s)
+        finally:
+            self._stream.stop()
 
     def finish(self, end: str, why: str) -> None:
         """End the mission now (an operator's land, return or abort)."""
@@ -515,7 +549,7 @@ class Flight:
             self.hold_point = self.link.position_m.copy()
             await self.link.start_offboard(self.hold_point, self._yaw)
             jobs = [asyncio.create_task(self._mapping_job()), asyncio.create_task(self._planning_job()),
-                    asyncio.create_task(self._setpoint_job())]
+                    asyncio.create_task(self._decision_job())]
             await self.clock.sleep(1.0)  # look before the first plan
             self._need_plan.set()
             done_wait = asyncio.create_task(self._done.wait())

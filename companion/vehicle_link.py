@@ -107,10 +107,19 @@ class VehicleLink:
         await _retry(self.offboard.start)
 
     async def send_setpoint(self, position_m, velocity_m_s, yaw_deg: float) -> None:
+        await asyncio.to_thread(self.send_setpoint_blocking, position_m, velocity_m_s, yaw_deg)
+
+    def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float) -> None:
+        """The same, from any thread (the setpoint stream's). It goes through the one offboard
+        plugin MAVSDK has for this system: a second plugin would resend its own last setpoint
+        at 20 Hz alongside. Raises MAVSDK's OffboardError when refused."""
         n, e, d = enu_to_ned(position_m)
         vn, ve, vd = enu_to_ned(velocity_m_s)
         yaw = yaw_enu_to_ned_deg(yaw_deg)
-        await self.offboard.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw))
+        # `_plugin` is the blocking (ctypes) plugin under MAVSDK's asyncio wrapper, which
+        # would otherwise hop through the shared default executor for every setpoint.
+        self.offboard._plugin.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw),
+                                                        VelocityNedYaw(vn, ve, vd, yaw))
 
     async def land(self, timeout_s: float = 60.0) -> None:
         await self._leave_offboard()

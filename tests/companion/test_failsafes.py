@@ -23,7 +23,7 @@ class FakeLink:
         self.battery_remaining = 0.9
         self.sent = []
 
-    async def send_setpoint(self, p, v, yaw):
+    def send_setpoint_blocking(self, p, v, yaw):
         self.sent.append((np.array(p), np.array(v), yaw))
 
 
@@ -154,7 +154,7 @@ def test_low_battery_ends_the_mission():
     link.battery_remaining = 0.15
 
     async def run():
-        await asyncio.wait_for(f._setpoint_job(), 5)
+        await asyncio.wait_for(f._decision_job(), 5)
 
     asyncio.run(run())
     assert f._done.is_set()
@@ -170,7 +170,7 @@ def test_autopilot_link_lost_stops_streaming_and_does_not_resume():
     link.last_telemetry_wall = time.monotonic() - 5.0  # nothing heard for 5 s
 
     async def run():
-        await asyncio.wait_for(f._setpoint_job(), 5)
+        await asyncio.wait_for(f._decision_job(), 5)
 
     asyncio.run(run())
     assert f._done.is_set() and f.link_lost
