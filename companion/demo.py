@@ -41,9 +41,28 @@ def register(sub) -> None:
     p.add_argument("--config", default=None, metavar="FILE", help="companion settings, TOML or JSON")
     p.add_argument("--prior-map", default=None, metavar="FILE",
                    help="give the companion a prior map (a world .json or a .pcd/.ply cloud): a known-map flight")
+    p.add_argument("--follow", default=None, metavar="URL",
+                   help="fly an external autopilot (PX4's SITL) instead of Trilha's: the SITL only follows its "
+                        "ground-station stream at URL (udpin:127.0.0.1:14550), rendering and refereeing")
+    p.add_argument("--connect", default="udpin://127.0.0.1:14540", metavar="URL",
+                   help="with --follow: the autopilot's offboard link for the companion (PX4: udpin://127.0.0.1:14540)")
+    p.add_argument("--origin", default=None, metavar="X,Y,Z",
+                   help="with --follow: where the autopilot's local origin is in the world "
+                        "(default: the ground under the world's start)")
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
+
+
+def _xyz(text: str, option: str) -> np.ndarray:
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+        if len(values) != 3 or not np.isfinite(values).all():
+            raise ValueError
+    except ValueError:
+        raise UserError(f"{option} expects three comma-separated numbers (x,y,z in metres or m/s), "
+                        f"got {text!r}") from None
+    return values
 
 
 def _free_port(kind) -> int:
@@ -56,25 +75,29 @@ SITL_HOME = (47.397742, 8.545594, 488.0)
 SITL_NICENESS = 5  # the SITL's default home, which the demo launches it with
 
 
-async def _fly(world, args, mav_port: int, sensor_port: int, mission=None, settings=None, prior=None):
+async def _fly(world, args, mav_url: str, sensor_port: int, mission=None, settings=None, prior=None,
+               origin=np.zeros(3)):
+    """Fly `world` (or `mission`) through the vehicle at `mav_url`, whose local frame has its
+    origin at `origin` in the world: the companion only ever sees that local frame."""
     from companion.flight import Flight, FlightConfig
     from companion.vehicle_link import VehicleLink
 
+    lo, hi = world.bounds_min - origin, world.bounds_max - origin
+    takeoff_m = float(world.start[2] - origin[2])
     link = VehicleLink()
-    await link.connect(f"udpin://127.0.0.1:{mav_port}", timeout_s=30)
+    await link.connect(mav_url, timeout_s=30)
     try:
         if mission is None:
-            config = FlightConfig(tuple(world.bounds_min), tuple(world.bounds_max), planner=args.planner,
+            config = FlightConfig(tuple(lo), tuple(hi), planner=args.planner,
                                   replanner=args.replanner, speed_m_s=args.flight_speed,
-                                  robot_radius_m=world.robot_radius_m, takeoff_altitude_m=float(world.start[2]),
+                                  robot_radius_m=world.robot_radius_m, takeoff_altitude_m=takeoff_m,
                                   risk_zone_m=args.risk_zone,
                                   **{**(settings or {}), "seed": args.seed})
-            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal, config, prior_points=prior)
+            flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", world.goal - origin, config, prior_points=prior)
         else:
-            config = FlightConfig.for_mission(mission, world.bounds_min, world.bounds_max,
-                                              **{**(settings or {}), "seed": args.seed})
+            config = FlightConfig.for_mission(mission, lo, hi, **{**(settings or {}), "seed": args.seed})
             if config.takeoff_altitude_m is None:
-                config.takeoff_altitude_m = float(world.start[2])
+                config.takeoff_altitude_m = takeoff_m
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end,
                             prior_points=prior)
         log = await flight.fly()
@@ -100,32 +123,40 @@ def run(args) -> int:
         raise UserError("--speed and --flight-speed must be positive")
     if not (args.risk_zone >= 0 and args.gusts >= 0 and args.position_noise >= 0):
         raise UserError("--risk-zone, --gusts and --position-noise must not be negative")
-    try:
-        wind = [float(v) for v in args.wind.split(",")]
-        if len(wind) != 3 or not all(np.isfinite(wind)):
-            raise ValueError
-    except ValueError:
-        raise UserError(f"--wind expects E,N,U in m/s, got {args.wind!r}") from None
+    _xyz(args.wind, "--wind")
+    origin = np.zeros(3)
+    if args.follow:
+        origin = world.ground_below_start() if args.origin is None else _xyz(args.origin, "--origin")
+    elif args.origin is not None:
+        raise UserError("--origin is for --follow: Trilha's own SITL flies in the world's frame")
     mission = None
     if args.mission:
         from companion.mission import MissionError, load_mission
 
         try:
-            mission = load_mission(args.mission, home=SITL_HOME, planners=available())
+            mission = load_mission(args.mission, home=SITL_HOME, planners=available(),
+                                   origin=origin if args.follow else None)
         except MissionError as exc:
             raise UserError(str(exc)) from None
     from companion.service import load_settings
 
     settings, prior = load_settings(args.config, args.prior_map, None)
+    if prior is not None:
+        prior = prior - origin
     mav_port, sensor_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
     out = Path(args.report)
     out.parent.mkdir(parents=True, exist_ok=True)
     sitl_report = out.with_name(out.stem + "-referee.json")
+    if args.follow:
+        mav_url = args.connect
+        command = ["--follow", args.follow, "--origin", ",".join(f"{v:g}" for v in origin)]
+    else:
+        mav_url = f"udpin://127.0.0.1:{mav_port}"
+        command = ["--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--speed", str(args.speed),
+                   "--wind", args.wind, "--gusts", str(args.gusts), "--position-noise", str(args.position_noise)]
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "companion", "sitl", "--world", world.path or args.world,
-         "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--sensors", f"tcp:127.0.0.1:{sensor_port}",
-         "--speed", str(args.speed), "--seed", str(args.seed), "--report", str(sitl_report),
-         "--wind", args.wind, "--gusts", str(args.gusts), "--position-noise", str(args.position_noise)],
+        [sys.executable, "-m", "companion", "sitl", "--world", world.path or args.world, *command,
+         "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--seed", str(args.seed), "--report", str(sitl_report)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"),
         # The simulated world runs at a lower priority than the companion it tests: on a
         # vehicle the autopilot has its own processor, here they share two cores.
@@ -133,7 +164,7 @@ def run(args) -> int:
     wall0 = time.monotonic()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        log, flight = asyncio.run(_fly(world, args, mav_port, sensor_port, mission, settings, prior))
+        log, flight = asyncio.run(_fly(world, args, mav_url, sensor_port, mission, settings, prior, origin))
         error = None
     except Exception as exc:  # the flight failed: still report what happened, and exit 1
         log, flight, error = None, None, f"{type(exc).__name__}: {exc}"
@@ -151,10 +182,10 @@ def run(args) -> int:
     if log is not None and args.png:
         from mapping.plot import plot_world
 
-        track = np.array([p[1:] for p in log.track]) if log.track else np.zeros((0, 3))
+        track = np.array([p[1:] for p in log.track]) + origin if log.track else np.zeros((0, 3))
         paths = {"flown": track}
         if flight.trajectory is not None:
-            paths["last plan"] = flight.trajectory.positions_m
+            paths["last plan"] = flight.trajectory.positions_m + origin
         plot_world(world, paths, args.png, title=f"{world.name}: flown {report['flown_length_m']:.1f} m, "
                                                   f"{report['replans']} replans, collisions {len(report['collisions'])}")
     print(f"{world.name}: {'SUCCESS' if report['success'] else 'FAILED'} - reached goal {report['reached_goal']}, "

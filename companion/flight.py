@@ -474,13 +474,18 @@ class Flight:
         self.log.setpoint_vehicle_s.append(vehicle_s)
         self.log.track.append((vehicle_s, *map(float, self.link.position_m)))
 
+    def _start_stream(self) -> None:
+        if self._stream is None:
+            self._stream = SetpointStream(self.link.send_setpoint_blocking, self.clock, self.config.setpoint_rate_hz,
+                                          on_sent=self._on_sent)
+        if not self._stream.running:
+            self._publish()
+            self._stream.start()
+
     async def _decision_job(self) -> None:
         """Publish the reference to the setpoint stream at its rate and watch for the end of the
         mission and for failsafes; the stream itself runs on its own thread."""
-        self._stream = SetpointStream(self.link.send_setpoint_blocking, self.clock, self.config.setpoint_rate_hz,
-                                      on_sent=self._on_sent)
-        self._publish()
-        self._stream.start()
+        self._start_stream()
         try:
             while not self._done.is_set():
                 self._publish()
@@ -531,7 +536,7 @@ class Flight:
     # --- the whole flight ------------------------------------------------------------
 
     async def fly(self) -> FlightLog:
-        # Worker threads (map, plans) hand the GIL back to the setpoint loop every 1 ms
+        # Worker threads (map, plans) hand the GIL back to the setpoint thread every 1 ms
         # instead of Python's default 5 ms: a late setpoint is worse than a slower plan.
         sys.setswitchinterval(0.001)
         sensor_task = asyncio.create_task(self.sensors.run())
@@ -547,7 +552,10 @@ class Flight:
             await self.link.take_off(altitude, timeout_s=120)
             self._yaw = yaw_towards_deg(self.goal - self.link.position_m)
             self.hold_point = self.link.position_m.copy()
-            await self.link.start_offboard(self.hold_point, self._yaw)
+            # PX4 takes OFFBOARD only while setpoints arrive: stream first, then switch.
+            self._start_stream()
+            await self.clock.sleep(5 * self._stream.period_s)
+            await self.link.start_offboard()
             jobs = [asyncio.create_task(self._mapping_job()), asyncio.create_task(self._planning_job()),
                     asyncio.create_task(self._decision_job())]
             await self.clock.sleep(1.0)  # look before the first plan
@@ -569,6 +577,8 @@ class Flight:
                 self.log.landed = True
         finally:
             self._done.set()
+            if self._stream is not None:
+                self._stream.stop()
             self._frame_ready.set()
             self._need_plan.set()
             for task in [*jobs, sensor_task]:

@@ -18,6 +18,9 @@ def register(sub) -> None:
     p.add_argument("--api", default="http://127.0.0.1:8080", metavar="URL")
     p.add_argument("--token", default=None)
     p.add_argument("--timeout", type=float, default=900.0, metavar="S", help="give up following after S seconds")
+    p.add_argument("--origin", default=None, metavar="X,Y,Z",
+                   help="the mission's local waypoints are in a frame (a world's) where the autopilot's local "
+                        "origin is at X,Y,Z: shift them (sets the mission's 'origin')")
     p.set_defaults(handler=run)
 
 
@@ -43,6 +46,8 @@ def run(args) -> int:
         body = Path(args.mission).read_bytes()
     except OSError as exc:
         raise UserError(f"{args.mission}: {exc.strerror}") from None
+    if args.origin is not None:
+        body = _with_origin(body, args.origin, args.mission)
     code, reply = _request(args.api, "POST", "/mission", args.token, body)
     if code == 400:
         problems = "; ".join(f"{e['field']}: {e['problem']}" for e in reply.get("errors", []))
@@ -66,6 +71,25 @@ def run(args) -> int:
           f"landed {status.get('landed')}, plans {status.get('plans')}, replans {status.get('replans')}, "
           f"failsafes {status.get('failsafes') or 'none'}" + (f", error {status['error']}" if status.get("error") else ""))
     return 0 if ok else 1
+
+
+def _with_origin(body: bytes, origin_text: str, source: str) -> bytes:
+    try:
+        origin = [float(v) for v in origin_text.split(",")]
+        if len(origin) != 3 or not all(abs(v) < float("inf") for v in origin):
+            raise ValueError
+    except ValueError:
+        raise UserError(f"--origin expects X,Y,Z in metres, got {origin_text!r}") from None
+    try:
+        mission = json.loads(body)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"{source}: not JSON ({exc})") from None
+    if not isinstance(mission, dict) or mission.get("fileType") == "Plan" or "mission" in mission:
+        raise UserError(f"{source}: --origin shifts a trilha-mission/1's local waypoints; a QGC .plan is global")
+    if "origin" in mission and mission["origin"] != origin:
+        raise UserError(f"{source} has its own origin {mission['origin']}; --origin {origin_text} contradicts it")
+    mission["origin"] = origin
+    return json.dumps(mission).encode()
 
 
 def _progress(s: dict) -> str:

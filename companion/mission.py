@@ -46,6 +46,7 @@ class Mission:
     end: str = "land"
     on_unreachable: str = "land"  # when the goal cannot be reached: hold and report, then this
     name: str = ""
+    origin_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the shift applied to local waypoints and bounds
     extra: dict = field(default_factory=dict)
 
 
@@ -85,12 +86,20 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
     if not isinstance(data, dict):
         raise MissionError([("", "a mission must be a JSON object")], source)
     known = {"format", "name", "waypoints", "bounds", "planner", "replanner", "speed_m_s", "robot_radius_m",
-             "risk_zone_m", "horizon_m", "takeoff_altitude_m", "end", "on_unreachable"}
+             "risk_zone_m", "horizon_m", "takeoff_altitude_m", "end", "on_unreachable", "origin"}
     for key in data:
         if key not in known:
             problems.append((key, f"unknown field (expected one of: {', '.join(sorted(known))})"))
     if data.get("format") != MISSION_FORMAT:
         problems.append(("format", f"must be {MISSION_FORMAT!r}, got {data.get('format')!r}"))
+    # `origin`: where the autopilot's local origin is in the frame the local waypoints and
+    # bounds are written in (a world's coordinates, for a vehicle that booted elsewhere);
+    # they are shifted into the autopilot's frame. Global waypoints need no shift.
+    origin = np.zeros(3)
+    if "origin" in data:
+        parsed = _point3(data["origin"], "origin", problems)
+        if parsed is not None:
+            origin = parsed
     waypoints = []
     raw = data.get("waypoints")
     if not isinstance(raw, list) or not raw:
@@ -120,7 +129,7 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
         else:
             p = _point3(wp, path, problems)
             if p is not None:
-                waypoints.append((i, p))
+                waypoints.append((i, p - origin))
     bounds_min = bounds_max = None
     if "bounds" in data:
         b = data["bounds"]
@@ -129,13 +138,15 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
         else:
             lo, hi = _point3(b["min"], "bounds.min", problems), _point3(b["max"], "bounds.max", problems)
             if lo is not None and hi is not None:
+                lo, hi = lo - origin, hi - origin
                 if np.any(lo >= hi):
                     problems.append(("bounds", "min must be below max on every axis"))
                 else:
                     bounds_min, bounds_max = tuple(lo), tuple(hi)
                     for i, wp in waypoints:
                         if np.any(wp < lo) or np.any(wp > hi):
-                            problems.append((f"waypoints[{i}]", f"{np.round(wp, 3).tolist()} is outside bounds"))
+                            written = np.round(wp + origin, 3).tolist()
+                            problems.append((f"waypoints[{i}]", f"{written} is outside bounds"))
     values = {}
     for key, kind in (("speed_m_s", "positive"), ("robot_radius_m", "positive"), ("horizon_m", "positive"),
                       ("risk_zone_m", "non_negative"), ("takeoff_altitude_m", "positive")):
@@ -164,7 +175,7 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
         waypoints=tuple(wp for _, wp in waypoints), bounds_min=bounds_min, bounds_max=bounds_max,
         planner=data.get("planner", "astar"), replanner=data.get("replanner", "astar"),
         **{k: v for k, v in values.items() if v is not None}, end=end, on_unreachable=on_unreachable,
-        name=data.get("name", ""),
+        name=data.get("name", ""), origin_enu=tuple(origin),
     )
 
 
@@ -212,8 +223,9 @@ def parse_qgc_plan(data, source: str, home: tuple[float, float, float]) -> Missi
 
 
 def load_mission(path: str | Path, home: tuple[float, float, float] | None = None,
-                 planners: list[str] | None = None) -> Mission:
-    """A mission file: `.plan` (QGC) or `trilha-mission/1` JSON."""
+                 planners: list[str] | None = None, origin=None) -> Mission:
+    """A mission file: `.plan` (QGC) or `trilha-mission/1` JSON. `origin`, unless the mission
+    sets its own, shifts its local waypoints (see the mission's `origin`)."""
     p = Path(path)
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
@@ -225,4 +237,6 @@ def load_mission(path: str | Path, home: tuple[float, float, float] | None = Non
         if home is None:
             raise MissionError([("", "a .plan is in latitude/longitude: the vehicle's home is needed")], str(p))
         return parse_qgc_plan(data, str(p), home)
+    if origin is not None and isinstance(data, dict) and "origin" not in data:
+        data = {**data, "origin": [float(v) for v in origin]}
     return parse_mission(data, str(p), home, planners)

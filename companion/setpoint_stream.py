@@ -132,7 +132,8 @@ class SetpointStream:
             if time.perf_counter() - self._published_wall <= silent_s:
                 return self._reference
             if self._frozen is None:
-                self.loop_silences += 1
+                if self._reference.trajectory is not None:
+                    self.loop_silences += 1
                 self._frozen = (now_s, self._reference.frozen(now_s))
             return self._frozen[1]
 

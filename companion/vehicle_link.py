@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -42,8 +43,24 @@ async def _retry(call, attempts: int = 5, what: str = "command"):
             await asyncio.sleep(0.2)
 
 
+class VehicleRefused(RuntimeError):
+    """The autopilot refused a command; the message carries what it said about it."""
+
+
+# PX4's LAND and RTL forbid arming ("Arming denied: Resolve system health failures first"
+# after a landing): switch to hold before arming again.
+_NO_ARMING_MODES = (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH)
+
+
 class VehicleLink:
-    """Telemetry, actions and offboard setpoints, in ENU."""
+    """Telemetry, actions and offboard setpoints, in ENU.
+
+    It flies PX4 the way PX4 wants (these habits were seen on PX4's SITL): leave LAND before
+    arming again, arm only when the autopilot says it is armable (MAVSDK's health_all_ok can
+    be true when it is not) and report the autopilot's own words when it refuses; a
+    landing ends with the autopilot disarming by itself, which is the end of the flight.
+    MAVSDK addresses every command to the autopilot's component (1).
+    """
 
     def __init__(self):
         self.mavsdk: Mavsdk | None = None
@@ -53,6 +70,8 @@ class VehicleLink:
         self.flight_mode = FlightMode.UNKNOWN
         self.battery_remaining: float | None = None  # 0..1
         self.last_telemetry_wall = time.monotonic()  # when the autopilot was last heard
+        self.armable: bool | None = None  # None until the autopilot has said
+        self.status_texts: deque[tuple[float, str]] = deque(maxlen=20)  # (wall time, text)
         self._tasks: list[asyncio.Task] = []
 
     async def connect(self, url: str, timeout_s: float = 30.0) -> None:
@@ -66,7 +85,8 @@ class VehicleLink:
         self.offboard = OffboardAsync(system)
         self.telemetry = TelemetryAsync(system)
         self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed()),
-                       asyncio.create_task(self._watch_battery())]
+                       asyncio.create_task(self._watch_battery()), asyncio.create_task(self._watch_health()),
+                       asyncio.create_task(self._watch_status_text())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -89,22 +109,65 @@ class VehicleLink:
         async for armed in self.telemetry.subscribe_armed():
             self.armed = bool(armed)
 
+    async def _watch_health(self) -> None:
+        async for health in self.telemetry.subscribe_health():
+            self.armable = bool(health.is_armable)
+
+    async def _watch_status_text(self) -> None:
+        async for status in self.telemetry.subscribe_status_text():
+            self.status_texts.append((time.monotonic(), str(status.text)))
+
+    def said_since(self, wall_s: float) -> list[str]:
+        """What the autopilot has said (STATUSTEXT) since `wall_s` (time.monotonic)."""
+        return [text for t, text in list(self.status_texts) if t >= wall_s]
+
     async def mode(self) -> FlightMode:
         return FlightMode(await self.telemetry.flight_mode())
 
+    async def _refused(self, what: str, exc: Exception, since_wall: float) -> VehicleRefused:
+        await asyncio.sleep(0.3)  # the reason may arrive just after the COMMAND_ACK
+        said = self.said_since(since_wall - 0.5)
+        reason = "; ".join(said[-3:]) if said else "no reason given"
+        return VehicleRefused(f"{what} refused ({exc}); the autopilot says: {reason}")
+
+    async def arm(self, armable_timeout_s: float = 30.0) -> None:
+        """Arm as PX4 wants: out of LAND/RTL first, then once its pre-arm checks pass."""
+        if not self.armed and await self.mode() in _NO_ARMING_MODES:
+            await _retry(self.action.hold)
+            deadline = time.monotonic() + 5.0
+            while await self.mode() in _NO_ARMING_MODES and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+        deadline = time.monotonic() + armable_timeout_s
+        while self.armable is False and time.monotonic() < deadline:  # None: never said; try anyway
+            await asyncio.sleep(0.1)
+        asked = time.monotonic()
+        try:
+            await _retry(self.action.arm)
+        except Exception as exc:  # MAVSDK's ActionError: the autopilot's reason is in its STATUSTEXT
+            raise await self._refused("arming", exc, asked) from None
+
     async def take_off(self, altitude_m: float, timeout_s: float = 60.0, clock=None) -> None:
         await _retry(lambda: self.action.set_takeoff_altitude(float(altitude_m)))
-        await _retry(self.action.arm)
-        await _retry(self.action.takeoff)
+        await self.arm()
+        asked = time.monotonic()
+        try:
+            await _retry(self.action.takeoff)
+        except Exception as exc:
+            raise await self._refused("take-off", exc, asked) from None
         deadline = asyncio.get_running_loop().time() + timeout_s
         while abs(self.position_m[2] - altitude_m) > 0.15:
             if asyncio.get_running_loop().time() > deadline:
                 raise TimeoutError(f"take-off to {altitude_m} m did not finish in {timeout_s} s")
             await asyncio.sleep(0.05)
 
-    async def start_offboard(self, position_m, yaw_deg: float) -> None:
-        await self.send_setpoint(position_m, np.zeros(3), yaw_deg)
-        await _retry(self.offboard.start)
+    async def start_offboard(self) -> None:
+        """Switch to OFFBOARD (DO_SET_MODE 1, 6). Setpoints must already be streaming: PX4
+        accepts the switch only while they arrive."""
+        asked = time.monotonic()
+        try:
+            await _retry(self.offboard.start)
+        except Exception as exc:
+            raise await self._refused("offboard", exc, asked) from None
 
     async def send_setpoint(self, position_m, velocity_m_s, yaw_deg: float) -> None:
         await asyncio.to_thread(self.send_setpoint_blocking, position_m, velocity_m_s, yaw_deg)

@@ -154,6 +154,11 @@ class World:
     source: str = ""
     path: str = field(default="", compare=False)
 
+    def ground_below_start(self) -> np.ndarray:
+        """Where a vehicle stands before it flies this world: the ground (z = 0) under the start;
+        the local origin of an autopilot that booted there."""
+        return np.array([float(self.start[0]), float(self.start[1]), 0.0])
+
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance from each point to the nearest static obstacle surface (negative inside).
 

@@ -26,6 +26,7 @@ OFFBOARD_TIMEOUT_S = 0.5  # PX4's COM_OF_LOSS_T default
 OFFBOARD_STREAM_S = 0.5  # setpoints must have arrived this recently to enter OFFBOARD
 MANUAL_LOSS_S = 0.5  # PX4's COM_RC_LOSS_T default: sticks silent this long in POSCTL -> hold
 STICK_DEADBAND = 0.05
+LAND_DISARM_DELAY_S = 2.0  # PX4's COM_DISARM_LAND: it disarms this long after detecting the landing
 MAX_REPOSITION_M = 10_000.0  # a go-to further than this from home is a typo, not a flight
 
 
@@ -54,6 +55,7 @@ LAND = Mode(MAIN_AUTO, SUB_LAND)
 RTL = Mode(MAIN_AUTO, SUB_RTL)
 OFFBOARD = Mode(MAIN_OFFBOARD)
 POSCTL = Mode(MAIN_POSCTL)
+ARMING_MODES = (HOLD, TAKEOFF, OFFBOARD, POSCTL)
 
 
 @dataclass(frozen=True)
@@ -122,6 +124,7 @@ class Autopilot:
         self.armed = False
         self.mode = HOLD
         self.crashed = False
+        self._landed_at: float | None = None  # when a landing was detected, until it disarms
         self.events: list[Event] = []
         self._hold_point = self.home.copy()
         self._hold_yaw = 0.0
@@ -143,7 +146,11 @@ class Autopilot:
                 return self._deny("Arming denied: vehicle crashed")
             if self.battery.remaining < 0.1 and not force:
                 return self._deny("Arming denied: battery too low")
-            if self.mode not in (HOLD, TAKEOFF, OFFBOARD, POSCTL) and not force:
+            if self.mode in (LAND, RTL) and not force:
+                # PX4's words for it (a mode that forbids arming is a failed health check),
+                # which is all a client gets after a landing, still in LAND.
+                return self._deny("Arming denied: Resolve system health failures first")
+            if self.mode not in ARMING_MODES and not force:
                 return self._deny(f"Arming denied: not in a mode that allows it ({self.mode.name})")
             self.armed = True
             self._hold_point = self.state.position_m.copy()
@@ -157,6 +164,11 @@ class Autopilot:
         self.armed = False
         self._event("Disarmed by external command")
         return ACCEPTED
+
+    @property
+    def armable(self) -> bool:
+        """What PX4's pre-arm checks would say now (SYS_STATUS's PREARM_CHECK health bit)."""
+        return not self.crashed and self.battery.remaining >= 0.1 and self.mode in ARMING_MODES
 
     def takeoff(self, altitude_m: float | None = None) -> int:
         if not self.armed:
@@ -300,10 +312,17 @@ class Autopilot:
             self._event("Takeoff complete: holding")
             self._set_mode(HOLD)  # holding the take-off point, at the target altitude
         if self.mode in (LAND, RTL) and s.on_ground and self.armed and abs(s.velocity_m_s[2]) < 0.05:
-            self.armed = False
-            self._event("Landing detected: disarmed")
-            self._hold_here()
-            self._set_mode(HOLD)
+            # Like PX4: detect the landing, disarm a little later, and stay in LAND (or RTL).
+            if self._landed_at is None:
+                self._landed_at = self.time_s
+                self._event("Landing detected")
+            elif self.time_s - self._landed_at >= LAND_DISARM_DELAY_S:
+                self.armed = False
+                self._landed_at = None
+                self._event("Disarmed by landing")
+                self._hold_here()
+        elif self._landed_at is not None and not s.on_ground:
+            self._landed_at = None
 
     # --- helpers ---------------------------------------------------------------------
 

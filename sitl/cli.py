@@ -7,7 +7,17 @@ import sys
 
 def register(sub) -> None:
     p = sub.add_parser("sitl", help="run the simulated vehicle (MAVLink like PX4's SITL)")
-    p.add_argument("--world", required=True, help="3D world file or built-in name")
+    p.add_argument("--world", required=True,
+                   help="3D world file or built-in name; 'none' flies an open field with the vehicle at the local "
+                        "origin and no camera (a stand-in for an autopilot that knows no world, as PX4's own SITL)")
+    p.add_argument("--follow", default=None, metavar="URL",
+                   help="no physics: follow the autopilot whose ground-station stream reaches URL "
+                        "(udpin:127.0.0.1:14550 for PX4), render and referee its vehicle in the world")
+    p.add_argument("--origin", default=None, metavar="X,Y,Z",
+                   help="with --follow: where the autopilot's local origin is in the world (default: the ground "
+                        "under the world's start)")
+    p.add_argument("--stale-after", type=float, default=0.5, metavar="S",
+                   help="with --follow: wall seconds without a position before the autopilot counts as silent")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="companion link (PX4's offboard port)")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground station link; 'none' to disable")
     p.add_argument("--sensors", default="tcp:127.0.0.1:5600", help="sensor stream server; 'none' to disable")
@@ -43,12 +53,21 @@ def run(args) -> int:
     from sitl.sensor_server import parse_tcp
     from sitl.server import Sitl, SitlConfig, parse_udp
 
-    try:
-        world = resolve_world(args.world)
-    except WorldError as exc:
-        return _fail(str(exc))
+    if args.world.lower() == "none":
+        if args.follow:
+            return _fail("--follow renders a world: give one with --world")
+        from sitl.follower import open_field
+
+        world, args.no_camera = open_field(), True
+    else:
+        try:
+            world = resolve_world(args.world)
+        except WorldError as exc:
+            return _fail(str(exc))
     if world.dims != 3:
         return _fail(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
+    if args.follow:
+        return _follow(world, args)
     try:
         home = tuple(float(v) for v in args.home.split(","))
         if len(home) != 3 or not all(math.isfinite(v) for v in home) or abs(home[0]) > 90 or abs(home[1]) > 180:
@@ -85,4 +104,34 @@ def run(args) -> int:
     except OSError as exc:
         return _fail(f"cannot open a socket: {exc.strerror or exc}")
     print(json.dumps({k: report[k] for k in ("sim_time_s", "real_time_factor", "collisions", "crashed")}))
+    return 0
+
+
+def _follow(world, args) -> int:
+    import asyncio
+    import json
+    import math
+
+    from sitl.follow_server import FollowConfig, Follower
+    from sitl.follower import parse_origin
+    from sitl.sensor_server import parse_tcp
+    from sitl.server import parse_udp
+
+    try:
+        parse_udp(args.follow)
+        origin = world.ground_below_start() if args.origin is None else parse_origin(args.origin)
+        if args.sensors.lower() == "none":
+            raise ValueError("--follow renders for a sensor client: --sensors cannot be 'none'")
+        parse_tcp(args.sensors)
+    except ValueError as exc:
+        return _fail(str(exc))
+    if not (math.isfinite(args.stale_after) and args.stale_after > 0):
+        return _fail(f"--stale-after must be positive, got {args.stale_after}")
+    config = FollowConfig(follow=args.follow, origin_enu=tuple(origin), sensors=args.sensors, report=args.report,
+                          renderer=args.renderer, stale_after_s=args.stale_after, seed=args.seed)
+    try:
+        report = asyncio.run(Follower(world, config).run())
+    except OSError as exc:
+        return _fail(f"cannot open a socket: {exc.strerror or exc}")
+    print(json.dumps({k: report.get(k) for k in ("autopilot_time_s", "depth_frames_sent", "collisions", "crashed")}))
     return 0

@@ -109,6 +109,7 @@ class MavlinkEndpoint:
         self.schedule = Schedule()
         self.params = dict(PARAMS_DEFAULT)
         self._sent_events = 0
+        self._statustext_id = 0  # of the last text sent in chunks
         self.on_log = on_log or (lambda text: None)
         self.peers_seen: set = set()
 
@@ -338,8 +339,20 @@ class MavlinkEndpoint:
         while self._sent_events < len(self.ap.events):
             event = self.ap.events[self._sent_events]
             self._sent_events += 1
-            out.append(self._pack(self.mav.statustext_encode(event.severity, event.text[:50].encode())))
+            out += self._statustext(event.severity, event.text)
         return out
+
+    def _statustext(self, severity: int, text: str) -> list[bytes]:
+        """STATUSTEXT, in 50-byte chunks sharing an id when longer (MAVLink 2; MAVSDK joins them)."""
+        data = text.encode()[:50 * 20]
+        if len(data) <= 50:
+            return [self._pack(self.mav.statustext_encode(severity, data))]
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # the text ends where a chunk shorter than 50 ends
+        return [self._pack(self.mav.statustext_encode(severity, chunk, self._statustext_id, seq))
+                for seq, chunk in enumerate(chunks)]
 
     def _reported_position(self) -> np.ndarray:
         p = self.ap.state.position_m
@@ -399,9 +412,10 @@ class MavlinkEndpoint:
         if name == "SYS_STATUS":
             sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                       | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+                       | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+            health = sensors if ap.armable or ap.armed else sensors & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
             b = ap.battery
-            return self._pack(m.sys_status_encode(sensors, sensors, sensors, 200, int(b.voltage_v * 1000),
+            return self._pack(m.sys_status_encode(sensors, sensors, health, 200, int(b.voltage_v * 1000),
                                                   int(b.current_a * 100), int(round(b.remaining * 100)),
                                                   0, 0, 0, 0, 0, 0))
         if name == "BATTERY_STATUS":

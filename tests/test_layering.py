@@ -19,7 +19,7 @@ ALLOWED = {
 IO_MODULES = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "http", "urllib"}
 PURE = ["planners", "mapping"]
 # The SITL's physics, autopilot, camera and referee are pure too; its edges are not.
-SITL_EDGES = {"server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py"}
+SITL_EDGES = {"server.py", "follow_server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py", "follower.py"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -62,9 +62,10 @@ def test_sitl_core_does_no_io():
         assert not bad, f"{source.relative_to(REPO)} imports {sorted(bad)}"
 
 
-def test_mavlink_endpoint_has_no_sockets():
-    """The MAVLink codec edge uses pymavlink, but the sockets live in server.py."""
-    bad = _imports(REPO / "sitl" / "mavlink_endpoint.py") & {"socket", "asyncio", "selectors"}
+@pytest.mark.parametrize("codec", ["mavlink_endpoint.py", "follower.py"])
+def test_mavlink_codecs_have_no_sockets(codec):
+    """The MAVLink codec edges use pymavlink, but the sockets live in server.py and follow_server.py."""
+    bad = _imports(REPO / "sitl" / codec) & {"socket", "asyncio", "selectors"}
     assert not bad
 
 

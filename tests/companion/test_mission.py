@@ -65,3 +65,37 @@ def test_unreadable_files(tmp_path):
     bad.write_text("{oops")
     with pytest.raises(MissionError, match="cannot be read as JSON"):
         load_mission(bad)
+
+
+def test_origin_shifts_local_waypoints_and_bounds_into_the_autopilots_frame(tmp_path):
+    bounds = {"min": [0, 0, 0], "max": [20, 20, 5]}
+    m = parse_mission(dict(GOOD, origin=[2.0, 4.0, 0.0], bounds=bounds), home=HOME)
+    np.testing.assert_allclose(m.waypoints[0], [8.0, 1.0, 1.5])  # written in the world's frame
+    np.testing.assert_allclose(m.waypoints[1], [0.0, 9.0, 2.0], atol=0.05)  # global: already the autopilot's
+    assert m.bounds_min == (-2.0, -4.0, 0.0) and m.bounds_max == (18.0, 16.0, 5.0)
+    with pytest.raises(MissionError, match=r"waypoints\[1\]: \[2.0, 13.0, 2.0\] is outside bounds"):
+        parse_mission(dict(GOOD, origin=[2.0, 4.0, 0.0]), home=HOME)  # y 9 from home is y 13 in the world
+    assert m.origin_enu == (2.0, 4.0, 0.0)
+    with pytest.raises(MissionError) as info:
+        parse_mission(dict(GOOD, origin=[1, "x"]), home=HOME)
+    assert [f for f, _ in info.value.problems] == ["origin"]
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(dict(GOOD, bounds=bounds)))
+    shifted = load_mission(path, home=HOME, origin=[2.0, 4.0, 0.0])
+    np.testing.assert_allclose(shifted.waypoints[0], [8.0, 1.0, 1.5])
+    path.write_text(json.dumps(dict(GOOD, origin=[0, 0, 0], bounds=bounds)))  # its own origin wins
+    np.testing.assert_allclose(load_mission(path, home=HOME, origin=[2.0, 4.0, 0.0]).waypoints[0], [10.0, 5.0, 1.5])
+
+
+def test_fly_origin_option():
+    from companion.cli import UserError
+    from companion.fly_cli import _with_origin
+
+    body = json.loads(_with_origin(json.dumps(GOOD).encode(), "2,4,0", "m.json"))
+    assert body["origin"] == [2.0, 4.0, 0.0] and body["waypoints"] == GOOD["waypoints"]
+    with pytest.raises(UserError, match="global"):
+        _with_origin(json.dumps({"fileType": "Plan", "mission": {"items": []}}).encode(), "2,4,0", "m.plan")
+    with pytest.raises(UserError, match="contradicts"):
+        _with_origin(json.dumps(dict(GOOD, origin=[1, 1, 0])).encode(), "2,4,0", "m.json")
+    with pytest.raises(UserError, match="X,Y,Z"):
+        _with_origin(json.dumps(GOOD).encode(), "2,4", "m.json")

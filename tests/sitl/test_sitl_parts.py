@@ -257,3 +257,75 @@ def test_reposition_needs_a_flying_vehicle_and_a_near_target():
         ap.manual_control(Sticks(throttle=1.0))
         ap.update(DT)
     assert ap.state.position_m[2] > 2.3  # full throttle climbs
+
+
+def test_landing_stays_in_land_and_disarms_later_like_px4():
+    from sitl.autopilot import LAND, LAND_DISARM_DELAY_S
+
+    ap = Autopilot(np.array([2.0, 5.0, 1.5]))
+    assert ap.armable
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 5)
+    assert ap.land() == ACCEPTED
+    landed_at = None
+    for _ in range(int(20 / DT)):
+        ap.update(DT)
+        if landed_at is None and any(e.text == "Landing detected" for e in ap.events):
+            landed_at = ap.time_s
+        if not ap.armed:
+            break
+    assert landed_at is not None and not ap.armed
+    assert ap.time_s - landed_at >= LAND_DISARM_DELAY_S - DT  # a little after touching down
+    assert ap.mode == LAND and not ap.armable  # PX4 stays in LAND ...
+    assert ap.arm(True) == DENIED  # ... and will not arm there, saying only this:
+    assert ap.events[-1].text == "Arming denied: Resolve system health failures first"
+    assert ap.set_mode(HOLD) == ACCEPTED and ap.armable and ap.arm(True) == ACCEPTED
+
+
+def test_followed_vehicle_from_telemetry():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.follower import FollowedVehicle
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def decoded(message, sender=mav):
+        return mavlink.MAVLink(None).parse_char(message.pack(sender))
+
+    v = FollowedVehicle([2.0, 5.0, 0.0])
+    v.on_message(decoded(mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                              | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, (6 << 16), 4)))
+    assert v.armed and v.mode.name == "OFFBOARD" and v.autopilot_id == (1, 1)
+    assert v.on_message(decoded(mav.local_position_ned_encode(12_000, 1.0, 3.0, -1.5, 0.5, 0.0, 0.0)))
+    np.testing.assert_allclose(v.state.position_m, [5.0, 6.0, 1.5])  # NED (1, 3, -1.5) + origin, in ENU
+    np.testing.assert_allclose(v.state.velocity_m_s, [0.0, 0.5, 0.0])
+    v.on_message(decoded(mav.attitude_encode(12_010, 0.1, 0.2, 0.0, 0, 0, 0)))  # yaw 0 = north
+    assert v.state.roll_rad == pytest.approx(0.1) and v.state.pitch_rad == pytest.approx(-0.2)
+    assert v.state.yaw_rad == pytest.approx(math.pi / 2)  # north, in ENU
+    assert v.time_s == pytest.approx(12.01) and v.world_time_s == pytest.approx(0.01)
+    other = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    assert not v.on_message(decoded(other.local_position_ned_encode(13_000, 50.0, 50.0, -1.0, 0, 0, 0), other))
+    np.testing.assert_allclose(v.state.position_m, [5.0, 6.0, 1.5])  # another system's telemetry is not ours
+    depth = DepthFrame(1.0, np.ones((2, 2), np.float32), (1, 1, 1, 1), np.eye(4), 0.3, 8.0)
+    depth.T_world_camera[:3, 3] = [5.0, 6.0, 1.55]
+    local, dets = v.to_local((depth, Detections(1.0, (Detection(3, np.array([7.0, 5.0, 1.0]), 0.3),))))
+    np.testing.assert_allclose(local.T_world_camera[:3, 3], [3.0, 1.0, 1.55])
+    np.testing.assert_allclose(dets.items[0].position_m, [5.0, 0.0, 1.0])
+    assert local.time_s == dets.time_s == pytest.approx(12.01)  # the autopilot's clock
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--world", "none", "--follow", "udpin:127.0.0.1:14550"], "--follow renders a world"),
+    (["--world", "indoor-simple-3d", "--follow", "tcp:127.0.0.1:14550"], "udpin:HOST:PORT"),
+    (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--origin", "1,2"], "--origin expects X,Y,Z"),
+    (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--sensors", "none"], "sensor client"),
+    (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--stale-after", "0"], "--stale-after"),
+])
+def test_follow_options_are_checked(argv, says, capsys):
+    from companion.cli import main
+
+    assert main(["sitl", *argv]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1

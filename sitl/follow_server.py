@@ -1,0 +1,239 @@
+"""`trilha sitl --follow`: render and referee a vehicle flown by an external autopilot (asyncio edge).
+
+Listens to the autopilot's ground-station stream (PX4 sends it to UDP 14550), places the
+vehicle in the world (`sitl.follower`), renders the depth camera and the moving-obstacle
+detections from its pose on the usual sensor stream, in the autopilot's own local frame
+and clock, and referees collisions against the world. A frame is rendered only from a
+pose that just arrived: when the autopilot falls silent the frames stop (and the companion
+holds, as it does whenever its sensors go quiet), and the report says so.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mapping.world import World
+from sitl.follower import FollowedVehicle
+from sitl.referee import Referee
+from sitl.server import parse_udp
+
+FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
+TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
+
+
+@dataclass
+class FollowConfig:
+    follow: str = "udpin:127.0.0.1:14550"
+    origin_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sensors: str = "tcp:127.0.0.1:5600"
+    report: str | None = None
+    camera_rate_hz: float = 15.0  # of the autopilot's clock
+    camera_size: tuple[int, int] = (320, 240)
+    renderer: str = "analytic"
+    stale_after_s: float = 0.5  # wall seconds without a position: the autopilot is silent
+    seed: int = 0
+
+
+class _Link(asyncio.DatagramProtocol):
+    def __init__(self, owner: "Follower", remote):
+        self.owner, self.remote, self.transport = owner, remote, None
+
+    def connection_made(self, transport):
+        self.transport = transport
+
+    def datagram_received(self, data, addr):
+        if self.remote is None or self.owner.vehicle.autopilot_id is None:
+            self.remote = addr  # answer (heartbeats, rate requests) where the autopilot speaks from
+        self.owner.receive(data)
+
+    def send(self, data: bytes) -> None:
+        if self.transport is not None and self.remote is not None:
+            try:
+                self.transport.sendto(data, self.remote)
+            except OSError:
+                pass
+
+    def error_received(self, exc):
+        pass
+
+
+class Follower:
+    def __init__(self, world: World, config: FollowConfig):
+        if world.dims != 3:
+            raise ValueError(f"{world.name} is a 2D world; the follower renders 3D worlds")
+        self.world, self.config = world, config
+        self.vehicle = FollowedVehicle(config.origin_enu)
+        self.referee: Referee | None = None  # made at the first pose, so the flight starts there
+        self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
+        self.parser.robust_parsing = True
+        self.link: _Link | None = None
+        self.camera = None
+        self.sensor_server = None
+        self.frames_rendered = 0
+        self.messages = 0
+        self.bad_data = 0
+        self.stale_events: list[dict] = []
+        self._stale_since: float | None = None
+        self._last_pose_wall: float | None = None
+        self._next_frame_t = -np.inf
+        self._rates_asked = False
+        self._stop: asyncio.Event | None = None
+        self._wall_started = time.monotonic()
+
+    def _log(self, text: str) -> None:
+        print(f"sitl follow: {text}", file=sys.stderr)
+
+    # --- incoming telemetry (sync, called from the datagram protocol) ----------------
+
+    def receive(self, data: bytes) -> None:
+        try:
+            messages = self.parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.bad_data += 1
+            return
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_data += 1
+                continue
+            self.messages += 1
+            try:
+                moved = self.vehicle.on_message(msg)
+            except Exception as exc:  # decodable but unusable: count it, go on
+                self.bad_data += 1
+                self._log(f"ignored {msg.get_type()}: {exc}")
+                continue
+            if self.vehicle.autopilot_id is not None and not self._rates_asked:
+                self._ask_rates()
+            if moved:
+                self._on_pose()
+
+    def _on_pose(self) -> None:
+        now_wall = time.monotonic()
+        if self._stale_since is not None:
+            silent = now_wall - self._stale_since
+            self.stale_events[-1]["resumed_after_s"] = round(silent + self.config.stale_after_s, 2)
+            self._log(f"autopilot telemetry back after {silent + self.config.stale_after_s:.1f}s: rendering again")
+            self._stale_since = None
+        self._last_pose_wall = now_wall
+        v = self.vehicle
+        if self.referee is None:
+            self.referee = Referee(self.world, v)
+        self.referee.check(v.world_time_s)
+        if v.time_s >= self._next_frame_t:
+            self._next_frame_t = v.time_s + 1.0 / self.config.camera_rate_hz
+            self._render()
+
+    def _render(self) -> None:
+        if self.camera is None or self.sensor_server is None or not self.sensor_server.has_clients():
+            return
+        frame = self.vehicle.to_local(self.camera.capture(self.vehicle.state, self.vehicle.world_time_s))
+        self.frames_rendered += 1
+        asyncio.get_running_loop().create_task(self.sensor_server.publish(frame))
+
+    def _ask_rates(self) -> None:
+        """Ask for position and attitude at 50 Hz (PX4's GCS stream sends them slower), addressed
+        to the autopilot's own component, as the protocol wants."""
+        self._rates_asked = True
+        system, component = self.vehicle.autopilot_id
+        for message_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            self._send(self.parser.command_long_encode(system, component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                       message_id, 1e6 / TELEMETRY_RATE_HZ, 0, 0, 0, 0, 0))
+
+    def _send(self, message) -> None:
+        if self.link is not None:
+            self.link.send(message.pack(self.parser))
+
+    # --- the loop --------------------------------------------------------------------
+
+    async def _heartbeats(self) -> None:
+        while True:
+            self._send(self.parser.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    mavlink.MAV_STATE_ACTIVE))
+            await asyncio.sleep(1.0)
+
+    async def _watch_staleness(self) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            last = self._last_pose_wall
+            if last is None or self._stale_since is not None:
+                continue
+            silent = time.monotonic() - last
+            if silent > self.config.stale_after_s:
+                self._stale_since = time.monotonic()
+                self.stale_events.append({"autopilot_time_s": round(self.vehicle.time_s, 3),
+                                          "wall_s": round(time.monotonic() - self._wall_started, 3)})
+                self._log(f"autopilot telemetry stale (no position for {silent:.1f}s): not rendering")
+
+    async def run(self) -> dict:
+        self._stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        if self.config.report:
+            try:
+                loop.add_signal_handler(signal.SIGUSR1, self._write_report)
+            except (NotImplementedError, RuntimeError, AttributeError):
+                pass
+        kind, host, port = parse_udp(self.config.follow)
+        if kind == "udpin":
+            _, self.link = await loop.create_datagram_endpoint(lambda: _Link(self, None), local_addr=(host, port))
+        else:  # we speak first: the autopilot answers to where our heartbeats come from
+            _, self.link = await loop.create_datagram_endpoint(lambda: _Link(self, (host, port)),
+                                                               local_addr=("127.0.0.1" if host == "127.0.0.1" else "0.0.0.0", 0))
+        from sitl.camera import DepthCamera
+        from sitl.sensor_server import SensorServer
+
+        self.camera = DepthCamera(self.world, size=self.config.camera_size, rng=np.random.default_rng(self.config.seed),
+                                  renderer=self.config.renderer)
+        self.sensor_server = SensorServer(self.config.sensors)
+        await self.sensor_server.start()
+        origin = np.round(self.vehicle.origin_enu, 3).tolist()
+        self._log(f"following {self.config.follow} in {self.world.name}, local origin at {origin}; "
+                  f"sensors {self.config.sensors}")
+        tasks = [asyncio.create_task(self._heartbeats()), asyncio.create_task(self._watch_staleness())]
+        try:
+            await self._stop.wait()
+        finally:
+            for task in tasks:
+                task.cancel()
+            await self.sensor_server.stop()
+            if self.link and self.link.transport:
+                self.link.transport.close()
+        return self._write_report()
+
+    def report(self) -> dict:
+        if self.referee is not None:
+            out = self.referee.report()
+        else:
+            out = {"world": self.world.name, "collisions": [], "min_clearance_m": None, "crashed": False}
+        wall = max(time.monotonic() - self._wall_started, 1e-9)
+        out["followed"] = self.config.follow
+        out["origin_enu"] = np.round(self.vehicle.origin_enu, 3).tolist()
+        out["autopilot"] = None if self.vehicle.autopilot_id is None else list(self.vehicle.autopilot_id)
+        out["autopilot_time_s"] = round(self.vehicle.time_s, 3)
+        out["real_time_factor"] = round(self.vehicle.world_time_s / wall, 2)
+        out["depth_frames_sent"] = self.frames_rendered
+        out["telemetry_stale"] = self.stale_events
+        out["mavlink"] = {"received": self.messages, "bad_data": self.bad_data}
+        out["events"] = self.vehicle.events
+        return out
+
+    def _write_report(self) -> dict:
+        report = self.report()
+        if self.config.report:
+            tmp = Path(self.config.report + ".tmp")
+            tmp.write_text(json.dumps(report, indent=1))
+            tmp.replace(self.config.report)
+        return report
