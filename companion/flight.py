@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import math
 import sys
 import time
@@ -552,6 +553,11 @@ class Flight:
             await self.link.take_off(altitude, timeout_s=120)
             self._yaw = yaw_towards_deg(self.goal - self.link.position_m)
             self.hold_point = self.link.position_m.copy()
+            # A full garbage collection holds the GIL for 60-80 ms here (numba, Open3D and
+            # MAVSDK leave many objects behind): do one now, while the autopilot holds the
+            # vehicle itself, and freeze what survives so later ones scan only new objects.
+            gc.collect()
+            gc.freeze()
             # PX4 takes OFFBOARD only while setpoints arrive: stream first, then switch.
             self._start_stream()
             await self.clock.sleep(5 * self._stream.period_s)
@@ -579,6 +585,7 @@ class Flight:
             self._done.set()
             if self._stream is not None:
                 self._stream.stop()
+            gc.unfreeze()  # back to normal: what the flight held can be collected
             self._frame_ready.set()
             self._need_plan.set()
             for task in [*jobs, sensor_task]:
