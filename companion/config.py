@@ -25,7 +25,7 @@ from pathlib import Path
 
 MISSION_FIELDS = {"bounds_min", "bounds_max", "planner", "replanner", "speed_m_s", "robot_radius_m", "risk_zone_m",
                   "horizon_m", "takeoff_altitude_m", "unreachable_action"}
-NON_NEGATIVE = {"dynamic_margin_m", "seed"}
+NON_NEGATIVE = {"dynamic_margin_m", "tracking_margin_m", "seed"}
 SHARES = {"low_battery"}  # 0..1
 EXTRA_FIELDS = {"prior_map": str}  # not FlightConfig fields: read by the service
 

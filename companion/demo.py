@@ -100,8 +100,10 @@ async def _fly(world, args, mav_url: str, sensor_port: int, mission=None, settin
                 config.takeoff_altitude_m = takeoff_m
             flight = Flight(link, f"tcp:127.0.0.1:{sensor_port}", np.array(mission.waypoints), config, mission.end,
                             prior_points=prior)
-        log = await flight.fly()
-        return log, flight
+        try:
+            return await flight.fly(), flight, None
+        except Exception as exc:  # the flight failed: keep what it logged for the report
+            return flight.log, flight, f"{type(exc).__name__}: {exc}"
     finally:
         await link.close()
 
@@ -164,8 +166,7 @@ def run(args) -> int:
     wall0 = time.monotonic()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        log, flight = asyncio.run(_fly(world, args, mav_url, sensor_port, mission, settings, prior, origin))
-        error = None
+        log, flight, error = asyncio.run(_fly(world, args, mav_url, sensor_port, mission, settings, prior, origin))
     except Exception as exc:  # the flight failed: still report what happened, and exit 1
         log, flight, error = None, None, f"{type(exc).__name__}: {exc}"
     finally:
@@ -241,7 +242,7 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
         out.update(cruise_time_s=round(cruise_s, 2), cruise_length_m=round(length, 2),
                    cruise_time_ratio=round(cruise_s / ideal, 3) if ideal > 0 else None,
                    cruise_time_ratio_without_waits=round((cruise_s - log.waited_s) / ideal, 3) if ideal > 0 else None,
-                   stalled_s=round(log.stalled_s, 2))
+                   stalled_s=round(log.stalled_s, 2), lead_holds=log.lead_holds)
     return out
 
 

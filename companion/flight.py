@@ -51,6 +51,14 @@ class FlightConfig:
     accel_m_s2: float = 1.5  # along the path; PX4's MPC_ACC_HOR default is 3
     lateral_accel_m_s2: float = 1.5  # in turns: a 1 m/s cruise keeps its speed on a 0.7 m radius
     robot_radius_m: float = 0.3
+    # Kept beyond the robot radius when planning and checking: the vehicle tracks its
+    # trajectory within a few centimetres, and a path on the inflated boundary grazed a
+    # wall once in 30 real-time flights (2 mm).
+    tracking_margin_m: float = 0.1
+    # The trajectory may lead the vehicle by at most this much: a vehicle that falls behind
+    # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
+    # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
+    max_lead_m: float = 0.75
     risk_zone_m: float = 0.0
     resolution_m: float = 0.1
     horizon_m: float = 4.0
@@ -110,6 +118,7 @@ class FlightLog:
     replan_latencies_s: list[float] = field(default_factory=list)
     cruise_start_s: float | None = None
     stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
+    lead_holds: int = 0  # times the trajectory waited for a vehicle that fell behind it
 
 
 class Flight:
@@ -136,6 +145,7 @@ class Flight:
         self._mapped_frame_t = -np.inf  # ... and of the newest frame in the map
         self._sensor_lost = False
         self._map_lagging = False
+        self._vehicle_behind = False
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -199,7 +209,7 @@ class Flight:
             return False
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         pts = pts[s <= self.config.horizon_m]
-        margin = self.config.robot_radius_m + self.config.resolution_m * math.sqrt(3) / 2
+        margin = self._planning_radius_m() + self.config.resolution_m * math.sqrt(3) / 2
         lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         lo, hi = np.clip(lo, 0, self.map.shape), np.clip(hi, 0, self.map.shape)
@@ -216,6 +226,9 @@ class Flight:
 
     # --- planning --------------------------------------------------------------------
 
+    def _planning_radius_m(self) -> float:
+        return self.config.robot_radius_m + self.config.tracking_margin_m
+
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=()) -> np.ndarray:
         """A path from `start` to the current goal in the map as it is now.
 
@@ -230,7 +243,7 @@ class Flight:
             grid = with_moving_obstacles(grid, clear=movers)
 
         def make(g, at):
-            return problem_from_grid(g, at, self.goal, c.robot_radius_m, c.risk_zone_m,
+            return problem_from_grid(g, at, self.goal, self._planning_radius_m(), c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
@@ -416,10 +429,21 @@ class Flight:
         self._map_lagging = lagging
         return lagging
 
+    def _behind(self, now: float) -> bool:
+        """The vehicle trails its setpoint by more than `max_lead_m` (until it is back within half)."""
+        lead = float(np.linalg.norm(self.trajectory.sample(now - self.trajectory_t0).position_m - self.link.position_m))
+        limit = self.config.max_lead_m
+        behind = lead > (limit / 2 if self._vehicle_behind else limit)
+        if behind and not self._vehicle_behind:
+            self.log.lead_holds += 1
+        self._vehicle_behind = behind
+        return behind
+
     def _stall(self, now: float) -> bool:
-        """Hold the trajectory's clock: sensors lost, map lagging, an operator's hold, or a
-        replan that is late, in which case the vehicle stops where the new plan will start."""
-        if self._sensors_lost(now) or self._map_lags(now) or self.paused:
+        """Hold the trajectory's clock: sensors lost, map lagging, an operator's hold, the
+        vehicle fallen behind, or a replan that is late, in which case the vehicle stops
+        where the new plan will start."""
+        if self._sensors_lost(now) or self._map_lags(now) or self.paused or self._behind(now):
             return True
         if self._replan_asked is not None:
             return now > self._replan_asked[0] + PLAN_LEAD_S

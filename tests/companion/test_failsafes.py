@@ -43,6 +43,7 @@ class FakeClock:
 
 def make_flight(**config):
     link = FakeLink()
+    config.setdefault("max_lead_m", 1e9)  # this fake vehicle never moves; most tests are not about that
     f = Flight(link, "tcp:127.0.0.1:1", [9.0, 1.0, 1.0], FlightConfig((0, 0, 0), (10, 5, 3), **config))
     f.clock = FakeClock()
     f._yaw = 0.0
@@ -93,6 +94,26 @@ def test_a_late_replan_stops_the_vehicle_where_the_new_plan_starts():
     p_late, v_late, _ = f._setpoint()
     assert np.allclose(v_late, 0) and np.allclose(p_late, splice, atol=1e-6)
     assert f.log.stalled_s > 1.0
+
+
+def test_the_trajectory_waits_for_a_vehicle_that_falls_behind():
+    f, link = make_flight(max_lead_m=0.3)
+    frames_seen(f, 1e9)
+    f.clock.t = 0.2
+    p1, v1, _ = f._setpoint()
+    assert np.linalg.norm(v1) > 0  # 0.2 s in, the setpoint is a few cm ahead: flying
+    f.clock.t = 1.5  # the vehicle has not moved (wind, a slow airframe): the setpoint is far ahead
+    p2, v2, _ = f._setpoint()
+    f.clock.t = 2.5
+    p3, v3, _ = f._setpoint()
+    assert np.allclose(v3, 0) and np.allclose(p2, p3)  # held, not running away
+    assert np.linalg.norm(p3 - link.position_m) < 0.6 and f.log.lead_holds == 1
+    link.position_m = p3.copy()  # it catches up
+    f.clock.t = 3.0
+    f._setpoint()
+    f.clock.t = 3.2
+    p4, v4, _ = f._setpoint()
+    assert np.linalg.norm(v4) > 0 and np.linalg.norm(p4 - p3) > 0.1  # and the trajectory goes on
 
 
 def test_sensor_stream_lost_holds_then_continues():
