@@ -458,13 +458,15 @@ class Flight:
             if last is not None:
                 self.trajectory_t0 += now - last  # the trajectory waits where it is
                 self.log.stalled_s += now - last
-            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw)
+            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
+                             answers_frame_wall=self._trajectory_answers_wall)
         if self.trajectory is None:
             self._last_tick = None
             p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
             return Reference(hold_point_m=p, yaw_deg=self._yaw)
         if self._give_way(now):
-            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw)
+            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
+                             answers_frame_wall=self._trajectory_answers_wall)
         sample = self.trajectory.sample(now - self.trajectory_t0)
         if np.linalg.norm(sample.velocity_m_s[:2]) > 0.2:
             self._yaw = sample.yaw_deg
