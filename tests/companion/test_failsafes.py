@@ -244,3 +244,15 @@ def test_mission_on_unreachable_reaches_the_flight_config():
     assert FlightConfig.for_mission(mission, (0, 0, 0), (10, 10, 3)).unreachable_action == "return"
     with pytest.raises(MissionError, match="on_unreachable"):
         parse_mission({"format": "trilha-mission/1", "waypoints": [[1, 1, 1]], "on_unreachable": "panic"}, "m.json")
+
+
+def test_replan_latency_ends_at_the_first_setpoint_even_when_the_new_trajectory_starts_held():
+    f, _ = make_flight()
+    frames_seen(f, 1e9)
+    f._trajectory_answers_wall = 100.0  # the frame the current trajectory answers arrived then
+    f.paused = True  # held (an operator's hold, a wait for a moving obstacle...)
+    reference = f._reference()
+    assert reference.frozen_at_s is not None
+    f._on_sent(100.08, f.clock.now(), reference)
+    f._on_sent(100.13, f.clock.now(), f._reference())  # the same trajectory: counted once
+    assert f.log.replan_latencies_s == [pytest.approx(0.08)]
