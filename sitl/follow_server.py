@@ -11,12 +11,9 @@ holds, as it does whenever its sensors go quiet), and the report says so.
 from __future__ import annotations
 
 import asyncio
-import json
-import signal
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -24,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
-from sitl.server import parse_udp
+from sitl.server import handle_signals, parse_udp, write_report
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
@@ -176,16 +173,7 @@ class Follower:
     async def run(self) -> dict:
         self._stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, self._stop.set)
-            except (NotImplementedError, RuntimeError):
-                pass
-        if self.config.report:
-            try:
-                loop.add_signal_handler(signal.SIGUSR1, self._write_report)
-            except (NotImplementedError, RuntimeError, AttributeError):
-                pass
+        handle_signals(self._stop, self._write_report if self.config.report else None)
         kind, host, port = parse_udp(self.config.follow)
         if kind == "udpin":
             _, self.link = await loop.create_datagram_endpoint(lambda: _Link(self, None), local_addr=(host, port))
@@ -233,7 +221,5 @@ class Follower:
     def _write_report(self) -> dict:
         report = self.report()
         if self.config.report:
-            tmp = Path(self.config.report + ".tmp")
-            tmp.write_text(json.dumps(report, indent=1))
-            tmp.replace(self.config.report)
+            write_report(self.config.report, report)
         return report

@@ -58,6 +58,25 @@ def parse_udp(url: str) -> tuple[str, str, int]:
     return kind, host, port_i
 
 
+def handle_signals(stop: asyncio.Event, on_report=None) -> None:
+    """SIGINT/SIGTERM set `stop`; SIGUSR1 calls `on_report` (a report on request, without stopping)."""
+    loop = asyncio.get_running_loop()
+    wanted = [(sig, stop.set) for sig in (signal.SIGINT, signal.SIGTERM)]
+    if on_report is not None and hasattr(signal, "SIGUSR1"):
+        wanted.append((signal.SIGUSR1, on_report))
+    for sig, handler in wanted:
+        try:
+            loop.add_signal_handler(sig, handler)
+        except (NotImplementedError, RuntimeError):
+            pass  # not on this platform or not in the main thread: Ctrl-C still ends the process
+
+
+def write_report(path: str, report: dict) -> None:
+    tmp = Path(path + ".tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    tmp.replace(path)  # readers never see half a file
+
+
 class Wind:
     """Mean wind plus gusts: an Ornstein-Uhlenbeck process (2 s correlation), seeded."""
 
@@ -144,16 +163,7 @@ class Sitl:
     async def run(self) -> dict:
         self._stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, self._stop.set)
-            except (NotImplementedError, RuntimeError):
-                pass
-        if self.config.report:
-            try:  # the referee's report on request, without stopping
-                loop.add_signal_handler(signal.SIGUSR1, self._write_report)
-            except (NotImplementedError, RuntimeError, AttributeError):
-                pass
+        handle_signals(self._stop, self._write_report if self.config.report else None)
         await self._open_links()
         if self.config.camera or self.config.sensors:
             from sitl.camera import DepthCamera
@@ -188,9 +198,7 @@ class Sitl:
     def _write_report(self) -> dict:
         report = self.report()
         if self.config.report:
-            tmp = Path(self.config.report + ".tmp")
-            tmp.write_text(json.dumps(report, indent=1))
-            tmp.replace(self.config.report)  # readers never see half a file
+            write_report(self.config.report, report)
         return report
 
     async def _loop(self, log_file) -> None:
