@@ -52,6 +52,11 @@ def register(sub) -> None:
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
+    _SITL_PHYSICS_DEFAULTS.update({dest: p.get_default(dest) for dest in _SITL_PHYSICS_ONLY})
+
+
+_SITL_PHYSICS_ONLY = ("speed", "wind", "gusts", "position_noise")  # meaningless with --follow: refused there
+_SITL_PHYSICS_DEFAULTS: dict = {}
 
 
 def _xyz(text: str, option: str) -> np.ndarray:
@@ -128,6 +133,11 @@ def run(args) -> int:
     _xyz(args.wind, "--wind")
     origin = np.zeros(3)
     if args.follow:
+        physics = [f"--{dest.replace('_', '-')}" for dest in _SITL_PHYSICS_ONLY
+                   if getattr(args, dest) != _SITL_PHYSICS_DEFAULTS[dest]]
+        if physics:
+            raise UserError(f"{', '.join(physics)}: Trilha's own SITL only; with --follow the external autopilot "
+                            f"flies (PX4: PX4_SIM_SPEED_FACTOR for speed)")
         origin = world.ground_below_start() if args.origin is None else _xyz(args.origin, "--origin")
     elif args.origin is not None:
         raise UserError("--origin is for --follow: Trilha's own SITL flies in the world's frame")

@@ -36,6 +36,13 @@ def register(sub) -> None:
     p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
                    help="std dev of the reported position (m), seeded")
     p.set_defaults(handler=run)
+    _PHYSICS_DEFAULTS.update({dest: p.get_default(dest) for dest in _PHYSICS_ONLY})
+
+
+# What only Trilha's own physics uses: given with --follow, it would do nothing, so it is refused.
+_PHYSICS_ONLY = ("mavlink", "gcs", "no_camera", "speed", "home", "log", "duration", "wait_for_sensors", "wind",
+                 "gusts", "position_noise")
+_PHYSICS_DEFAULTS: dict = {}
 
 
 def _fail(text: str) -> int:
@@ -111,6 +118,11 @@ def _follow(world, args) -> int:
     import asyncio
     import json
     import math
+
+    given = [f"--{dest.replace('_', '-')}" for dest in _PHYSICS_ONLY if getattr(args, dest) != _PHYSICS_DEFAULTS[dest]]
+    if given:
+        return _fail(f"{', '.join(given)} {'has' if len(given) == 1 else 'have'} no effect with --follow: "
+                     f"the followed autopilot flies the vehicle")
 
     from sitl.follow_server import FollowConfig, Follower
     from sitl.follower import parse_origin

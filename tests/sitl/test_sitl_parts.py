@@ -329,3 +329,13 @@ def test_follow_options_are_checked(argv, says, capsys):
     assert main(["sitl", *argv]) == 2
     err = capsys.readouterr().err
     assert says in err and err.count("\n") == 1
+
+
+def test_physics_options_are_refused_when_following(capsys):
+    from companion.cli import main
+
+    assert main(["sitl", "--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--speed", "4",
+                 "--wind", "1,0,0"]) == 2
+    assert "--speed, --wind have no effect with --follow" in capsys.readouterr().err
+    assert main(["demo", "--follow", "udpin:127.0.0.1:14550", "--speed", "4"]) == 2
+    assert "--speed: Trilha's own SITL only" in capsys.readouterr().err
