@@ -4,4 +4,5 @@ import sys
 
 from companion.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # a spawned helper process (companion.outlier_process) imports this module again
+    sys.exit(main())

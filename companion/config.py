@@ -75,6 +75,12 @@ def check_config(data, source: str = "config", planners: list[str] | None = None
         if kind is None:
             problems.append((key, f"unknown setting (known: {', '.join(sorted([*fields, *EXTRA_FIELDS]))})"))
             continue
+        if kind is bool:
+            if not isinstance(value, bool):
+                problems.append((key, f"must be true or false, got {value!r}"))
+            else:
+                out[key] = value
+            continue
         if kind is str:
             if not isinstance(value, str):
                 problems.append((key, f"must be a string, got {value!r}"))

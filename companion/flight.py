@@ -27,12 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from companion.outlier_process import OutlierFilterProcess
 from companion.planning import nearest_free, problem_from_grid, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
-from mapping import VoxelMap
+from mapping import Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.trajectory import Trajectory, time_parametrise
@@ -76,6 +77,9 @@ class FlightConfig:
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
     seed: int = 0  # planners' seeds are seed * 1000 + the plan's number, so runs reproduce
+    # Open3D's outlier filter holds the GIL (3-20 ms a frame): run it in a helper process so
+    # the setpoint thread is not kept waiting (companion.outlier_process).
+    outlier_filter_process: bool = True
 
 
     @classmethod
@@ -150,6 +154,8 @@ class Flight:
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
         self._stream: SetpointStream | None = None
+        self._outlier_process: OutlierFilterProcess | None = None
+        self._helper_failure_logged = False
         self._reported_send_error: str | None = None
         self.paused = False  # an operator's hold (the service's POST /command)
         self.link_lost = False
@@ -190,6 +196,10 @@ class Flight:
             async with self._map_lock:  # integrate and check in a worker: the setpoint loop runs meanwhile
                 blocked = await asyncio.to_thread(self._integrate_and_check, frame, check, movers)
             self._mapped_frame_t = max(self._mapped_frame_t, frame.time_s)
+            helper = self._outlier_process
+            if helper is not None and helper.failure and not self._helper_failure_logged:
+                self._helper_failure_logged = True
+                self.log.events.append(f"t={self.clock.now():.1f}s: {helper.failure}")
             if blocked and self.trajectory is not None and self._replan_asked is None:
                 self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
                 self._replan_asked = (self.clock.now(), arrived_wall)
@@ -562,13 +572,52 @@ class Flight:
 
     # --- the whole flight ------------------------------------------------------------
 
+    def _warm_up_sync(self) -> None:
+        """Run every compiled kernel a flight uses once, on a scratch map, before take-off.
+
+        numba compiles a kernel (or loads it from its cache) on its first call, holding the
+        GIL for up to seconds from a fresh install: mid-flight that stalled the setpoint
+        stream (p99 jitter 49 ms in the first real-time flight after a checkout). Here it
+        costs nothing: nothing is streamed yet. The helper process answers its first
+        request here too.
+        """
+        c = self.config
+        lo = np.asarray(c.bounds_min, dtype=float)
+        size = np.minimum(np.asarray(c.bounds_max, dtype=float) - lo, 3.0)
+        scratch = VoxelMap(lo, lo + size, c.resolution_m, outlier_filter=self.map.outlier_filter)
+        # A wall across the middle that the plans have to go around (a straight line would
+        # skip the search kernels), with no returns around it.
+        eye, target = lo + size * [0.1, 0.5, 0.5], lo + size * [0.6, 0.5, 0.5]
+        depth = np.zeros((24, 32), dtype=np.float32)
+        depth[:, 8:24] = 0.5 * float(size[0])
+        scratch.insert_depth(depth, Intrinsics.from_fov(32, 24, 90.0), look_at(eye, target), 8.0)
+        grid = scratch.occupied_grid()
+        grid = with_moving_obstacles(grid, swept=[(np.array([target]), 0.3)], clear=[(target, 0.1)])
+        start, goal = lo + size * [0.15, 0.5, 0.5], lo + size * [0.9, 0.5, 0.5]
+        for name in dict.fromkeys(n for n in (c.planner, c.replanner, c.fallback_planner) if n):
+            problem = problem_from_grid(grid, start, goal, min(self._planning_radius_m(), 0.2), c.risk_zone_m,
+                                        seed=0, time_limit_s=0.5)
+            try:
+                path = create(name).plan(problem).path
+            except PlanningError:
+                continue
+            time_parametrise(path, speed_m_s=c.speed_m_s, accel_m_s2=c.accel_m_s2,
+                             lateral_accel_m_s2=c.lateral_accel_m_s2)
+
     async def fly(self) -> FlightLog:
         # Worker threads (map, plans) hand the GIL back to the setpoint thread every 1 ms
         # instead of Python's default 5 ms: a late setpoint is worse than a slower plan.
         sys.setswitchinterval(0.001)
         sensor_task = asyncio.create_task(self.sensors.run())
         jobs: list[asyncio.Task] = []
+        in_process_filter = self.map.outlier_filter
         try:
+            if self.config.outlier_filter_process:
+                self._outlier_process = OutlierFilterProcess()
+                self.map.outlier_filter = self._outlier_process
+            warm_from = time.perf_counter()
+            await asyncio.to_thread(self._warm_up_sync)
+            self.log.events.append(f"warm-up before take-off: {time.perf_counter() - warm_from:.2f} s")
             deadline = time.monotonic() + 30
             while not self.clock.started:
                 if time.monotonic() > deadline:
@@ -612,6 +661,12 @@ class Flight:
             if self._stream is not None:
                 self._stream.stop()
             gc.unfreeze()  # back to normal: what the flight held can be collected
+            if self._outlier_process is not None:
+                self.log.events.append(f"outlier filter: {self._outlier_process.calls} frames filtered "
+                                       f"in the helper process")
+                self._outlier_process.close()
+                self._outlier_process = None
+                self.map.outlier_filter = in_process_filter
             self._frame_ready.set()
             self._need_plan.set()
             for task in [*jobs, sensor_task]:

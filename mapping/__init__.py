@@ -15,7 +15,8 @@ from mapping.raster import (
 )
 from mapping.depth import Intrinsics, look_at, render_depth
 from mapping.resolve import resolve_world
-from mapping.voxel_map import FREE, OCCUPIED, UNKNOWN, InsertStats, VoxelMap, VoxelMapParams, load_cloud
+from mapping.voxel_map import (FREE, OCCUPIED, UNKNOWN, InsertStats, VoxelMap, VoxelMapParams, load_cloud,
+                               statistical_inliers)
 from mapping.world import World, WorldError, load_world, parse_world
 
 __all__ = [
@@ -29,6 +30,7 @@ __all__ = [
     "load_cloud",
     "look_at",
     "render_depth",
+    "statistical_inliers",
     "OccupancyGrid",
     "PlanningLayers",
     "World",

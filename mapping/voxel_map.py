@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -101,10 +102,28 @@ class InsertStats:
     dropped_voxel_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
 
-class VoxelMap:
-    """Log-odds occupancy over a box in the world's ENU frame, voxels of `resolution_m`."""
+def statistical_inliers(points: np.ndarray, neighbors: int, std_ratio: float) -> np.ndarray:
+    """Indices (int64) of the points Open3D's statistical outlier removal keeps: those whose
+    mean distance to their `neighbors` nearest is within `std_ratio` standard deviations
+    of the cloud's mean."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=float)))
+    _, keep = cloud.remove_statistical_outlier(neighbors, std_ratio)
+    return np.asarray(keep, dtype=np.int64)
 
-    def __init__(self, bounds_min, bounds_max, resolution_m: float, params: VoxelMapParams | None = None):
+
+OutlierFilter = Callable[[np.ndarray, int, float], np.ndarray]  # (points, neighbors, std_ratio) -> kept indices
+
+
+class VoxelMap:
+    """Log-odds occupancy over a box in the world's ENU frame, voxels of `resolution_m`.
+
+    `outlier_filter` runs step 3 (default: `statistical_inliers`, in this thread). Open3D
+    holds the GIL while it filters, so a caller with a real-time thread beside the map
+    (the companion's setpoint stream) can pass one that runs it elsewhere.
+    """
+
+    def __init__(self, bounds_min, bounds_max, resolution_m: float, params: VoxelMapParams | None = None,
+                 outlier_filter: OutlierFilter | None = None):
         lo = np.asarray(bounds_min, dtype=float).reshape(-1)
         hi = np.asarray(bounds_max, dtype=float).reshape(-1)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -114,6 +133,7 @@ class VoxelMap:
         if not (np.isfinite(resolution_m) and resolution_m > 0):
             raise ValueError(f"resolution_m must be positive, got {resolution_m}")
         self.params = params or VoxelMapParams()
+        self.outlier_filter: OutlierFilter = outlier_filter or statistical_inliers
         self.origin_m = lo
         self.resolution_m = float(resolution_m)
         self.shape = grid_shape(lo, hi, self.resolution_m)
@@ -301,10 +321,9 @@ class VoxelMap:
         dropped = [voxels[~dense]]
         voxels, centroids = voxels[dense], centroids[dense]
         if p.sor_neighbors and len(voxels) > p.sor_neighbors:
-            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroids))
-            _, keep = cloud.remove_statistical_outlier(p.sor_neighbors, p.sor_std_ratio)
+            keep = self.outlier_filter(centroids, p.sor_neighbors, p.sor_std_ratio)
             mask = np.zeros(len(voxels), dtype=bool)
-            mask[np.asarray(keep, dtype=np.int64)] = True
+            mask[keep] = True
             stats.dropped_sor_voxels = int((~mask).sum())
             dropped.append(voxels[~mask])
             voxels, centroids = voxels[mask], centroids[mask]

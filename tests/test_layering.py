@@ -16,7 +16,7 @@ ALLOWED = {
     "companion": {"planners", "mapping"},
 }
 # Pure cores: no event loop, sockets or MAVLink in them.
-IO_MODULES = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "http", "urllib"}
+IO_MODULES = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "http", "urllib", "multiprocessing"}
 PURE = ["planners", "mapping"]
 # The SITL's physics, autopilot, camera and referee are pure too; its edges are not.
 SITL_EDGES = {"server.py", "follow_server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py", "follower.py"}

@@ -23,6 +23,13 @@ def test_toml_settings_reach_the_flight_config(tmp_path):
     assert isinstance(config.max_plan_failures, int)
 
 
+def test_switches_take_true_or_false_only():
+    assert check_config({"outlier_filter_process": False}) == {"outlier_filter_process": False}
+    with pytest.raises(ConfigError) as err:
+        check_config({"outlier_filter_process": 1}, "c.toml")
+    assert err.value.problems == [("outlier_filter_process", "must be true or false, got 1")]
+
+
 def test_every_problem_is_listed_by_setting():
     with pytest.raises(ConfigError) as err:
         check_config({"speed_m_s": 2.0, "setpoint_rate_hz": -1, "low_battery": 1.5, "max_plan_failures": 2.5,

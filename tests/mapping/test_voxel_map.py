@@ -7,7 +7,7 @@ import open3d as o3d
 import pytest
 
 from mapping import (FREE, OCCUPIED, UNKNOWN, Intrinsics, VoxelMap, VoxelMapParams, load_cloud, look_at,
-                     parse_world, render_depth)
+                     parse_world, render_depth, statistical_inliers)
 
 W, H = 160, 120
 K = Intrinsics.from_fov(W, H, 90.0)
@@ -210,3 +210,27 @@ def test_plan_around_what_the_map_has_seen():
     crossing = dense[np.argmin(np.abs(dense[:, 0] - 4.5))]
     assert abs(crossing[1] - 5.0) > 0.4 + w.robot_radius_m or crossing[2] > 2.0 + w.robot_radius_m
     assert (vmap.state(dense) != 1).all()
+
+
+def test_the_outlier_filter_is_pluggable_and_the_default_is_open3d():
+    """The companion runs the filter elsewhere; whatever runs it decides which hit voxels stay."""
+    w = box_world(with_box=False)
+    depth = render_depth(w, K, CAMERA, W, H)
+    seen = []
+
+    def keep_none(points, neighbors, std_ratio):
+        seen.append((len(points), neighbors, std_ratio))
+        return np.zeros(0, dtype=np.int64)
+
+    blind = VoxelMap(w.bounds_min, w.bounds_max, 0.1, outlier_filter=keep_none)
+    stats = blind.insert_depth(depth, K, CAMERA)
+    assert seen and seen[0][0] == stats.hit_voxels_in and seen[0][1:] == (6, 3.0)
+    assert stats.hit_voxels_kept == 0 and not blind.occupied_grid().occupied.any()
+
+    normal = new_map(w)
+    normal.insert_depth(depth, K, CAMERA)
+    assert normal.state([[8.05, 5.0, 1.2]])[0] == OCCUPIED
+    rng = np.random.default_rng(1)
+    cloud = np.vstack([rng.normal(0, 0.05, (500, 3)), [[3.0, 3.0, 3.0]]])
+    kept = statistical_inliers(cloud, 6, 3.0)
+    assert kept.dtype == np.int64 and 500 not in kept and len(kept) > 450
