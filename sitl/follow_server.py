@@ -21,7 +21,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
-from sitl.server import handle_signals, parse_udp, write_report
+from sitl.server import handle_signals, write_report
+from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
@@ -40,29 +41,6 @@ class FollowConfig:
     seed: int = 0
 
 
-class _Link(asyncio.DatagramProtocol):
-    def __init__(self, owner: "Follower", remote):
-        self.owner, self.remote, self.transport = owner, remote, None
-
-    def connection_made(self, transport):
-        self.transport = transport
-
-    def datagram_received(self, data, addr):
-        if self.remote is None or self.owner.vehicle.autopilot_id is None:
-            self.remote = addr  # answer (heartbeats, rate requests) where the autopilot speaks from
-        self.owner.receive(data)
-
-    def send(self, data: bytes) -> None:
-        if self.transport is not None and self.remote is not None:
-            try:
-                self.transport.sendto(data, self.remote)
-            except OSError:
-                pass
-
-    def error_received(self, exc):
-        pass
-
-
 class Follower:
     def __init__(self, world: World, config: FollowConfig):
         if world.dims != 3:
@@ -72,7 +50,7 @@ class Follower:
         self.referee: Referee | None = None  # made at the first pose, so the flight starts there
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
-        self.link: _Link | None = None
+        self.link: UdpLink | None = None
         self.camera = None
         self.sensor_server = None
         self.frames_rendered = 0
@@ -172,14 +150,11 @@ class Follower:
 
     async def run(self) -> dict:
         self._stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
         handle_signals(self._stop, self._write_report if self.config.report else None)
-        kind, host, port = parse_udp(self.config.follow)
-        if kind == "udpin":
-            _, self.link = await loop.create_datagram_endpoint(lambda: _Link(self, None), local_addr=(host, port))
-        else:  # we speak first: the autopilot answers to where our heartbeats come from
-            _, self.link = await loop.create_datagram_endpoint(lambda: _Link(self, (host, port)),
-                                                               local_addr=("127.0.0.1" if host == "127.0.0.1" else "0.0.0.0", 0))
+        # Answer (heartbeats, rate requests) where the autopilot speaks from, until it is known.
+        self.link = UdpLink(self.config.follow, lambda data, addr: self.receive(data),
+                            learn_remote=lambda link: link.remote is None or self.vehicle.autopilot_id is None)
+        self.link.start()
         from sitl.camera import DepthCamera
         from sitl.sensor_server import SensorServer
 
@@ -197,8 +172,8 @@ class Follower:
             for task in tasks:
                 task.cancel()
             await self.sensor_server.stop()
-            if self.link and self.link.transport:
-                self.link.transport.close()
+            if self.link is not None:
+                self.link.close()
         return self._write_report()
 
     def report(self) -> dict:

@@ -21,6 +21,7 @@ from mapping.world import World
 from sitl.autopilot import Autopilot
 from sitl.mavlink_endpoint import MavlinkEndpoint
 from sitl.referee import Referee
+from sitl.udp_link import UdpLink, parse_udp  # noqa: F401  (parse_udp: for the CLI)
 
 PHYSICS_DT_S = 0.004
 
@@ -44,18 +45,6 @@ class SitlConfig:
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, ENU
     gust_m_s: float = 0.0  # standard deviation of the gusts around it
     position_noise_m: float = 0.0  # std dev of the position the vehicle reports (seeded)
-
-
-def parse_udp(url: str) -> tuple[str, str, int]:
-    """`udpout:HOST:PORT` (we send there) or `udpin:HOST:PORT` (we listen there)."""
-    try:
-        kind, host, port = url.split(":")
-        port_i = int(port)
-    except ValueError:
-        raise ValueError(f"expected udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}") from None
-    if kind not in ("udpout", "udpin") or not 0 < port_i < 65536:
-        raise ValueError(f"expected udpout:HOST:PORT or udpin:HOST:PORT, got {url!r}")
-    return kind, host, port_i
 
 
 def handle_signals(stop: asyncio.Event, on_report=None) -> None:
@@ -93,32 +82,6 @@ class Wind:
         return self.mean + self.gust
 
 
-class _UdpLink(asyncio.DatagramProtocol):
-    def __init__(self, sim: "Sitl", remote):
-        self.sim = sim
-        self.remote = remote  # where telemetry goes; learned from the first packet for udpin
-        self.transport = None
-
-    def connection_made(self, transport):
-        self.transport = transport
-
-    def datagram_received(self, data, addr):
-        if self.remote is None:
-            self.remote = addr
-        for reply in self.sim.endpoint.receive(data, addr):
-            self.transport.sendto(reply, addr)
-
-    def send(self, data: bytes):
-        if self.transport is not None and self.remote is not None:
-            try:
-                self.transport.sendto(data, self.remote)
-            except OSError:
-                pass  # nobody listening yet: UDP, like PX4, just keeps sending
-
-    def error_received(self, exc):
-        pass  # ICMP port unreachable while the peer is not up: harmless
-
-
 class Sitl:
     def __init__(self, world: World, config: SitlConfig):
         if world.dims != 3:
@@ -130,7 +93,7 @@ class Sitl:
         self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line,
                                         position_noise_m=config.position_noise_m, rng=self.rng)
         self.referee = Referee(world, self.autopilot)
-        self.links: list[_UdpLink] = []
+        self.links: list[UdpLink] = []
         self.wind = Wind(np.array(config.wind_m_s, dtype=float), config.gust_m_s, self.rng)
         self.camera = None
         self.sensor_server = None
@@ -141,19 +104,19 @@ class Sitl:
     def _log_line(self, text: str) -> None:
         print(f"sitl: {text}", file=sys.stderr)
 
-    async def _open_links(self) -> None:
-        loop = asyncio.get_running_loop()
+    def _open_links(self) -> None:
         for url in (self.config.mavlink, self.config.gcs):
-            if not url:
-                continue
-            kind, host, port = parse_udp(url)
-            if kind == "udpout":
-                transport, link = await loop.create_datagram_endpoint(
-                    lambda: _UdpLink(self, (host, port)), local_addr=("0.0.0.0" if host != "127.0.0.1" else host, 0))
-            else:
-                transport, link = await loop.create_datagram_endpoint(lambda: _UdpLink(self, None),
-                                                                      local_addr=(host, port))
-            self.links.append(link)
+            if url:
+                self.links.append(self._open_link(url))
+
+    def _open_link(self, url: str) -> UdpLink:
+        link = UdpLink(url, lambda data, addr: self._receive(link, data, addr))
+        link.start()
+        return link
+
+    def _receive(self, link: UdpLink, data: bytes, addr) -> None:
+        for reply in self.endpoint.receive(data, addr):
+            link.send(reply, addr)
 
     def _broadcast(self, packets: list[bytes]) -> None:
         for data in packets:
@@ -162,9 +125,8 @@ class Sitl:
 
     async def run(self) -> dict:
         self._stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
         handle_signals(self._stop, self._write_report if self.config.report else None)
-        await self._open_links()
+        self._open_links()
         if self.config.camera or self.config.sensors:
             from sitl.camera import DepthCamera
 
@@ -191,8 +153,7 @@ class Sitl:
             if self.sensor_server:
                 await self.sensor_server.stop()
             for link in self.links:
-                if link.transport:
-                    link.transport.close()
+                link.close()
         return self._write_report()
 
     def _write_report(self) -> dict:

@@ -19,7 +19,8 @@ ALLOWED = {
 IO_MODULES = {"asyncio", "socket", "pymavlink", "mavsdk", "selectors", "http", "urllib", "multiprocessing"}
 PURE = ["planners", "mapping"]
 # The SITL's physics, autopilot, camera and referee are pure too; its edges are not.
-SITL_EDGES = {"server.py", "follow_server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py", "follower.py"}
+SITL_EDGES = {"server.py", "follow_server.py", "sensor_server.py", "cli.py", "mavlink_endpoint.py", "follower.py",
+              "udp_link.py"}
 
 
 def _imports(path: Path) -> set[str]:
