@@ -36,6 +36,7 @@ from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
+from planners.postprocess import blend_start
 from planners.trajectory import Trajectory, time_parametrise
 
 
@@ -239,8 +240,16 @@ class Flight:
     def _planning_radius_m(self) -> float:
         return self.config.robot_radius_m + self.config.tracking_margin_m
 
-    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=()) -> np.ndarray:
+    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=(),
+                   heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> np.ndarray:
         """A path from `start` to the current goal in the map as it is now.
+
+        `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
+        path then leaves `start` along it and bends into the plan (`blend_start`). If the
+        plan turns back instead, the vehicle cannot: it needs its stopping distance. Then,
+        if `runout` (the old trajectory's next metres from `start`) is still free, the
+        path first stops along it and comes back to `start`; a turn on the spot at speed
+        overshot towards what caused the replan (0.3 m, measured).
 
         `swept`: moving obstacles' predicted sweeps, planned around. `evade`: side-step
         points out of a moving obstacle's way; the path goes to the first one that is free
@@ -273,7 +282,29 @@ class Flight:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
             problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
             return np.vstack([start, self._plan_with_fallback(problem, planner_name)])
-        return self._plan_with_fallback(problem, planner_name)
+        path = self._plan_with_fallback(problem, planner_name)
+        if heading is None:
+            return path
+        speed = float(np.linalg.norm(heading))
+        path = blend_start(problem, path, heading, blend_m=max(0.5, 1.5 * speed ** 2 / c.lateral_accel_m_s2))
+        leaving = path[1] - path[0] if len(path) > 1 else heading
+        if float(leaving @ heading) < 0 and runout is not None and len(runout) > 1 and problem.path_free(runout):
+            path = np.vstack([runout, runout[-2::-1], path[1:]])
+        return path
+
+    def _runout(self, t_s: float, speed_m_s: float) -> np.ndarray:
+        """The trajectory's positions from trajectory time `t_s` over the distance the
+        vehicle needs to stop from `speed_m_s` (with a fifth to spare)."""
+        traj = self.trajectory
+        stop_m = 1.2 * speed_m_s ** 2 / (2 * self.config.accel_m_s2)
+        start = traj.sample(t_s).position_m
+        ahead = traj.positions_m[np.searchsorted(traj.times_s, t_s, side="right"):]
+        pts = np.vstack([start, ahead])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        if s[-1] < stop_m:
+            return pts[:1]  # the trajectory ends sooner: no runout to use
+        end = int(np.searchsorted(s, stop_m))
+        return pts[:end + 1]
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
         """The configured planner, then the fallback one; PlanningError if both find nothing."""
@@ -299,9 +330,13 @@ class Flight:
             lead_s = 0.0 if held else PLAN_LEAD_S
             now = self.clock.now()
             asked = self._replan_asked
+            heading = runout = None
             if self.trajectory is not None:
-                start = self.trajectory.sample(now + lead_s - self.trajectory_t0).position_m
-                speed = float(np.linalg.norm(self.trajectory.sample(now + lead_s - self.trajectory_t0).velocity_m_s))
+                at_splice = self.trajectory.sample(now + lead_s - self.trajectory_t0)
+                start, speed = at_splice.position_m, float(np.linalg.norm(at_splice.velocity_m_s))
+                if not held and speed > 0.2:
+                    heading = at_splice.velocity_m_s
+                    runout = self._runout(now + lead_s - self.trajectory_t0, speed)
             else:
                 start, speed = self.link.position_m.copy(), 0.0
             name = self.config.planner if first else self.config.replanner
@@ -317,7 +352,7 @@ class Flight:
             try:
                 async with self._map_lock:
                     path = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                   self.tracker.current(now))
+                                                   self.tracker.current(now), heading, runout)
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -340,6 +375,9 @@ class Flight:
             self.log.plan_times_s.append(time.perf_counter() - t0)
             failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
+            k = 0 if runout is None else len(runout)
+            if late and k > 1 and len(path) >= 2 * k - 1 and np.array_equal(path[:k], runout):
+                path = path[2 * k - 2:]  # already held at the splice point: no stopping distance to fly
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed)

@@ -47,13 +47,18 @@ class Reference:
 
     def setpoint(self, now_s: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(position m, velocity feed-forward m/s, yaw deg), ENU, at vehicle time `now_s`."""
+        return self.setpoint_with_acceleration(now_s)[:3]
+
+    def setpoint_with_acceleration(self, now_s: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """The setpoint and its acceleration feed-forward (m/s^2, ENU; zero while holding)."""
         if self.trajectory is None:
-            return self.hold_point_m, _ZERO, self.yaw_deg
+            return self.hold_point_m, _ZERO, self.yaw_deg, _ZERO
         if self.frozen_at_s is not None:
-            return self.trajectory.sample(self.frozen_at_s).position_m, _ZERO, self.yaw_deg
+            return self.trajectory.sample(self.frozen_at_s).position_m, _ZERO, self.yaw_deg, _ZERO
         sample = self.trajectory.sample(now_s - self.t0_s)
         moving = np.linalg.norm(sample.velocity_m_s[:2]) > _YAW_FROM_PATH_ABOVE_M_S
-        return sample.position_m, sample.velocity_m_s, (sample.yaw_deg if moving else self.yaw_deg)
+        acceleration = _ZERO if sample.acceleration_m_s2 is None else sample.acceleration_m_s2
+        return sample.position_m, sample.velocity_m_s, (sample.yaw_deg if moving else self.yaw_deg), acceleration
 
     def frozen(self, now_s: float) -> "Reference":
         """This reference held where it is at `now_s`."""
@@ -64,13 +69,14 @@ class Reference:
 
 
 class SetpointStream:
-    """Sends `reference.setpoint(clock.now())` through `send` every `1 / rate_hz` vehicle seconds.
+    """Sends `reference.setpoint_with_acceleration(clock.now())` through
+    `send(position, velocity, yaw, acceleration)` every `1 / rate_hz` vehicle seconds.
 
     `on_sent(wall_s, vehicle_s, reference)` is called after each successful send (for logs);
     it runs on this thread, so it must only append to lists.
     """
 
-    def __init__(self, send: Callable[[np.ndarray, np.ndarray, float], None], clock, rate_hz: float,
+    def __init__(self, send: Callable[[np.ndarray, np.ndarray, float, np.ndarray], None], clock, rate_hz: float,
                  on_sent: Callable[[float, float, Reference], None] | None = None,
                  silent_after_periods: float = 4.0, silent_after_min_s: float = 0.1):
         self._send = send
@@ -143,8 +149,7 @@ class SetpointStream:
             now_s = self._clock.now()
             reference = self._current(now_s)
             try:
-                position, velocity, yaw = reference.setpoint(now_s)
-                self._send(position, velocity, yaw)
+                self._send(*reference.setpoint_with_acceleration(now_s))
             except Exception as exc:  # MAVSDK's OffboardError, a closed link: counted, reported
                 self.send_errors += 1
                 self.last_error = str(exc)

@@ -14,7 +14,7 @@ from collections import deque
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
+from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 
@@ -169,20 +169,23 @@ class VehicleLink:
         except Exception as exc:
             raise await self._refused("offboard", exc, asked) from None
 
-    async def send_setpoint(self, position_m, velocity_m_s, yaw_deg: float) -> None:
-        await asyncio.to_thread(self.send_setpoint_blocking, position_m, velocity_m_s, yaw_deg)
-
-    def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float) -> None:
-        """The same, from any thread (the setpoint stream's). It goes through the one offboard
-        plugin MAVSDK has for this system: a second plugin would resend its own last setpoint
-        at 20 Hz alongside. Raises MAVSDK's OffboardError when refused."""
+    def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
+        """Position, velocity and (if given) acceleration feed-forward, ENU, and yaw; from any
+        thread (the setpoint stream's). It goes through the one offboard plugin MAVSDK has
+        for this system: a second plugin would resend its own last setpoint at 20 Hz
+        alongside. Raises MAVSDK's OffboardError when refused."""
         n, e, d = enu_to_ned(position_m)
         vn, ve, vd = enu_to_ned(velocity_m_s)
         yaw = yaw_enu_to_ned_deg(yaw_deg)
         # `_plugin` is the blocking (ctypes) plugin under MAVSDK's asyncio wrapper, which
         # would otherwise hop through the shared default executor for every setpoint.
-        self.offboard._plugin.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw),
-                                                        VelocityNedYaw(vn, ve, vd, yaw))
+        plugin = self.offboard._plugin
+        if acceleration_m_s2 is None:
+            plugin.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw))
+        else:
+            an, ae, ad = enu_to_ned(acceleration_m_s2)
+            plugin.set_position_velocity_acceleration_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
+                                                          AccelerationNed(an, ae, ad))
 
     async def land(self, timeout_s: float = 60.0) -> None:
         await self._leave_offboard()

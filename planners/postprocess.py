@@ -110,3 +110,47 @@ def smooth(
 def refine(problem: Problem, raw_path: np.ndarray, corner_radius_m: float = DEFAULT_CORNER_RADIUS_M) -> np.ndarray:
     """Shortcut then smooth: the default post-processing of every planner's raw path."""
     return smooth(problem, shortcut(problem, raw_path), corner_radius_m)
+
+
+def blend_start(problem: Problem, path: np.ndarray, heading, blend_m: float = 1.0,
+                spacing_m: float | None = None) -> np.ndarray:
+    """`path` with its first `blend_m` replaced by a curve that leaves `path[0]` along
+    `heading` and rejoins the path tangentially there (a cubic Bézier).
+
+    For a replan spliced into a moving flight: a new path that starts in another
+    direction than the vehicle flies is a velocity jump, which the autopilot overshoots
+    (up to 0.3 m off the new path, measured). The path comes back unchanged when the curve
+    would not be free, would go deeper into the risk zone than the part it replaces, or
+    would need a U-turn (the heading more than 90 degrees off the path), or when the path
+    is shorter than twice `blend_m`.
+    """
+    pts = np.asarray(path, dtype=float)
+    dims = pts.shape[1]
+    h = np.asarray(heading, dtype=float).reshape(-1)[:dims]
+    if len(pts) < 2 or np.linalg.norm(h) < 1e-9 or blend_m <= 0:
+        return pts.copy()
+    h = h / np.linalg.norm(h)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] < 2 * blend_m:
+        return pts.copy()
+    j = int(np.searchsorted(s, blend_m, side="right") - 1)  # the segment where the blend rejoins
+    rejoin = pts[j] + (pts[j + 1] - pts[j]) * ((blend_m - s[j]) / seg[j])
+    tangent = (pts[j + 1] - pts[j]) / seg[j]
+    first = (pts[1] - pts[0]) / max(seg[0], 1e-12)
+    if h @ tangent <= 0 or h @ first <= 0:
+        return pts.copy()
+    chord = float(np.linalg.norm(rejoin - pts[0]))
+    c1, c2 = pts[0] + h * chord / 3, rejoin - tangent * chord / 3
+    u = np.linspace(0.0, 1.0, max(int(np.ceil(blend_m / (spacing_m or min(problem.resolution_m / 2, 0.25)))), 4) + 1)
+    u = u[:, None]
+    curve = (1 - u) ** 3 * pts[0] + 3 * u * (1 - u) ** 2 * c1 + 3 * u ** 2 * (1 - u) * c2 + u ** 3 * rejoin
+    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
+    new_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(curve))
+    old_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(np.vstack([pts[:j + 1], rejoin])))
+    if (new_risk < 0).any() or new_risk.max() > max(old_risk.max(), 0.0) + 1e-6:
+        return pts.copy()
+    rest = pts[j + 1:]
+    if np.linalg.norm(rest[0] - rejoin) < 1e-9:
+        rest = rest[1:]
+    return np.vstack([curve, rest])

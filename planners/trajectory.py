@@ -9,6 +9,7 @@ point of the dissertation's real flights (Sec. 6, Tables 6.12-6.13).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,15 +24,19 @@ class TrajectorySample:
     position_m: np.ndarray
     velocity_m_s: np.ndarray
     yaw_deg: float  # ENU heading of the velocity: 0 = east, 90 = north
+    acceleration_m_s2: np.ndarray | None = None  # None: the trajectory carries none
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Positions and velocities at increasing times; linear interpolation between them."""
+    """Positions, velocities and accelerations at increasing times; linear interpolation
+    between them. The accelerations are the feed-forward an autopilot needs to hold a turn
+    without lagging outside it."""
 
     times_s: np.ndarray  # (N,)
     positions_m: np.ndarray  # (N, dims)
     velocities_m_s: np.ndarray  # (N, dims)
+    accelerations_m_s2: np.ndarray | None = None  # (N, dims)
 
     @property
     def duration_s(self) -> float:
@@ -41,18 +46,21 @@ class Trajectory:
         t = float(np.clip(t_s, 0.0, self.duration_s))
         i = int(np.clip(np.searchsorted(self.times_s, t, side="right") - 1, 0, len(self.times_s) - 2)) \
             if len(self.times_s) > 1 else 0
+        acc_table = self.accelerations_m_s2
         if len(self.times_s) == 1:
             pos, vel = self.positions_m[0], self.velocities_m_s[0]
+            acc = None if acc_table is None else acc_table[0]
         else:
             t0, t1 = self.times_s[i], self.times_s[i + 1]
             a = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
             pos = (1 - a) * self.positions_m[i] + a * self.positions_m[i + 1]
             vel = (1 - a) * self.velocities_m_s[i] + a * self.velocities_m_s[i + 1]
+            acc = None if acc_table is None else (1 - a) * acc_table[i] + a * acc_table[i + 1]
         # Heading from the path direction, so it stays defined while starting or stopping.
         j = min(i + 1, len(self.positions_m) - 1)
         direction = self.positions_m[j] - self.positions_m[max(j - 1, 0)]
         yaw = float(np.degrees(np.arctan2(direction[1], direction[0]))) if np.linalg.norm(direction[:2]) > 1e-9 else 0.0
-        return TrajectorySample(np.array(pos), np.array(vel), yaw)
+        return TrajectorySample(np.array(pos), np.array(vel), yaw, None if acc is None else np.array(acc))
 
 
 MAX_STEP_M = 0.1
@@ -108,11 +116,15 @@ def time_parametrise(
         keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
         pts = pts[keep]
     if len(pts) == 1:
-        return Trajectory(np.zeros(1), pts.copy(), np.zeros_like(pts))
+        return Trajectory(np.zeros(1), pts.copy(), np.zeros_like(pts), np.zeros_like(pts))
     pts = _densify(pts, MAX_STEP_M)  # speed is profiled per point: long segments need points
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     kappa = _curvature(pts)
     v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))
+    # A point where the path turns back (by more than 90 degrees) is a stop: the curvature
+    # of three nearly collinear points that reverse is ~0, which would pass it at speed.
+    steps = np.diff(pts, axis=0) / ds[:, None]
+    v_max[1:-1][np.einsum("ij,ij->i", steps[:-1], steps[1:]) < 0.0] = 0.0
     v = v_max.copy()
     v[0] = min(max(start_speed_m_s, 0.0), v_max[0])
     v[-1] = 0.0
@@ -125,4 +137,13 @@ def time_parametrise(
     tangents = np.gradient(pts, axis=0)
     norms = np.linalg.norm(tangents, axis=1, keepdims=True)
     tangents = np.where(norms > 1e-12, tangents / np.maximum(norms, 1e-12), 0.0)
-    return Trajectory(times, pts, tangents * v[:, None])
+    velocities = tangents * v[:, None]
+    # The derivative of the velocity profile: along the path within `accel_m_s2`, across it
+    # v^2 * curvature within `lateral_accel_m_s2` (the speed limit above saw to both); the
+    # clip only trims what the discrete derivative adds at the ends and at sharp corners.
+    accelerations = np.gradient(velocities, times, axis=0) if len(times) > 2 else np.zeros_like(velocities)
+    accelerations[-1] = 0.0  # at rest at the end
+    limit = math.hypot(accel_m_s2, lateral_accel_m_s2)
+    size = np.linalg.norm(accelerations, axis=1, keepdims=True)
+    accelerations = np.where(size > limit, accelerations * (limit / np.maximum(size, 1e-12)), accelerations)
+    return Trajectory(times, pts, velocities, accelerations)

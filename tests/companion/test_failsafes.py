@@ -23,7 +23,7 @@ class FakeLink:
         self.battery_remaining = 0.9
         self.sent = []
 
-    def send_setpoint_blocking(self, p, v, yaw):
+    def send_setpoint_blocking(self, p, v, yaw, acceleration=None):
         self.sent.append((np.array(p), np.array(v), yaw))
 
 

@@ -30,8 +30,8 @@ def straight(length_m=20.0):
 def collect(n=10):
     sent, enough = [], threading.Event()
 
-    def send(p, v, yaw):
-        sent.append((time.perf_counter(), np.array(p), np.array(v), yaw))
+    def send(p, v, yaw, a):
+        sent.append((time.perf_counter(), np.array(p), np.array(v), yaw, np.array(a)))
         if len(sent) >= n:
             enough.set()
 
@@ -100,7 +100,7 @@ def test_silent_decision_loop_holds_the_trajectory_then_resumes_from_there():
 
 
 def test_refused_setpoints_are_counted_not_raised():
-    def refuse(p, v, yaw):
+    def refuse(p, v, yaw, a):
         raise RuntimeError("offboard: NO_SYSTEM")
 
     stream = SetpointStream(refuse, WallClock(), rate_hz=100.0)

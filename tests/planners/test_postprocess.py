@@ -62,3 +62,63 @@ def test_trajectory_respects_limits_and_rests_at_the_ends(speed, accel):
     np.testing.assert_allclose(s1.position_m, path[-1])
     mid = traj.sample(traj.duration_s / 2)
     assert np.linalg.norm(mid.velocity_m_s) > 0
+
+
+def _open_room(wall=False) -> Problem:
+    occ = np.zeros((80, 80), dtype=bool)
+    if wall:
+        occ[11:13, 20:60] = True  # a wall just east of the path, where the heading points
+    return Problem(occ, np.zeros(2), 0.1, start=[1.0, 4.0], goal=[1.05, 7.5])
+
+
+def _direction(a, b):
+    d = np.asarray(b) - np.asarray(a)
+    return d / np.linalg.norm(d)
+
+
+def test_a_spliced_path_leaves_along_the_vehicles_heading_and_rejoins_tangentially():
+    p = _open_room()
+    path = postprocess.resample(np.array([[1.0, 4.0], [1.0, 7.5]]), 0.05)  # due north
+    heading = np.array([1.0, 0.3, 0.0])  # the vehicle flies east-north-east (3D heading, 2D problem)
+    blended = postprocess.blend_start(p, path, heading, blend_m=1.0)
+    assert np.allclose(blended[0], path[0]) and np.allclose(blended[-1], path[-1])
+    assert _direction(blended[0], blended[1]) @ _direction([0, 0], heading[:2]) > 0.99
+    # beyond the blend the path is the old one, entered along it
+    far = np.linalg.norm(blended - path[0], axis=1) > 1.2
+    assert np.allclose(blended[far][:, 0], 1.0)
+    k = np.argmax(far)
+    assert _direction(blended[k - 2], blended[k - 1]) @ np.array([0.0, 1.0]) > 0.98
+    assert p.path_free(blended)
+    turn = np.diff(np.unwrap(np.arctan2(*np.diff(blended, axis=0).T[::-1])))
+    assert np.abs(turn).max() < np.radians(15)  # no corner: the turn is spread out
+
+
+@pytest.mark.parametrize("case", ["blocked", "u-turn", "short"])
+def test_the_path_stays_as_planned_when_a_blend_would_not_do(case):
+    p = _open_room(wall=(case == "blocked"))
+    path = postprocess.resample(np.array([[1.0, 4.0], [1.0, 7.5]]), 0.05)
+    heading = {"blocked": [1.0, 0.2], "u-turn": [0.0, -1.0], "short": [1.0, 0.2]}[case]
+    if case == "short":
+        path = path[:30]  # 1.45 m: shorter than twice the blend
+    assert np.array_equal(postprocess.blend_start(p, path, heading, blend_m=1.0), path)
+
+
+def test_a_path_that_turns_back_stops_at_the_turn():
+    traj = time_parametrise(np.array([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [1.0, 0.0, 1.0]]), speed_m_s=1.0,
+                            accel_m_s2=1.5)
+    at_turn = np.argmin(np.linalg.norm(traj.positions_m - [2.0, 0.0, 1.0], axis=1))
+    assert np.linalg.norm(traj.velocities_m_s[at_turn]) == 0.0
+    jumps = np.linalg.norm(np.diff(traj.velocities_m_s, axis=0), axis=1) / np.diff(traj.times_s)
+    assert jumps.max() <= 1.5 + 1e-6
+
+
+def test_the_acceleration_feed_forward_holds_a_turn():
+    """On an arc of radius 1 m at 1 m/s the vehicle needs 1 m/s^2 towards the centre."""
+    theta = np.linspace(0.0, np.pi, 80)
+    arc = np.column_stack([np.cos(theta), np.sin(theta), np.ones_like(theta)])
+    traj = time_parametrise(arc, speed_m_s=1.0, accel_m_s2=1.5, lateral_accel_m_s2=1.5)
+    mid = traj.sample(traj.duration_s / 2)
+    np.testing.assert_allclose(mid.velocity_m_s, [-1.0, 0.0, 0.0], atol=0.02)
+    np.testing.assert_allclose(mid.acceleration_m_s2, [0.0, -1.0, 0.0], atol=0.05)
+    assert np.allclose(traj.sample(traj.duration_s).acceleration_m_s2, 0.0)
+    assert np.linalg.norm(traj.accelerations_m_s2, axis=1).max() <= np.hypot(1.5, 1.5) + 1e-9
