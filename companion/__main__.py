@@ -4,5 +4,5 @@ import sys
 
 from companion.cli import main
 
-if __name__ == "__main__":  # a spawned helper process (companion.outlier_process) imports this module again
+if __name__ == "__main__":
     sys.exit(main())

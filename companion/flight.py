@@ -33,14 +33,19 @@ from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
-from mapping import Intrinsics, VoxelMap, look_at
+from mapping import UNKNOWN, Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.postprocess import blend_start
-from planners.trajectory import Trajectory, time_parametrise
+from planners.trajectory import Trajectory, splice, time_parametrise
 
 
 PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicle will be then
+# Flying into unseen space: the stopping distance plus this latency and spare must lie in
+# space the camera has seen.
+RUNWAY_LATENCY_S = 0.2
+RUNWAY_SPARE_M = 0.1
+SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 
 
 @dataclass
@@ -61,6 +66,10 @@ class FlightConfig:
     # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
     # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
     max_lead_m: float = 0.75
+    # Into space the camera has not seen the vehicle slows down so that it can stop within
+    # what it has seen, to no less than this share of its speed (a path the camera cannot
+    # see, straight up, still gets flown); 1 turns the slowing off.
+    unseen_speed_share: float = 0.3
     risk_zone_m: float = 0.0
     resolution_m: float = 0.1
     horizon_m: float = 4.0
@@ -146,6 +155,11 @@ class Flight:
         self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
         self._detour_pending = False  # asked for until the planning job has answered it
         self._last_tick: float | None = None
+        self._rate, self._rate_since, self._rate_trajectory = 1.0, None, None  # see _runway_rate
+        self._rate_smoothed = 1.0
+        self._seen_for: Trajectory | None = None  # the trajectory whose points `_seen` marks
+        self._seen = np.zeros(0, dtype=bool)
+        self._last_frame: DepthFrame | None = None
         self._last_frame_t = -np.inf  # vehicle time of the newest frame received
         self._mapped_frame_t = -np.inf  # ... and of the newest frame in the map
         self._sensor_lost = False
@@ -208,10 +222,40 @@ class Flight:
 
     def _integrate_and_check(self, frame: DepthFrame, check: bool, movers=()) -> bool:
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
+        self._last_frame = frame
+        self._mark_seen(frame)
         return check and self.trajectory is not None and self._ahead_blocked(movers)
 
+    def _mark_seen(self, frame: DepthFrame | None) -> None:
+        """Mark the trajectory's points that `frame` saw clear: in view, within range, and
+        the pixel's return (if any) behind them. The map learns free space only from rays
+        that hit something, so open space beyond the camera's range (no return) stays
+        unknown there; for the camera, though, no return means nothing within its range."""
+        traj = self.trajectory
+        if traj is None or frame is None:
+            return
+        if self._seen_for is not traj:
+            self._seen_for, self._seen = traj, np.zeros(len(traj.times_s), dtype=bool)
+        T = np.asarray(frame.T_world_camera, dtype=float)
+        cam = (traj.positions_m - T[:3, 3]) @ T[:3, :3]
+        fx, fy, cx, cy = (float(v) for v in frame.intrinsics)
+        h, w = frame.depth_m.shape
+        z = cam[:, 2]
+        ahead = (z > frame.min_range_m) & (z < frame.max_range_m)
+        u = np.full(len(z), -1, dtype=np.int64)
+        v = np.full(len(z), -1, dtype=np.int64)
+        u[ahead] = np.round(fx * cam[ahead, 0] / z[ahead] + cx).astype(np.int64)
+        v[ahead] = np.round(fy * cam[ahead, 1] / z[ahead] + cy).astype(np.int64)
+        inside = ahead & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        depth = np.zeros(len(z))
+        depth[inside] = np.nan_to_num(frame.depth_m[v[inside], u[inside]], nan=0.0)
+        self._seen |= inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
+
     def _ahead_blocked(self, movers=()) -> bool:
-        """True when occupied voxels come within the robot radius of the next `horizon_m` of path."""
+        """True when an occupied voxel comes within the planning radius of the next
+        `horizon_m` of path. Distances are to the voxel's box, as the planner's inflation
+        measures them: a check stricter than the planner flags the paths it has just made
+        (measured: bursts of nine replans in half a second)."""
         t = self.clock.now() - self.trajectory_t0
         traj = self.trajectory
         i0 = int(np.searchsorted(traj.times_s, t))
@@ -232,8 +276,14 @@ class Flight:
         if not len(cells):
             return False
         centres = self.map.origin_m + (cells + lo + 0.5) * self.map.resolution_m
-        d, _ = cKDTree(centres).query(pts)
-        return bool((d <= margin).any())
+        tree = cKDTree(centres)
+        half, radius = self.map.resolution_m / 2, self._planning_radius_m()
+        for point, near in zip(pts, tree.query_ball_point(pts, margin)):
+            if near:
+                gap = np.maximum(np.abs(centres[near] - point) - half, 0.0)
+                if (np.einsum("ij,ij->i", gap, gap) <= radius * radius + 1e-9).any():
+                    return True
+        return False
 
     # --- planning --------------------------------------------------------------------
 
@@ -388,14 +438,22 @@ class Flight:
                 self.log.replans += 1
             first = False
             # Splice: the new trajectory starts where the old one is `lead_s` after the plan
-            # began; a late plan found the vehicle held there, so it starts now, from rest.
-            self.trajectory, self.trajectory_t0 = traj, (self.clock.now() if late else now + lead_s)
+            # began, and the old one is followed until then; a late plan found the vehicle
+            # held there, so it starts now, from rest.
+            published = self.clock.now()
+            if late or self.trajectory is None:
+                self.trajectory, self.trajectory_t0 = traj, published
+            else:
+                old, old_t0 = self.trajectory, self.trajectory_t0
+                self.trajectory = splice(old, published - old_t0, now + lead_s - old_t0, traj)
+                self.trajectory_t0 = published
             self.hold_point = None
             self._replan_asked = None
             self._detour_pending = False
             self._trajectory_answers_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
+            self._mark_seen(self._last_frame)
             self._publish()
 
     def _hold_here(self) -> None:
@@ -501,6 +559,7 @@ class Flight:
         """What the setpoints follow now: the trajectory, the trajectory held (stalled or
         giving way), or a hold point. Runs on the event loop, the only writer of this state."""
         now = self.clock.now()
+        self._settle_rate(now)
         if self.trajectory is not None and self._stall(now):
             last, self._last_tick = self._last_tick, now
             if last is not None:
@@ -515,11 +574,55 @@ class Flight:
         if self._give_way(now):
             return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
                              answers_frame_wall=self._trajectory_answers_wall)
-        sample = self.trajectory.sample(now - self.trajectory_t0)
-        if np.linalg.norm(sample.velocity_m_s[:2]) > 0.2:
-            self._yaw = sample.yaw_deg
-        return Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw,
-                         answers_frame_wall=self._trajectory_answers_wall)
+        self._rate, self._rate_since = self._runway_rate(now), now
+        reference = Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw,
+                              answers_frame_wall=self._trajectory_answers_wall, rate=self._rate, anchor_s=now)
+        _, velocity, yaw = reference.setpoint(now)
+        if np.linalg.norm(velocity[:2]) > 0.2:
+            self._yaw = yaw
+        return reference
+
+    def _settle_rate(self, now: float) -> None:
+        """Shift the trajectory's clock by what the last slowed-down stretch did not fly, so
+        that trajectory time stays `now - trajectory_t0`; then forget the rate (a hold, a
+        new trajectory or the next tick sets it again)."""
+        if self._rate_since is not None and self.trajectory is self._rate_trajectory:
+            self.trajectory_t0 += (now - self._rate_since) * (1.0 - self._rate)
+        self._rate, self._rate_since, self._rate_trajectory = 1.0, None, self.trajectory
+
+    def _runway_rate(self, now: float) -> float:
+        """How fast trajectory time may run (`unseen_speed_share`..1) so that the vehicle
+        can stop within the space along its path that the camera has seen free. Unknown
+        space counts as free for planning, but a wall hidden there (round a turn) was met
+        at full speed, too late to stop (measured: a collision, indoor-unstructured-3d).
+        """
+        c = self.config
+        traj, tau = self.trajectory, now - self.trajectory_t0
+        here = traj.sample(tau)
+        speed = float(np.linalg.norm(here.velocity_m_s))
+        if speed < 0.05:
+            return 1.0
+        latency_m = speed * RUNWAY_LATENCY_S
+        need_m = speed ** 2 / (2 * c.accel_m_s2) + latency_m + RUNWAY_SPARE_M
+        ahead = traj.positions_m[np.searchsorted(traj.times_s, tau, side="right"):]
+        pts = np.vstack([here.position_m, ahead])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        within = s <= need_m + c.resolution_m
+        i0 = len(traj.times_s) - len(ahead)
+        seen = np.zeros(len(pts), dtype=bool)
+        seen[0] = True  # where the vehicle is: the stopping distance lies ahead of it
+        if self._seen_for is traj:
+            seen[1:] = self._seen[i0:]
+        unknown = np.flatnonzero(~seen[within] & (self.map.state(pts[within]) == UNKNOWN))
+        target = 1.0
+        if len(unknown):
+            seen_m = float(s[within][unknown[0]])
+            allowed = math.sqrt(2 * c.accel_m_s2 * max(seen_m - latency_m - RUNWAY_SPARE_M, 0.0))
+            target = float(np.clip(allowed / speed, min(c.unseen_speed_share, 1.0), 1.0))
+        # Change speed within the acceleration limit, not in one step.
+        step = c.accel_m_s2 * (1.0 / c.setpoint_rate_hz) / speed
+        self._rate_smoothed = float(np.clip(target, self._rate_smoothed - step, self._rate_smoothed + step))
+        return self._rate_smoothed
 
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The setpoint the stream would send now (position, velocity, yaw; ENU)."""

@@ -3,8 +3,8 @@
 Why a process: Open3D holds the GIL for the whole filter. Measured in real-time flights
 (`trilha demo`, 2-core machine), the filter on a frame's hit voxels takes a median 3-4 ms
 and up to 20 ms (forest-3d, 6,000 voxels), and while it runs the setpoint thread cannot
-send; a thread cannot help, so the filter runs in a spawned process that does nothing
-else, and the map's worker thread waits on a pipe (which releases the GIL). Same Open3D
+send; a thread cannot help, so the filter runs in a helper process that does nothing
+else, and the map's worker thread waits on a socket (which releases the GIL). Same Open3D
 call (`mapping.statistical_inliers`), same result.
 
 If the helper dies, hangs past `timeout_s` or answers nonsense, the filter runs in this
@@ -14,8 +14,11 @@ smoothness.
 
 from __future__ import annotations
 
-import multiprocessing
+import socket
+import subprocess
+import sys
 import threading
+from multiprocessing.connection import Connection
 
 import numpy as np
 
@@ -42,11 +45,20 @@ class OutlierFilterProcess:
     """A `VoxelMap` outlier filter (`filter(points, neighbors, std_ratio)`) served by a helper process."""
 
     def __init__(self, timeout_s: float = 2.0, start_timeout_s: float = 60.0):
-        context = multiprocessing.get_context("spawn")  # fork would copy MAVSDK's threads' locks
-        self._conn, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child,), name="trilha-outlier-filter", daemon=True)
-        self._process.start()
-        child.close()
+        # A fresh interpreter on one end of a socket pair: fork would copy MAVSDK's threads'
+        # locks, and multiprocessing's spawn re-runs the caller's main script in the child.
+        ours, theirs = socket.socketpair()
+        try:
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "companion.outlier_process", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL)  # a failing helper is reported as `failure`, not as a traceback
+        except OSError:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        self._conn = Connection(ours.detach())
         self._timeout_s = timeout_s
         self._start_timeout_s = start_timeout_s  # the first answer waits for Open3D's import
         self._answered = False
@@ -89,10 +101,11 @@ class OutlierFilterProcess:
             self._conn.send(None)
         except (OSError, ValueError):
             pass
-        self._process.join(timeout=1.0)
-        if self._process.is_alive():
+        try:
+            self._process.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
             self._process.kill()
-            self._process.join(timeout=1.0)
+            self._process.wait(timeout=1.0)
         self._conn.close()
 
     def close(self) -> None:
@@ -103,4 +116,8 @@ class OutlierFilterProcess:
 
     @property
     def alive(self) -> bool:
-        return self.failure is None and self._process.is_alive()
+        return self.failure is None and self._process.poll() is None
+
+
+if __name__ == "__main__":  # the helper: python -m companion.outlier_process FD
+    _serve(Connection(int(sys.argv[1])))

@@ -44,6 +44,15 @@ class Reference:
     hold_point_m: np.ndarray | None = None
     yaw_deg: float = 0.0
     answers_frame_wall: float | None = None
+    # Slowed down (`rate` < 1): from vehicle time `anchor_s` on, trajectory time runs at
+    # `rate` (the vehicle flies into space it has not seen yet).
+    rate: float = 1.0
+    anchor_s: float | None = None
+
+    def trajectory_time(self, now_s: float) -> float:
+        if self.anchor_s is None or self.rate == 1.0:
+            return now_s - self.t0_s
+        return (self.anchor_s - self.t0_s) + (now_s - self.anchor_s) * self.rate
 
     def setpoint(self, now_s: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(position m, velocity feed-forward m/s, yaw deg), ENU, at vehicle time `now_s`."""
@@ -55,17 +64,33 @@ class Reference:
             return self.hold_point_m, _ZERO, self.yaw_deg, _ZERO
         if self.frozen_at_s is not None:
             return self.trajectory.sample(self.frozen_at_s).position_m, _ZERO, self.yaw_deg, _ZERO
-        sample = self.trajectory.sample(now_s - self.t0_s)
-        moving = np.linalg.norm(sample.velocity_m_s[:2]) > _YAW_FROM_PATH_ABOVE_M_S
-        acceleration = _ZERO if sample.acceleration_m_s2 is None else sample.acceleration_m_s2
-        return sample.position_m, sample.velocity_m_s, (sample.yaw_deg if moving else self.yaw_deg), acceleration
+        tau = self.trajectory_time(now_s)
+        sample = self.trajectory.sample(tau)
+        velocity = sample.velocity_m_s * self.rate
+        acceleration = _ZERO if sample.acceleration_m_s2 is None else sample.acceleration_m_s2 * self.rate ** 2
+        yaw = self.yaw_deg
+        if np.linalg.norm(velocity[:2]) > _YAW_FROM_PATH_ABOVE_M_S:
+            yaw = _yaw_ahead_deg(self.trajectory, tau, sample)
+        return sample.position_m, velocity, yaw, acceleration
 
     def frozen(self, now_s: float) -> "Reference":
         """This reference held where it is at `now_s`."""
         if self.trajectory is None or self.frozen_at_s is not None:
             return self
         _, _, yaw = self.setpoint(now_s)
-        return dataclasses.replace(self, frozen_at_s=now_s - self.t0_s, yaw_deg=yaw)
+        return dataclasses.replace(self, frozen_at_s=self.trajectory_time(now_s), yaw_deg=yaw)
+
+
+YAW_LOOKAHEAD_S = 1.0  # the camera faces where the path will be, so it sees a turn before it
+
+
+def _yaw_ahead_deg(trajectory: Trajectory, tau: float, sample) -> float:
+    """Heading towards the path `YAW_LOOKAHEAD_S` ahead (the path's own direction if that
+    point is too close to tell)."""
+    ahead = trajectory.sample(tau + YAW_LOOKAHEAD_S).position_m - sample.position_m
+    if np.linalg.norm(ahead[:2]) < 0.2:
+        return sample.yaw_deg
+    return float(np.degrees(np.arctan2(ahead[1], ahead[0])))
 
 
 class SetpointStream:

@@ -147,3 +147,30 @@ def time_parametrise(
     size = np.linalg.norm(accelerations, axis=1, keepdims=True)
     accelerations = np.where(size > limit, accelerations * (limit / np.maximum(size, 1e-12)), accelerations)
     return Trajectory(times, pts, velocities, accelerations)
+
+
+def splice(old: Trajectory, from_s: float, until_s: float, new: Trajectory) -> Trajectory:
+    """`old` from its time `from_s` to `until_s`, then `new`, as one trajectory whose time 0
+    is `old`'s `from_s`.
+
+    A replan starts where the old trajectory will be when the plan is ready; until then
+    the vehicle keeps following the old one, instead of its setpoint jumping ahead to the
+    new start and waiting there. `new` should start at `old.sample(until_s)`.
+    """
+    if until_s <= from_s:
+        return new
+    inside = (old.times_s > from_s) & (old.times_s < until_s)
+    head = [old.sample(from_s), *(old.sample(t) for t in old.times_s[inside])]
+    times = np.concatenate([[from_s], old.times_s[inside]]) - from_s
+    dims = old.positions_m.shape[1]
+
+    def accel(sample):
+        return np.zeros(dims) if sample.acceleration_m_s2 is None else sample.acceleration_m_s2
+
+    new_acc = new.accelerations_m_s2 if new.accelerations_m_s2 is not None else np.zeros_like(new.positions_m)
+    return Trajectory(
+        np.concatenate([times, new.times_s + (until_s - from_s)]),
+        np.vstack([[s.position_m for s in head], new.positions_m]),
+        np.vstack([[s.velocity_m_s for s in head], new.velocities_m_s]),
+        np.vstack([[accel(s) for s in head], new_acc]),
+    )

@@ -34,7 +34,7 @@ def test_a_dead_helper_falls_back_to_filtering_in_process(helper):
     points = cloud(7)
     helper(points, 6, 3.0)
     helper._process.kill()
-    helper._process.join(timeout=5)
+    helper._process.wait(timeout=5)
     kept = helper(points, 6, 3.0)  # not an exception: the frame is filtered here instead
     assert np.array_equal(kept, statistical_inliers(points, 6, 3.0))
     assert helper.failure is not None and "in-process" in helper.failure and not helper.alive

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from planners.trajectory import time_parametrise
-from tests.companion.test_failsafes import make_flight
+from tests.companion.test_failsafes import frames_seen, make_flight
 
 
 def test_a_replan_that_turns_back_first_stops_along_the_old_trajectory():
@@ -46,3 +46,64 @@ def test_a_replan_ahead_bends_in_from_the_heading_without_a_runout():
     progress = np.linalg.norm(path - at.position_m, axis=1)
     assert progress[1:6].min() > 0, "no runout: it never comes back to the start"
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
+
+
+def test_the_path_ahead_check_measures_to_voxel_boxes_as_the_planner_inflates():
+    """A fresh plan may pass a voxel at just over the planning radius from its box; the
+    check must not call that blocked (it did with centre distances: replan storms)."""
+    f, _ = make_flight(tracking_margin_m=0.0)
+    y = 2.07  # the path; voxel faces lie on multiples of the 0.1 m resolution
+    f.trajectory = time_parametrise(np.array([[1.0, y, 1.5], [5.0, y, 1.5]]), speed_m_s=1.0)
+    f.trajectory_t0 = f.clock.now()
+    res, r = f.map.resolution_m, f.config.robot_radius_m
+    voxel_centre = np.array([3.05, 2.45, 1.55])  # its box spans y 2.4-2.5: r + 0.03 from the path
+    gap, centre_distance = 2.4 - y, voxel_centre[1] - y
+    assert r < gap and centre_distance <= r + res * np.sqrt(3) / 2  # the old check flagged this
+    f.map.add_prior([voxel_centre])
+    assert not f._ahead_blocked()
+    f.map.add_prior([[3.05, y + r - 0.05, 1.55]])  # now one within the radius
+    assert f._ahead_blocked()
+
+
+def _tick(f, until_s):
+    out = None
+    while f.clock.t < until_s - 1e-9:
+        f.clock.t += 0.05
+        out = f._setpoint()
+    return out
+
+
+def test_the_vehicle_slows_into_space_it_has_not_seen_and_resumes_when_it_has():
+    f, _ = make_flight(unseen_speed_share=0.3)
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0)
+    f.clock.t = 3.0  # cruising at 1 m/s
+    frames_seen(f, 1e9)
+    here = f.trajectory.sample(3.0).position_m
+    f.map.insert_points(np.array([[9.5, 1.0, 1.0]]), here, max_range_m=0.3)  # seen free 0.3 m ahead
+    _, v_blind, _ = _tick(f, 4.0)
+    assert 0.29 < np.linalg.norm(v_blind) < 0.31  # the floor: it cannot stop within 0.3 m at 1 m/s
+    f.map.insert_points(np.array([[9.5, 1.0, 1.0]]), f._setpoint()[0], max_range_m=4.0)  # now it has seen ahead
+    _, v_next, _ = _tick(f, 4.05)
+    assert np.linalg.norm(v_next) < 0.31 + 0.08  # speeds up within the acceleration limit
+    _, v_seen, _ = _tick(f, 5.0)
+    assert np.linalg.norm(v_seen) > 0.99
+
+
+def test_a_camera_with_no_return_ahead_has_seen_the_path_clear():
+    """No return means nothing within the camera's range: the path there counts as seen."""
+    from mapping import look_at
+    from mapping.sensor_wire import DepthFrame
+
+    f, _ = make_flight()
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0)
+    pose = look_at([1.0, 1.0, 1.0], [9.0, 1.0, 1.0])
+    empty = DepthFrame(0.0, np.zeros((60, 80), np.float32), (40.0, 40.0, 39.5, 29.5), pose, 0.3, 5.0)
+    f._mark_seen(empty)
+    x = f.trajectory.positions_m[:, 0]
+    assert f._seen[(x > 1.4) & (x < 5.9)].all() and not f._seen[x > 6.1].any() and not f._seen[x < 1.2].any()
+    f, _ = make_flight()
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0)
+    wall = DepthFrame(0.0, np.full((60, 80), 3.0, np.float32), (40.0, 40.0, 39.5, 29.5), pose, 0.3, 5.0)
+    f._mark_seen(wall)  # a return 2 m ahead: what lies behind it is not seen
+    x = f.trajectory.positions_m[:, 0]
+    assert f._seen[(x > 1.4) & (x < 3.6)].all() and not f._seen[x > 3.8].any()

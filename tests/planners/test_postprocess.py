@@ -122,3 +122,19 @@ def test_the_acceleration_feed_forward_holds_a_turn():
     np.testing.assert_allclose(mid.acceleration_m_s2, [0.0, -1.0, 0.0], atol=0.05)
     assert np.allclose(traj.sample(traj.duration_s).acceleration_m_s2, 0.0)
     assert np.linalg.norm(traj.accelerations_m_s2, axis=1).max() <= np.hypot(1.5, 1.5) + 1e-9
+
+
+def test_a_splice_follows_the_old_trajectory_until_the_new_one_starts():
+    from planners.trajectory import splice
+
+    old = time_parametrise(np.array([[0.0, 0.0, 1.0], [10.0, 0.0, 1.0]]), speed_m_s=1.0)
+    start = old.sample(3.3)
+    new = time_parametrise(np.array([start.position_m, start.position_m + [0.0, 5.0, 0.0]]), speed_m_s=1.0,
+                           start_speed_m_s=1.0)
+    joined = splice(old, 3.0, 3.3, new)
+    for t in (0.0, 0.1, 0.29):  # still the old trajectory: no jump ahead to the new start
+        np.testing.assert_allclose(joined.sample(t).position_m, old.sample(3.0 + t).position_m, atol=1e-9)
+    for t in (0.0, 1.0, new.duration_s):
+        np.testing.assert_allclose(joined.sample(0.3 + t).position_m, new.sample(t).position_m, atol=1e-9)
+    assert np.all(np.diff(joined.times_s) >= 0) and joined.accelerations_m_s2.shape == joined.positions_m.shape
+    assert splice(old, 3.0, 3.0, new) is new
