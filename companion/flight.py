@@ -22,6 +22,7 @@ import gc
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +47,7 @@ PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicl
 RUNWAY_LATENCY_S = 0.2
 RUNWAY_SPARE_M = 0.1
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
+SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 
 
 @dataclass
@@ -159,7 +161,9 @@ class Flight:
         self._rate_smoothed = 1.0
         self._seen_for: Trajectory | None = None  # the trajectory whose points `_seen` marks
         self._seen = np.zeros(0, dtype=bool)
-        self._last_frame: DepthFrame | None = None
+        # The last seconds of frames: a new trajectory is checked against all of them, so a
+        # climb seen from afar counts as seen when a replan leads up it.
+        self._recent_frames: deque[DepthFrame] = deque(maxlen=SEEN_FRAMES_KEPT)
         self._last_frame_t = -np.inf  # vehicle time of the newest frame received
         self._mapped_frame_t = -np.inf  # ... and of the newest frame in the map
         self._sensor_lost = False
@@ -222,17 +226,17 @@ class Flight:
 
     def _integrate_and_check(self, frame: DepthFrame, check: bool, movers=()) -> bool:
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
-        self._last_frame = frame
+        self._recent_frames.append(frame)
         self._mark_seen(frame)
         return check and self.trajectory is not None and self._ahead_blocked(movers)
 
-    def _mark_seen(self, frame: DepthFrame | None) -> None:
+    def _mark_seen(self, frame: DepthFrame) -> None:
         """Mark the trajectory's points that `frame` saw clear: in view, within range, and
         the pixel's return (if any) behind them. The map learns free space only from rays
         that hit something, so open space beyond the camera's range (no return) stays
         unknown there; for the camera, though, no return means nothing within its range."""
         traj = self.trajectory
-        if traj is None or frame is None:
+        if traj is None:
             return
         if self._seen_for is not traj:
             self._seen_for, self._seen = traj, np.zeros(len(traj.times_s), dtype=bool)
@@ -453,7 +457,8 @@ class Flight:
             self._trajectory_answers_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
-            self._mark_seen(self._last_frame)
+            for frame in list(self._recent_frames):
+                self._mark_seen(frame)
             self._publish()
 
     def _hold_here(self) -> None:
