@@ -1,7 +1,7 @@
 """Open3D's statistical outlier removal in a helper process, off the companion's GIL.
 
-Why a process: Open3D holds the GIL for the whole filter. Measured in real-time flights
-(`trilha demo`, 2-core machine), the filter on a frame's hit voxels takes a median 3-4 ms
+Why a process: Open3D holds the GIL for the whole filter. Measured in `trilha demo` flights
+(2-core machine, `--speed 2`), the filter on a frame's hit voxels takes a median 3-4 ms
 and up to 20 ms (forest-3d, 6,000 voxels), and while it runs the setpoint thread cannot
 send; a thread cannot help, so the filter runs in a helper process that does nothing
 else, and the map's worker thread waits on a socket (which releases the GIL). Same Open3D
