@@ -47,24 +47,26 @@ class OutlierFilterProcess:
     def __init__(self, timeout_s: float = 2.0, start_timeout_s: float = 60.0):
         # A fresh interpreter on one end of a socket pair: fork would copy MAVSDK's threads'
         # locks, and multiprocessing's spawn re-runs the caller's main script in the child.
-        ours, theirs = socket.socketpair()
-        try:
-            self._process = subprocess.Popen(
-                [sys.executable, "-m", "companion.outlier_process", str(theirs.fileno())],
-                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL)  # a failing helper is reported as `failure`, not as a traceback
-        except OSError:
-            ours.close()
-            raise
-        finally:
-            theirs.close()
-        self._conn = Connection(ours.detach())
         self._timeout_s = timeout_s
         self._start_timeout_s = start_timeout_s  # the first answer waits for Open3D's import
         self._answered = False
         self._lock = threading.Lock()  # one request on the pipe at a time
         self.failure: str | None = None
         self.calls = 0
+        self._process = self._conn = None
+        ours, theirs = socket.socketpair()
+        try:
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "companion.outlier_process", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL)  # a failing helper is reported as `failure`, not as a traceback
+        except OSError as exc:  # no process to be had (limits, a read-only interpreter): filter here
+            ours.close()
+            self.failure = f"outlier filter process: could not start ({exc}); filtering in-process"
+            return
+        finally:
+            theirs.close()
+        self._conn = Connection(ours.detach())
 
     def __call__(self, points: np.ndarray, neighbors: int, std_ratio: float) -> np.ndarray:
         with self._lock:
@@ -116,7 +118,7 @@ class OutlierFilterProcess:
 
     @property
     def alive(self) -> bool:
-        return self.failure is None and self._process.poll() is None
+        return self.failure is None and self._process is not None and self._process.poll() is None
 
 
 if __name__ == "__main__":  # the helper: python -m companion.outlier_process FD

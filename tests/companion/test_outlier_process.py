@@ -49,3 +49,17 @@ def test_an_answer_that_does_not_index_the_points_is_refused(helper, monkeypatch
     kept = helper(points, 6, 3.0)
     assert np.array_equal(kept, statistical_inliers(points, 6, 3.0))
     assert "does not index" in helper.failure
+
+
+def test_a_helper_that_cannot_start_filters_in_process(monkeypatch):
+    import companion.outlier_process as module
+
+    def no_processes(*args, **kwargs):
+        raise OSError("Resource temporarily unavailable")
+
+    monkeypatch.setattr(module.subprocess, "Popen", no_processes)
+    helper = OutlierFilterProcess()
+    points = cloud(5)
+    assert np.array_equal(helper(points, 6, 3.0), statistical_inliers(points, 6, 3.0))
+    assert "could not start" in helper.failure and not helper.alive
+    helper.close()  # nothing to stop: no error
