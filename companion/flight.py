@@ -349,12 +349,8 @@ class Flight:
     def _runout(self, t_s: float, speed_m_s: float) -> np.ndarray:
         """The trajectory's positions from trajectory time `t_s` over the distance the
         vehicle needs to stop from `speed_m_s` (with a fifth to spare)."""
-        traj = self.trajectory
         stop_m = 1.2 * speed_m_s ** 2 / (2 * self.config.accel_m_s2)
-        start = traj.sample(t_s).position_m
-        ahead = traj.positions_m[np.searchsorted(traj.times_s, t_s, side="right"):]
-        pts = np.vstack([start, ahead])
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        pts, s, _ = self.trajectory.ahead(t_s)
         if s[-1] < stop_m:
             return pts[:1]  # the trajectory ends sooner: no runout to use
         end = int(np.searchsorted(s, stop_m))
@@ -609,11 +605,8 @@ class Flight:
             return 1.0
         latency_m = speed * RUNWAY_LATENCY_S
         need_m = speed ** 2 / (2 * c.accel_m_s2) + latency_m + RUNWAY_SPARE_M
-        ahead = traj.positions_m[np.searchsorted(traj.times_s, tau, side="right"):]
-        pts = np.vstack([here.position_m, ahead])
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        pts, s, i0 = traj.ahead(tau)
         within = s <= need_m + c.resolution_m
-        i0 = len(traj.times_s) - len(ahead)
         seen = np.zeros(len(pts), dtype=bool)
         seen[0] = True  # where the vehicle is: the stopping distance lies ahead of it
         if self._seen_for is traj:

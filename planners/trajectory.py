@@ -62,6 +62,15 @@ class Trajectory:
         yaw = float(np.degrees(np.arctan2(direction[1], direction[0]))) if np.linalg.norm(direction[:2]) > 1e-9 else 0.0
         return TrajectorySample(np.array(pos), np.array(vel), yaw, None if acc is None else np.array(acc))
 
+    def ahead(self, t_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """The path from time `t_s` on: its points (the sample at `t_s`, then every stored
+        point after it), their arc lengths from the first, and the index in `positions_m`
+        of the second (the first stored one)."""
+        first = int(np.searchsorted(self.times_s, t_s, side="right"))
+        pts = np.vstack([self.sample(t_s).position_m, self.positions_m[first:]])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        return pts, s, first
+
 
 MAX_STEP_M = 0.1
 
