@@ -85,6 +85,7 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 collisions=len(r.get("collisions") or []), reached_goal=bool(r.get("reached_goal")),
                 replans=r.get("replans", 0), replan_latency_p95_s=r.get("replan_latency_p95_s"),
                 setpoint_jitter_p99_ms=r.get("setpoint_jitter_p99_ms"), cruise_time_ratio=r.get("cruise_time_ratio"),
+                flight_time_ratio=r.get("flight_time_ratio"),
                 cruise_time_ratio_without_waits=r.get("cruise_time_ratio_without_waits"),
                 flight_time_s=r.get("flight_time_s"), flown_length_m=r.get("flown_length_m"),
                 min_clearance_m=r.get("min_clearance_m"), waited_s=r.get("waited_s", 0.0),
@@ -102,21 +103,23 @@ def _fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:
 def summarise(rows: list[dict], speed: float) -> str:
     lines = [f"speed factor {speed:g}; every cell pools its runs (latency: every replan of every run)", "",
              "| world | planner | success | collisions | replans (mean) | replan latency p95 ms | "
-             "setpoint jitter p99 ms (worst run) | cruise time / (length/speed) mean (max) | without waits | "
-             "min clearance m |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "setpoint jitter p99 ms (worst run) | flight time / (length/speed + take-off + landing) mean (max) | "
+             "cruise time / (length/speed) mean (max) | without waits | min clearance m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     cells = sorted({(r["world"], r["planner"]) for r in rows}, key=lambda c: (c[0], c[1]))
     for world, planner in cells:
         cell = [r for r in rows if r["world"] == world and r["planner"] == planner]
         lat = [v for r in cell for v in r["latencies"]]
         jit = [r["setpoint_jitter_p99_ms"] for r in cell if r["setpoint_jitter_p99_ms"] is not None]
         ratio = [r["cruise_time_ratio"] for r in cell if r["cruise_time_ratio"] is not None]
+        whole = [r["flight_time_ratio"] for r in cell if r.get("flight_time_ratio") is not None]
         nowait = [r["cruise_time_ratio_without_waits"] for r in cell if r["cruise_time_ratio_without_waits"] is not None]
         clear = [r["min_clearance_m"] for r in cell if r["min_clearance_m"] is not None]
         lines.append(
             f"| {world} | {planner} | {sum(r['success'] for r in cell)}/{len(cell)} | "
             f"{sum(r['collisions'] for r in cell)} | {np.mean([r['replans'] for r in cell]):.1f} | "
             f"{_fmt(np.percentile(lat, 95) if lat else None, '.0f', 1000)} | {_fmt(max(jit) if jit else None)} | "
+            f"{_fmt(np.mean(whole) if whole else None, '.2f')} ({_fmt(max(whole) if whole else None, '.2f')}) | "
             f"{_fmt(np.mean(ratio) if ratio else None, '.2f')} ({_fmt(max(ratio) if ratio else None, '.2f')}) | "
             f"{_fmt(np.mean(nowait) if nowait else None, '.2f')} | {_fmt(min(clear) if clear else None, '.3f')} |")
     lines += _dissertation_flights(rows)

@@ -227,7 +227,9 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
     """Replan latency, setpoint period jitter and how close the cruise came to length / speed.
 
     The cruise runs from the first trajectory to the goal; its ideal time is the track's
-    length over that span divided by the cruise speed. Waiting for a moving obstacle is
+    length over that span divided by the cruise speed. `flight_time_ratio` is the whole
+    flight over that ideal plus the take-off and landing as flown (the issue's measure);
+    `cruise_time_ratio` leaves take-off and landing out, so it is the stricter. Waiting for a moving obstacle is
     counted in `cruise_time_ratio` and taken out in `cruise_time_ratio_without_waits`.
     Jitter is |period - nominal| of the setpoints' wall-clock send times, the nominal period
     being 1 / rate of vehicle time divided by the vehicle clock's speed factor.
@@ -249,7 +251,12 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
         length = float(np.linalg.norm(np.diff(span[:, 1:], axis=0), axis=1).sum()) if len(span) > 1 else 0.0
         cruise_s = log.goal_time_s - log.cruise_start_s
         ideal = length / speed_m_s
+        # The issue's measure: the whole flight against length / speed plus the take-off and
+        # landing as flown (before the first trajectory, after the goal).
+        vertical_s = (log.cruise_start_s - track[0, 0]) + (track[-1, 0] - log.goal_time_s)
+        flight_s = track[-1, 0] - track[0, 0]
         out.update(cruise_time_s=round(cruise_s, 2), cruise_length_m=round(length, 2),
+                   flight_time_ratio=round(flight_s / (ideal + vertical_s), 3) if ideal + vertical_s > 0 else None,
                    cruise_time_ratio=round(cruise_s / ideal, 3) if ideal > 0 else None,
                    cruise_time_ratio_without_waits=round((cruise_s - log.waited_s) / ideal, 3) if ideal > 0 else None,
                    stalled_s=round(log.stalled_s, 2), lead_holds=log.lead_holds)

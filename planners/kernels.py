@@ -287,6 +287,73 @@ def shortcut(grid, risk, use_risk, pts):
 
 
 @njit(cache=True, nogil=True)
+def _point_at(pts, cum, s):
+    """The segment index holding arc length `s` along `pts`, and the point there."""
+    i = np.searchsorted(cum, s, side="right") - 1
+    i = min(max(i, 0), pts.shape[0] - 2)
+    seg = cum[i + 1] - cum[i]
+    f = 0.0 if seg <= 0.0 else (s - cum[i]) / seg
+    return i, pts[i] + f * (pts[i + 1] - pts[i])
+
+
+@njit(cache=True, nogil=True)
+def tighten(grid, risk, use_risk, pts, attempts, patience, seed):
+    """Partial shortcuts (Geraerts & Overmars): pull a free polyline taut in its homotopy class.
+
+    Vertex-to-vertex shortcutting (`shortcut`) can only keep or drop the raw path's
+    vertices, so a sampled path keeps its detours (a climb far above the wall it
+    crosses). Here two random points anywhere on the path are joined when the straight
+    segment between them is free, shorter, and no deeper into the risk zone than the
+    section it replaces. Stops after `attempts`, or `patience` failures in a row. Seeded:
+    the same input gives the same path. Pieces of free segments are free (`segment_risk`),
+    so the result is free whenever the input is.
+    """
+    np.random.seed(seed)
+    path = pts.copy()
+    failures = 0
+    for _ in range(attempts):
+        n = path.shape[0]
+        if n < 3 or failures >= patience:
+            break
+        cum = np.zeros(n)
+        for k in range(1, n):
+            cum[k] = cum[k - 1] + np.sqrt(np.sum((path[k] - path[k - 1]) ** 2))
+        u = np.random.random() * cum[-1]
+        v = np.random.random() * cum[-1]
+        if u > v:
+            u, v = v, u
+        ia, pa = _point_at(path, cum, u)
+        ib, pb = _point_at(path, cum, v)
+        if ib <= ia:  # on one segment: already straight
+            failures += 1
+            continue
+        section = (cum[ia + 1] - u) + (cum[ib] - cum[ia + 1]) + (v - cum[ib])
+        direct = np.sqrt(np.sum((pb - pa) ** 2))
+        if direct >= section - 1e-6:
+            failures += 1
+            continue
+        allowed = 0.0
+        if use_risk:
+            allowed = max(0.0, segment_risk(grid, risk, True, pa[0], pa[1], pa[2], path[ia + 1, 0], path[ia + 1, 1], path[ia + 1, 2]))
+            for k in range(ia + 1, ib):
+                allowed = max(allowed, segment_risk(grid, risk, True, path[k, 0], path[k, 1], path[k, 2],
+                                                    path[k + 1, 0], path[k + 1, 1], path[k + 1, 2]))
+            allowed = max(allowed, segment_risk(grid, risk, True, path[ib, 0], path[ib, 1], path[ib, 2], pb[0], pb[1], pb[2]))
+        if not _visible(grid, risk, use_risk, pa, pb, allowed):
+            failures += 1
+            continue
+        failures = 0
+        # path[:ia+1], pa, pb, path[ib+1:]
+        out = np.empty((ia + 1 + 2 + n - ib - 1, path.shape[1]))
+        out[: ia + 1] = path[: ia + 1]
+        out[ia + 1] = pa
+        out[ia + 2] = pb
+        out[ia + 3:] = path[ib + 1:]
+        path = out
+    return path
+
+
+@njit(cache=True, nogil=True)
 def segment_risks(grid, risk, use_risk, pts):
     """Per segment of `pts`: -1 where blocked, else the largest risk cost it touches."""
     out = np.zeros(max(pts.shape[0] - 1, 0), dtype=np.float64)

@@ -1,7 +1,10 @@
 """Path post-processing shared by every planner (as in OMPL, kept out of the planners).
 
 1. Curve minimisation (the dissertation's Alg. 12): line-of-sight shortcutting.
-2. B-spline smoothing (Sec. 5.9): the kept points become control points of a clamped
+2. Tightening: partial shortcuts between points anywhere on the path pull it taut, so a
+   sampled path does not keep its random detours (a climb far above a wall, which the
+   vehicle then flies blind: the camera sees only +-29 deg up and down).
+3. B-spline smoothing (Sec. 5.9): the kept points become control points of a clamped
    cubic B-spline whose corners are rounded within `corner_radius_m`; the curve is
    checked against the grid and corners that cut an obstacle are tightened until it is
    free, falling back to the shortcut polyline (always free) if needed.
@@ -18,6 +21,7 @@ from planners import kernels
 from planners.problem import Problem
 
 DEFAULT_CORNER_RADIUS_M = 1.0
+TIGHTEN_ATTEMPTS = 400  # ~1 ms on a 25 m path; stops early after 100 failures in a row
 _MAX_REPAIRS = 10
 
 
@@ -28,6 +32,18 @@ def shortcut(problem: Problem, points: np.ndarray) -> np.ndarray:
         return pts.copy()
     keep = kernels.shortcut(problem.grid3, problem.risk3, problem.has_risk, problem.to_cells3(pts))
     return pts[keep]
+
+
+def tighten(problem: Problem, points: np.ndarray, attempts: int = TIGHTEN_ATTEMPTS) -> np.ndarray:
+    """The free polyline `points` pulled taut by seeded partial shortcuts, then shortcut again."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) <= 2:
+        return pts.copy()
+    cells = kernels.tighten(problem.grid3, problem.risk3, problem.has_risk, problem.to_cells3(pts),
+                            attempts, max(attempts // 4, 1), int(problem.seed) & 0xFFFFFFFF)
+    taut = problem.origin_m[: pts.shape[1]] + cells[:, : pts.shape[1]] * problem.resolution_m
+    taut[0], taut[-1] = pts[0], pts[-1]
+    return shortcut(problem, taut)
 
 
 def _control_polygon(waypoints: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -108,8 +124,8 @@ def smooth(
 
 
 def refine(problem: Problem, raw_path: np.ndarray, corner_radius_m: float = DEFAULT_CORNER_RADIUS_M) -> np.ndarray:
-    """Shortcut then smooth: the default post-processing of every planner's raw path."""
-    return smooth(problem, shortcut(problem, raw_path), corner_radius_m)
+    """Shortcut, tighten, smooth: the default post-processing of every planner's raw path."""
+    return smooth(problem, tighten(problem, shortcut(problem, raw_path)), corner_radius_m)
 
 
 def blend_start(problem: Problem, path: np.ndarray, heading, blend_m: float = 1.0,

@@ -24,6 +24,48 @@ def test_shortcut_keeps_only_needed_corners_and_stays_free():
     assert p.path_free(short)
 
 
+def _wall_room(risk=False) -> Problem:
+    """A 3D room 6 m long with a 1.5 m wall across it at x = 3 m."""
+    occ = np.zeros((60, 20, 50), dtype=bool)
+    occ[29:31, :, :15] = True
+    cost = None
+    if risk:
+        cost = np.zeros(occ.shape, dtype=np.float32)
+        cost[26:34, :, 15:20] = 1.0  # a risk zone over the wall's top
+    return Problem(occ, np.zeros(3), 0.1, start=[0.5, 1.0, 0.5], goal=[5.5, 1.0, 0.5], risk_cost=cost, seed=3)
+
+
+_DETOUR = np.array([[0.5, 1.0, 0.5], [2.0, 1.0, 4.5], [4.0, 1.0, 4.5], [5.5, 1.0, 0.5]])  # climbs 3 m too high
+
+
+def test_tightening_pulls_a_detour_down_to_the_obstacle_it_passes():
+    p = _wall_room()
+    assert p.path_free(postprocess.shortcut(p, _DETOUR))
+    assert postprocess.shortcut(p, _DETOUR)[:, 2].max() == 4.5  # dropping vertices alone cannot help
+    taut = postprocess.tighten(p, _DETOUR)
+    assert p.path_free(taut)
+    np.testing.assert_array_equal(taut[[0, -1]], _DETOUR[[0, -1]])
+    length = lambda q: float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())  # noqa: E731
+    assert length(taut) < 0.75 * length(_DETOUR)
+    assert taut[:, 2].max() < 2.2  # over a 1.5 m wall, not at 4.5 m
+    np.testing.assert_array_equal(taut, postprocess.tighten(p, _DETOUR))  # seeded: the same path again
+
+
+def test_tightening_goes_no_deeper_into_the_risk_zone():
+    p = _wall_room(risk=True)
+    taut = postprocess.tighten(p, _DETOUR)
+    assert p.path_free(taut)
+    risks = [float(r) for r in _segment_risks(p, taut)]
+    assert max(risks) == 0.0  # the detour never entered the zone, so the taut path does not
+    assert taut[:, 2].max() >= 1.99  # it passes above the zone instead (z >= 2.0 m)
+
+
+def _segment_risks(p: Problem, pts):
+    from planners import kernels
+
+    return kernels.segment_risks(p.grid3, p.risk3, p.has_risk, p.to_cells3(pts))
+
+
 def test_smoothing_repairs_tight_corners():
     p = _corridor()
     result = create("astar").plan(p)
