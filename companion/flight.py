@@ -615,7 +615,11 @@ class Flight:
         target = 1.0
         if len(unknown):
             seen_m = float(s[within][unknown[0]])
-            allowed = math.sqrt(2 * c.accel_m_s2 * max(seen_m - latency_m - RUNWAY_SPARE_M, 0.0))
+            # The fastest v that stops in time: v^2 / 2a + v * latency + spare <= seen_m
+            # (the latency run is at the speed flown, not the trajectory's nominal speed).
+            a = c.accel_m_s2
+            allowed = a * (math.sqrt(RUNWAY_LATENCY_S ** 2 + 2 * max(seen_m - RUNWAY_SPARE_M, 0.0) / a)
+                           - RUNWAY_LATENCY_S)
             target = float(np.clip(allowed / speed, min(c.unseen_speed_share, 1.0), 1.0))
         # Change speed within the acceleration limit, not in one step.
         step = c.accel_m_s2 * (1.0 / c.setpoint_rate_hz) / speed

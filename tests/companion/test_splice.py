@@ -89,6 +89,30 @@ def test_the_vehicle_slows_into_space_it_has_not_seen_and_resumes_when_it_has():
     assert np.linalg.norm(v_seen) > 0.99
 
 
+def test_with_some_space_seen_the_vehicle_flies_as_fast_as_stops_within_it():
+    """v^2 / 2a + v * latency + spare = seen distance, the latency run at the speed flown."""
+    from companion.flight import RUNWAY_LATENCY_S, RUNWAY_SPARE_M
+    from mapping import UNKNOWN
+
+    f, _ = make_flight(unseen_speed_share=0.1)
+    a = f.config.accel_m_s2
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0)
+    f.clock.t = 3.0
+    frames_seen(f, 1e9)
+    for _ in range(40):  # keep the seen space ~0.4 m ahead of wherever the reference is
+        here = f._setpoint()[0]
+        f.map.insert_points(np.array([[9.5, 1.0, 1.0]]), here, max_range_m=0.4)
+        _, v, _ = _tick(f, f.clock.t + 0.05)
+    here = f._setpoint()[0]
+    ahead = here + np.linspace(0.0, 1.0, 201)[:, None] * np.array([1.0, 0.0, 0.0])
+    seen_m = float(np.linspace(0.0, 1.0, 201)[np.argmax(f.map.state(ahead) == UNKNOWN)])
+    assert 0.3 <= seen_m <= 0.55
+    speed = float(np.linalg.norm(v))
+    stops_within = a * (np.sqrt(RUNWAY_LATENCY_S ** 2 + 2 * (seen_m - RUNWAY_SPARE_M) / a) - RUNWAY_LATENCY_S)
+    assert abs(speed - stops_within) < 0.08
+    assert speed > np.sqrt(2 * a * (seen_m - 1.0 * RUNWAY_LATENCY_S - RUNWAY_SPARE_M)) + 0.05  # the old rule
+
+
 def test_a_camera_with_no_return_ahead_has_seen_the_path_clear():
     """No return means nothing within the camera's range: the path there counts as seen."""
     from mapping import look_at
