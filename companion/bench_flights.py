@@ -87,6 +87,8 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 setpoint_jitter_p99_ms=r.get("setpoint_jitter_p99_ms"), cruise_time_ratio=r.get("cruise_time_ratio"),
                 flight_time_ratio=r.get("flight_time_ratio"),
                 cruise_time_ratio_without_waits=r.get("cruise_time_ratio_without_waits"),
+                cruise_time_ratio_without_waits_or_slowing=r.get("cruise_time_ratio_without_waits_or_slowing"),
+                slowed_for_unseen_s=r.get("slowed_for_unseen_s"),
                 flight_time_s=r.get("flight_time_s"), flown_length_m=r.get("flown_length_m"),
                 min_clearance_m=r.get("min_clearance_m"), waited_s=r.get("waited_s", 0.0),
                 median_plan_time_s=r.get("median_plan_time_s"), cpu_percent_mean=r.get("cpu_percent_mean"),
@@ -104,8 +106,9 @@ def summarise(rows: list[dict], speed: float) -> str:
     lines = [f"speed factor {speed:g}; every cell pools its runs (latency: every replan of every run)", "",
              "| world | planner | success | collisions | replans (mean) | replan latency p95 ms | "
              "setpoint jitter p99 ms (worst run) | flight time / (length/speed + take-off + landing) mean (max) | "
-             "cruise time / (length/speed) mean (max) | without waits | min clearance m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "cruise time / (length/speed) mean (max) | without waits | without waits or unseen slowing | "
+             "min clearance m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     cells = sorted({(r["world"], r["planner"]) for r in rows}, key=lambda c: (c[0], c[1]))
     for world, planner in cells:
         cell = [r for r in rows if r["world"] == world and r["planner"] == planner]
@@ -114,6 +117,8 @@ def summarise(rows: list[dict], speed: float) -> str:
         ratio = [r["cruise_time_ratio"] for r in cell if r["cruise_time_ratio"] is not None]
         whole = [r["flight_time_ratio"] for r in cell if r.get("flight_time_ratio") is not None]
         nowait = [r["cruise_time_ratio_without_waits"] for r in cell if r["cruise_time_ratio_without_waits"] is not None]
+        noslow = [r["cruise_time_ratio_without_waits_or_slowing"] for r in cell
+                  if r.get("cruise_time_ratio_without_waits_or_slowing") is not None]
         clear = [r["min_clearance_m"] for r in cell if r["min_clearance_m"] is not None]
         lines.append(
             f"| {world} | {planner} | {sum(r['success'] for r in cell)}/{len(cell)} | "
@@ -121,7 +126,9 @@ def summarise(rows: list[dict], speed: float) -> str:
             f"{_fmt(np.percentile(lat, 95) if lat else None, '.0f', 1000)} | {_fmt(max(jit) if jit else None)} | "
             f"{_fmt(np.mean(whole) if whole else None, '.2f')} ({_fmt(max(whole) if whole else None, '.2f')}) | "
             f"{_fmt(np.mean(ratio) if ratio else None, '.2f')} ({_fmt(max(ratio) if ratio else None, '.2f')}) | "
-            f"{_fmt(np.mean(nowait) if nowait else None, '.2f')} | {_fmt(min(clear) if clear else None, '.3f')} |")
+            f"{_fmt(np.mean(nowait) if nowait else None, '.2f')} | "
+            f"{_fmt(np.mean(noslow) if noslow else None, '.2f')} ({_fmt(max(noslow) if noslow else None, '.2f')}) | "
+            f"{_fmt(min(clear) if clear else None, '.3f')} |")
     lines += _dissertation_flights(rows)
     failures = [r for r in rows if not r["success"]]
     if failures:

@@ -230,7 +230,9 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
     length over that span divided by the cruise speed. `flight_time_ratio` is the whole
     flight over that ideal plus the take-off and landing as flown (the issue's measure);
     `cruise_time_ratio` leaves take-off and landing out, so it is the stricter. Waiting for a moving obstacle is
-    counted in `cruise_time_ratio` and taken out in `cruise_time_ratio_without_waits`.
+    counted in `cruise_time_ratio` and taken out in `cruise_time_ratio_without_waits`; the
+    time lost slowing into unseen space (`slowed_for_unseen_s`, a safety cost of the camera's
+    field of view, not of planning) is taken out as well in `..._without_waits_or_slowing`.
     Jitter is |period - nominal| of the setpoints' wall-clock send times, the nominal period
     being 1 / rate of vehicle time divided by the vehicle clock's speed factor.
     """
@@ -259,6 +261,9 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
                    flight_time_ratio=round(flight_s / (ideal + vertical_s), 3) if ideal + vertical_s > 0 else None,
                    cruise_time_ratio=round(cruise_s / ideal, 3) if ideal > 0 else None,
                    cruise_time_ratio_without_waits=round((cruise_s - log.waited_s) / ideal, 3) if ideal > 0 else None,
+                   cruise_time_ratio_without_waits_or_slowing=(
+                       round((cruise_s - log.waited_s - log.slowed_for_unseen_s) / ideal, 3) if ideal > 0 else None),
+                   slowed_for_unseen_s=round(log.slowed_for_unseen_s, 2),
                    stalled_s=round(log.stalled_s, 2), lead_holds=log.lead_holds)
     return out
 

@@ -24,6 +24,7 @@ import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -135,6 +136,15 @@ class FlightLog:
     cruise_start_s: float | None = None
     stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
     lead_holds: int = 0  # times the trajectory waited for a vehicle that fell behind it
+    slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
+
+
+class PlannedPath(NamedTuple):
+    """A plan's path; its first `turn_back_points` points run out the stopping distance
+    along the old trajectory and back (a replan that turns back, see `Flight._plan_sync`)."""
+
+    path: np.ndarray
+    turn_back_points: int = 0
 
 
 class Flight:
@@ -260,13 +270,7 @@ class Flight:
         `horizon_m` of path. Distances are to the voxel's box, as the planner's inflation
         measures them: a check stricter than the planner flags the paths it has just made
         (measured: bursts of nine replans in half a second)."""
-        t = self.clock.now() - self.trajectory_t0
-        traj = self.trajectory
-        i0 = int(np.searchsorted(traj.times_s, t))
-        pts = traj.positions_m[i0:]
-        if len(pts) == 0:
-            return False
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        pts, s, _ = self.trajectory.ahead(self.clock.now() - self.trajectory_t0)
         pts = pts[s <= self.config.horizon_m]
         margin = self._planning_radius_m() + self.config.resolution_m * math.sqrt(3) / 2
         lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
@@ -295,7 +299,7 @@ class Flight:
         return self.config.robot_radius_m + self.config.tracking_margin_m
 
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=(),
-                   heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> np.ndarray:
+                   heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -303,7 +307,9 @@ class Flight:
         plan turns back instead, the vehicle cannot: it needs its stopping distance. Then,
         if `runout` (the old trajectory's next metres from `start`) is still free, the
         path first stops along it and comes back to `start`; a turn on the spot at speed
-        overshot towards what caused the replan (0.3 m, measured).
+        overshot towards what caused the replan (0.3 m, measured). `turn_back_points` says
+        how many leading points are that run out and back, for a caller that finds the
+        vehicle already stopped at `start`.
 
         `swept`: moving obstacles' predicted sweeps, planned around. `evade`: side-step
         points out of a moving obstacle's way; the path goes to the first one that is free
@@ -326,7 +332,7 @@ class Flight:
                 if static.points_free(target)[0] and problem.points_free(target)[0] \
                         and static.segment_free(start, target):
                     rest = self._plan_with_fallback(dataclasses.replace(problem, start=target), planner_name)
-                    return np.vstack([start, rest])
+                    return PlannedPath(np.vstack([start, rest]))
             raise PlanningError("no_path", "no free side-step out of the moving obstacle's way")
         if not problem.points_free(start)[0]:
             # Conservative inflation (or a moving obstacle's sweep) can leave the vehicle's
@@ -335,16 +341,16 @@ class Flight:
             if start_free is None:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
             problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
-            return np.vstack([start, self._plan_with_fallback(problem, planner_name)])
+            return PlannedPath(np.vstack([start, self._plan_with_fallback(problem, planner_name)]))
         path = self._plan_with_fallback(problem, planner_name)
         if heading is None:
-            return path
+            return PlannedPath(path)
         speed = float(np.linalg.norm(heading))
         path = blend_start(problem, path, heading, blend_m=max(0.5, 1.5 * speed ** 2 / c.lateral_accel_m_s2))
         leaving = path[1] - path[0] if len(path) > 1 else heading
         if float(leaving @ heading) < 0 and runout is not None and len(runout) > 1 and problem.path_free(runout):
-            path = np.vstack([runout, runout[-2::-1], path[1:]])
-        return path
+            return PlannedPath(np.vstack([runout, runout[-2::-1], path[1:]]), turn_back_points=2 * len(runout) - 2)
+        return PlannedPath(path)
 
     def _runout(self, t_s: float, speed_m_s: float) -> np.ndarray:
         """The trajectory's positions from trajectory time `t_s` over the distance the
@@ -401,8 +407,8 @@ class Flight:
             t0 = time.perf_counter()
             try:
                 async with self._map_lock:
-                    path = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                   self.tracker.current(now), heading, runout)
+                    planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                      self.tracker.current(now), heading, runout)
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -425,9 +431,8 @@ class Flight:
             self.log.plan_times_s.append(time.perf_counter() - t0)
             failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
-            k = 0 if runout is None else len(runout)
-            if late and k > 1 and len(path) >= 2 * k - 1 and np.array_equal(path[:k], runout):
-                path = path[2 * k - 2:]  # already held at the splice point: no stopping distance to fly
+            # Already held at the splice point: no stopping distance to fly.
+            path = planned.path[planned.turn_back_points:] if late else planned.path
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed)
@@ -588,7 +593,9 @@ class Flight:
         that trajectory time stays `now - trajectory_t0`; then forget the rate (a hold, a
         new trajectory or the next tick sets it again)."""
         if self._rate_since is not None and self.trajectory is self._rate_trajectory:
-            self.trajectory_t0 += (now - self._rate_since) * (1.0 - self._rate)
+            lost_s = (now - self._rate_since) * (1.0 - self._rate)
+            self.trajectory_t0 += lost_s
+            self.log.slowed_for_unseen_s += lost_s
         self._rate, self._rate_since, self._rate_trajectory = 1.0, None, self.trajectory
 
     def _runway_rate(self, now: float) -> float:

@@ -152,7 +152,7 @@ def test_planner_failure_falls_back(monkeypatch):
         return Failing() if name == "astar" else create(name, **kw)
 
     monkeypatch.setattr(flight_module, "create", fake_create)
-    path = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar")
+    path = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar").path
     assert calls == ["astar", "rrtconnect"]
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
     assert any("tried rrtconnect" in text for text in f.log.failsafes)
@@ -209,7 +209,7 @@ def test_a_start_cell_blocked_by_inflation_steps_to_the_nearest_free_cell():
     idx = np.ravel_multi_index(tuple(((wall - f.map.origin_m) / f.map.resolution_m).astype(int)), f.map.shape)
     f.map._logodds[idx] = 1.0
     f.map._stamp[idx] = 1
-    path = f._plan_sync(start, "astar")
+    path = f._plan_sync(start, "astar").path
     np.testing.assert_allclose(path[0], start)
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
     assert np.linalg.norm(path[1] - start) <= 1.0  # first a short step away

@@ -20,10 +20,11 @@ def test_a_replan_that_turns_back_first_stops_along_the_old_trajectory():
     runout = f._runout(t, speed)
     stop_m = np.linalg.norm(np.diff(runout, axis=0), axis=1).sum()
     assert stop_m >= speed ** 2 / (2 * f.config.accel_m_s2)
-    path = f._plan_sync(at.position_m, "astar", heading=at.velocity_m_s, runout=runout)
-    k = len(runout)
+    planned = f._plan_sync(at.position_m, "astar", heading=at.velocity_m_s, runout=runout)
+    path, k = planned.path, len(runout)
     np.testing.assert_allclose(path[:k], runout)
-    np.testing.assert_allclose(path[2 * k - 2], at.position_m)
+    assert planned.turn_back_points == 2 * k - 2
+    np.testing.assert_allclose(path[planned.turn_back_points], at.position_m)
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
     c = f.config
     traj = time_parametrise(path, speed_m_s=c.speed_m_s, accel_m_s2=c.accel_m_s2,
@@ -39,8 +40,10 @@ def test_a_replan_ahead_bends_in_from_the_heading_without_a_runout():
     f, _ = make_flight()
     f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [4.0, 4.0, 1.0]]), speed_m_s=1.0)
     at = f.trajectory.sample(2.0)
-    path = f._plan_sync(at.position_m, "astar", heading=at.velocity_m_s,
-                        runout=f._runout(2.0, float(np.linalg.norm(at.velocity_m_s))))
+    planned = f._plan_sync(at.position_m, "astar", heading=at.velocity_m_s,
+                           runout=f._runout(2.0, float(np.linalg.norm(at.velocity_m_s))))
+    path = planned.path
+    assert planned.turn_back_points == 0
     first = (path[1] - path[0]) / np.linalg.norm(path[1] - path[0])
     assert first @ (at.velocity_m_s / np.linalg.norm(at.velocity_m_s)) > 0.95  # leaves along the heading
     progress = np.linalg.norm(path - at.position_m, axis=1)
