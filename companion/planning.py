@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from mapping import OccupancyGrid, World, planning_layers, rasterise
+from mapping.stamp_kernels import stamp_discs
 from planners import Problem
 
 
@@ -50,34 +51,25 @@ def with_moving_obstacles(grid: OccupancyGrid, swept=(), clear=()) -> OccupancyG
     """
     occupied = grid.occupied.copy()
     res, origin = grid.resolution_m, np.asarray(grid.origin_m, dtype=float)
-    for centre, radius in clear:
-        _stamp_disc(occupied, origin, res, np.asarray(centre, dtype=float), float(radius) + 2 * res, False)
-    for centres, radius in swept:
-        for c in np.atleast_2d(centres):
-            _stamp_disc(occupied, origin, res, c, float(radius), True)
+    volume = occupied if occupied.ndim == 3 else occupied[:, :, None]  # a view: writes land in `occupied`
+    origin3 = np.append(origin, 0.0)[:3]
+    half_height = MOVER_HALF_HEIGHT_M if occupied.ndim == 3 else math.inf
+    if len(clear):
+        centres, radii = _discs([c for c, _ in clear], [r + 2 * res for _, r in clear])
+        stamp_discs(volume, origin3, res, centres, radii, half_height, False)
+    if len(swept):
+        groups = [(np.atleast_2d(np.asarray(c, dtype=float)), r) for c, r in swept]
+        centres, radii = _discs([p for c, _ in groups for p in c], [r for c, r in groups for _ in c])
+        stamp_discs(volume, origin3, res, centres, radii, half_height, True)
     return OccupancyGrid(occupied, origin.copy(), res)
 
 
-def _stamp_disc(occupied: np.ndarray, origin: np.ndarray, res: float, centre: np.ndarray, radius: float,
-                value: bool) -> None:
-    dims = occupied.ndim
-    c = centre[:dims]
-    reach = np.array([radius, radius, MOVER_HALF_HEIGHT_M][:dims])
-    shape = np.array(occupied.shape)
-    lo = np.clip(np.floor((c - reach - origin) / res).astype(int), 0, shape)
-    hi = np.clip(np.ceil((c + reach - origin) / res).astype(int) + 1, 0, shape)
-    if np.any(hi <= lo):
-        return
-    axes = [origin[d] + (np.arange(lo[d], hi[d]) + 0.5) * res - c[d] for d in range(2)]
-    dist2 = axes[0][:, None] ** 2 + axes[1][None, :] ** 2
-    disc = dist2 <= (radius + res * np.sqrt(2) / 2) ** 2
-    window = tuple(slice(a, b) for a, b in zip(lo, hi))
-    if dims == 3:
-        disc = np.broadcast_to(disc[:, :, None], tuple(hi - lo))
-    if value:
-        occupied[window] |= disc
-    else:
-        occupied[window] &= ~disc
+def _discs(centres, radii) -> tuple[np.ndarray, np.ndarray]:
+    """Centres as (N, 3) float (2D ones padded with z = 0) and radii as (N,) float."""
+    pts = np.array([np.asarray(c, dtype=float).ravel() for c in centres], dtype=float).reshape(len(radii), -1)
+    if pts.shape[1] < 3:
+        pts = np.hstack([pts, np.zeros((len(pts), 3 - pts.shape[1]))])
+    return np.ascontiguousarray(pts[:, :3]), np.asarray(radii, dtype=float)
 
 
 def problem_from_world(
