@@ -186,29 +186,35 @@ def run_flights(args) -> int:
         raise UserError("no 3D world selected: flights need 3D worlds")
     planners = _select(args.planners, available(), "planner")
     out = Path(args.out)
-    (out / "reports").mkdir(parents=True, exist_ok=True)
     jobs = [(w, p, s) for w in worlds for p in planners for s in range(args.runs)]
-    rows = []
     t0 = time.monotonic()
-    for i, (world, planner, seed) in enumerate(jobs):
-        _progress(i, len(jobs), f"{world} {planner} seed {seed}")
-        report = out / "reports" / f"{world}-{planner}-{seed}.json"
-        report.unlink(missing_ok=True)
-        rows.append(_row(world, planner, seed, fly_once(world, planner, seed, args.speed, report, args.timeout)))
-        rows[-1]["report"] = str(report) if report.exists() else ""
-    _progress(len(jobs), len(jobs), "done")
-    with open(out / "runs.csv", "w", newline="") as fh:
-        fields = [k for k in rows[0] if k != "latencies"]
-        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+    flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
+                     lambda j, report: fly_once(*j, args.speed, report, args.timeout))
+    rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
     summary = summarise(rows, args.speed)
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
     summary += "\n\n" + "\n".join(f"![{f.stem}]({f.name})" for f in figs)
-    (out / "summary.md").write_text(summary + "\n")
-    print(summary)
-    print(f"\n{len(jobs)} flights in {time.monotonic() - t0:.0f} s; written: {out / 'runs.csv'}, {out / 'summary.md'}")
+    _write(out, rows, summary, fields=[k for k in rows[0] if k != "latencies"])
+    print(f"{len(jobs)} flights in {time.monotonic() - t0:.0f} s")
     return 0 if all(r["success"] for r in rows) else 1
+
+
+def _fly_all(out: Path, jobs: list, describe, fly) -> list[tuple]:
+    """Fly each job in turn under a progress bar: [(job, its report's path or "", the report)].
+
+    `describe(job)` gives the progress label and the report's file stem; `fly(job, path)`
+    flies it and returns the report (a dict, also when the flight failed)."""
+    (out / "reports").mkdir(parents=True, exist_ok=True)
+    flown = []
+    for i, job in enumerate(jobs):
+        label, stem = describe(job)
+        _progress(i, len(jobs), label)
+        report = out / "reports" / f"{stem}.json"
+        report.unlink(missing_ok=True)
+        result = fly(job, report)
+        flown.append((job, str(report) if report.exists() else "", result))
+    _progress(len(jobs), len(jobs), "done")
+    return flown
 
 
 
@@ -268,17 +274,18 @@ def run_risk(args) -> int:
         raise UserError(f"--zones expects metres like 0,1,2, got {args.zones!r}") from None
     world = resolve_world(args.world)
     out = Path(args.out)
-    (out / "reports").mkdir(parents=True, exist_ok=True)
     rows = []
-    jobs = [(z, seed) for z in zones for seed in range(args.runs)]
-    for i, (zone, seed) in enumerate(jobs):
-        _progress(i, len(jobs), f"risk zone {zone:g} m seed {seed}")
-        report = out / "reports" / f"risk-{zone:g}-{seed}.json"
-        report.unlink(missing_ok=True)
+
+    def fly(job, report):
+        zone, seed = job
         extra = ("--risk-zone", str(zone), "--prior-map", world.path or args.world, "--wind", args.wind,
                  "--gusts", str(args.gusts), "--position-noise", str(args.position_noise))
-        r = fly_once(args.world, "astar", seed, args.speed, report, args.timeout, extra)
-        row = dict(zone_m=zone, seed=seed, world=world.name, report=str(report) if report.exists() else "",
+        return fly_once(args.world, "astar", seed, args.speed, report, args.timeout, extra)
+
+    jobs = [(z, seed) for z in zones for seed in range(args.runs)]
+    for (zone, seed), report, r in _fly_all(out, jobs, lambda j: (f"risk zone {j[0]:g} m seed {j[1]}",
+                                                                  f"risk-{j[0]:g}-{j[1]}"), fly):
+        row = dict(zone_m=zone, seed=seed, world=world.name, report=report,
                    success=bool(r.get("success")), collisions=len(r.get("collisions") or []),
                    planned_m=r.get("planned_length_m"), flown_m=r.get("flown_length_m"),
                    flight_time_s=r.get("flight_time_s"), replans=r.get("replans"), error=r.get("error") or "")
@@ -289,7 +296,6 @@ def run_risk(args) -> int:
             row.update({f"deviation_{a}_mean_m": float(dev[:, k].mean()) for k, a in enumerate("xyz")})
             row.update({f"deviation_{a}_max_m": float(dev[:, k].max()) for k, a in enumerate("xyz")})
         rows.append(row)
-    _progress(len(jobs), len(jobs), "done")
     lines = risk_summary(rows, zones, world.name, args.wind, args.gusts, args.position_noise, args.speed)
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"risk zone {r['zone_m']:g} m", lambda r: r["world"]))
     lines += [""] + [f"![{f.stem}]({f.name})" for f in figs]
@@ -338,11 +344,9 @@ def run_dynamic(args) -> int:
 
     names = _select(args.scenarios, scenarios.names(), "built-in world")
     out = Path(args.out)
-    (out / "reports").mkdir(parents=True, exist_ok=True)
-    rows = []
-    jobs = [(n, s) for n in names for s in range(args.runs)]
-    for i, (name, seed) in enumerate(jobs):
-        _progress(i, len(jobs), f"{name} seed {seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    flyable = {}  # name -> (world as flown, its path, extra demo arguments)
+    for name in names:
         world = resolve_world(name)
         path, extra = world.path or name, ()
         if world.dims == 2:
@@ -353,20 +357,26 @@ def run_dynamic(args) -> int:
             config = out / "open-field.toml"  # a 50 x 50 m field: 0.25 m voxels keep the map at 640k cells
             config.write_text("resolution_m = 0.25\n")
             extra = ("--config", str(config))
-        report = out / "reports" / f"{name}-{seed}.json"
-        report.unlink(missing_ok=True)
-        r = fly_once(path, "astar", seed, args.speed, report, args.timeout, extra)
+        flyable[name] = (world, path, extra)
+
+    def fly(job, report):
+        _, path, extra = flyable[job[0]]
+        return fly_once(path, "astar", job[1], args.speed, report, args.timeout, extra)
+
+    rows = []
+    jobs = [(n, s) for n in names for s in range(args.runs)]
+    for (name, seed), report, r in _fly_all(out, jobs, lambda j: (f"{j[0]} seed {j[1]}", f"{j[0]}-{j[1]}"), fly):
+        world, path, _ = flyable[name]
         track = np.array(r.get("track") or [])
         planned = r.get("planned_length_m")
         cruise = r.get("cruise_length_m")
-        rows.append(dict(world=name, seed=seed, world_path=path, report=str(report) if report.exists() else "",
+        rows.append(dict(world=name, seed=seed, world_path=path, report=report,
                          success=bool(r.get("success")),
                          collisions=len(r.get("collisions") or []), reached_goal=bool(r.get("reached_goal")),
                          min_distance_to_mover_m=_min_distance_to_movers(world, track),
                          detour_m=(cruise - planned) if cruise is not None and planned is not None else None,
                          waits=r.get("waits_for_moving_obstacles", 0), detours=r.get("detours_around_moving_obstacles", 0),
                          flown_m=r.get("flown_length_m"), error=r.get("error") or ""))
-    _progress(len(jobs), len(jobs), "done")
     lines = ["2D crossings are flown as 3D worlds (discs extruded to 4 m pillars, the vehicle at 1.5 m); minimum "
              "distance is from the vehicle's centre to the mover's surface along the flown track (vehicle clock); "
              "detour = cruise length - first planned length", "",
@@ -385,10 +395,11 @@ def run_dynamic(args) -> int:
     return 0 if all(r["success"] for r in rows) else 1
 
 
-def _write(out: Path, rows: list[dict], summary: str) -> None:
+def _write(out: Path, rows: list[dict], summary: str, fields: list[str] | None = None) -> None:
+    """`runs.csv` (the given columns, or every key sorted) and `summary.md`, and print the summary."""
     with open(out / "runs.csv", "w", newline="") as fh:
-        fields = sorted({k for r in rows for k in r})
-        writer = csv.DictWriter(fh, fieldnames=fields)
+        fields = fields or sorted({k for r in rows for k in r})
+        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
     (out / "summary.md").write_text(summary + "\n")

@@ -18,6 +18,18 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
 
+def parse_numbers(text: str, option: str, counts: tuple[int, ...], meaning: str) -> list[float]:
+    """Comma-separated finite numbers given to `option`, as many as one of `counts`; a
+    UserError naming the option and what it expects (`meaning`, e.g. "X,Y,Z in metres")."""
+    try:
+        values = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in counts or not all(abs(v) < float("inf") for v in values):
+        raise UserError(f"{option} expects {meaning}, got {text!r}")
+    return values
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="trilha",

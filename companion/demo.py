@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.cli import UserError
+from companion.cli import UserError, parse_numbers
 
 
 def register(sub) -> None:
@@ -60,14 +60,7 @@ _SITL_PHYSICS_DEFAULTS: dict = {}
 
 
 def _xyz(text: str, option: str) -> np.ndarray:
-    try:
-        values = np.array([float(v) for v in text.split(",")])
-        if len(values) != 3 or not np.isfinite(values).all():
-            raise ValueError
-    except ValueError:
-        raise UserError(f"{option} expects three comma-separated numbers (x,y,z in metres or m/s), "
-                        f"got {text!r}") from None
-    return values
+    return np.array(parse_numbers(text, option, (3,), "three comma-separated numbers (x,y,z in metres or m/s)"))
 
 
 def _free_port(kind) -> int:

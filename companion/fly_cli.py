@@ -9,7 +9,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from companion.cli import UserError
+from companion.cli import UserError, parse_numbers
 
 
 def register(sub) -> None:
@@ -74,12 +74,7 @@ def run(args) -> int:
 
 
 def _with_origin(body: bytes, origin_text: str, source: str) -> bytes:
-    try:
-        origin = [float(v) for v in origin_text.split(",")]
-        if len(origin) != 3 or not all(abs(v) < float("inf") for v in origin):
-            raise ValueError
-    except ValueError:
-        raise UserError(f"--origin expects X,Y,Z in metres, got {origin_text!r}") from None
+    origin = parse_numbers(origin_text, "--origin", (3,), "X,Y,Z in metres")
     try:
         mission = json.loads(body)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.cli import UserError
+from companion.cli import UserError, parse_numbers
 
 
 def register(sub) -> None:
@@ -29,13 +29,7 @@ def register(sub) -> None:
 
 
 def _numbers(text: str, n: int, what: str) -> np.ndarray:
-    try:
-        values = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        raise UserError(f"{what} expects {n} comma-separated numbers, got {text!r}") from None
-    if len(values) != n or not np.all(np.isfinite(values)):
-        raise UserError(f"{what} expects {n} finite numbers, got {text!r}")
-    return values
+    return np.array(parse_numbers(text, what, (n,), f"{n} comma-separated finite numbers"))
 
 
 def run_cloud(args) -> int:

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from companion.cli import UserError
+from companion.cli import UserError, parse_numbers
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NO_PATH = 0, 2, 3
 
@@ -32,12 +32,9 @@ def register(sub) -> None:
 
 def _point(text: str) -> np.ndarray:
     try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
-    if len(values) not in (2, 3) or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected 2 or 3 finite numbers, got {text!r}")
-    return np.array(values)
+        return np.array(parse_numbers(text, "a point", (2, 3), "2 or 3 comma-separated finite numbers"))
+    except UserError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("a point ")) from None
 
 
 def _param(text: str) -> tuple[str, object]:

@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from companion.cli import UserError
+from companion.cli import UserError, parse_numbers
 
 
 def register(sub) -> None:
@@ -234,12 +234,10 @@ def run(args) -> int:
         raise UserError(f"--api expects HOST:PORT, got {args.api!r}") from None
     if not loopback and not args.token:
         raise UserError("--api listens beyond loopback: give --token, which clients send as a Bearer token")
-    try:
-        bounds = tuple(float(v) for v in args.bounds.split(","))
-        if len(bounds) != 6 or not all(np.isfinite(bounds)) or any(bounds[i] >= bounds[i + 3] for i in range(3)):
-            raise ValueError
-    except ValueError:
-        raise UserError(f"--bounds expects XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with min < max, got {args.bounds!r}") from None
+    meaning = "XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX with min < max"
+    bounds = tuple(parse_numbers(args.bounds, "--bounds", (6,), meaning))
+    if any(bounds[i] >= bounds[i + 3] for i in range(3)):
+        raise UserError(f"--bounds expects {meaning}, got {args.bounds!r}")
     settings, prior = load_settings(args.config, args.prior_map, args.resolution)
     service = CompanionService(args.connect, args.sensors, bounds, args.token, settings, prior)
     try:
