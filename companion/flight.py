@@ -33,7 +33,7 @@ from companion.outlier_process import OutlierFilterProcess
 from companion.planning import nearest_free, problem_from_grid, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
-from companion.tracking import ObstacleTracker, evasion_targets
+from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
@@ -47,6 +47,7 @@ PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicl
 # space the camera has seen.
 RUNWAY_LATENCY_S = 0.2
 RUNWAY_SPARE_M = 0.1
+TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 
@@ -69,6 +70,7 @@ class FlightConfig:
     # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
     # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
     max_lead_m: float = 0.75
+    behind_replan_s: float = 5.0  # held this long for a vehicle that does not catch up: plan from where it is
     # Into space the camera has not seen the vehicle slows down so that it can stop within
     # what it has seen, to no less than this share of its speed (a path the camera cannot
     # see, straight up, still gets flown); 1 turns the slowing off.
@@ -179,6 +181,7 @@ class Flight:
         self._sensor_lost = False
         self._map_lagging = False
         self._vehicle_behind = False
+        self._behind_since: float | None = None
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -210,7 +213,8 @@ class Flight:
         self._frame_ready.set()
 
     async def _on_detections(self, detections) -> None:
-        self.tracker.update(detections.time_s, detections.items)
+        # The depth frames showing the movers where they are now may still be queued.
+        self.tracker.update(detections.time_s, detections.items, self.map.frames_integrated + TRAIL_FRAMES_LATE)
 
     async def _mapping_job(self) -> None:
         while not self._done.is_set():
@@ -221,7 +225,7 @@ class Flight:
                 continue
             frame, arrived_wall = pending
             check = self.trajectory is not None and self._replan_asked is None
-            movers = self.tracker.current(self.clock.now())  # a snapshot: the tracker changes on this loop
+            movers = self.tracker.snapshot(self.clock.now())  # a snapshot: the tracker changes on this loop
             async with self._map_lock:  # integrate and check in a worker: the setpoint loop runs meanwhile
                 blocked = await asyncio.to_thread(self._integrate_and_check, frame, check, movers)
             self._mapped_frame_t = max(self._mapped_frame_t, frame.time_s)
@@ -234,7 +238,7 @@ class Flight:
                 self._replan_asked = (self.clock.now(), arrived_wall)
                 self._need_plan.set()
 
-    def _integrate_and_check(self, frame: DepthFrame, check: bool, movers=()) -> bool:
+    def _integrate_and_check(self, frame: DepthFrame, check: bool, movers: Movers | None = None) -> bool:
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
         self._recent_frames.append(frame)
         self._mark_seen(frame)
@@ -265,7 +269,7 @@ class Flight:
         depth[inside] = np.nan_to_num(frame.depth_m[v[inside], u[inside]], nan=0.0)
         self._seen |= inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
 
-    def _ahead_blocked(self, movers=()) -> bool:
+    def _ahead_blocked(self, movers: Movers | None = None) -> bool:
         """True when an occupied voxel comes within the planning radius of the next
         `horizon_m` of path. Distances are to the voxel's box, as the planner's inflation
         measures them: a check stricter than the planner flags the paths it has just made
@@ -276,9 +280,8 @@ class Flight:
         lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         lo, hi = np.clip(lo, 0, self.map.shape), np.clip(hi, 0, self.map.shape)
-        grid = self.map.occupied_grid()
-        if movers:  # a tracked mover's voxels are the give-way logic's business, not a blockage
-            grid = with_moving_obstacles(grid, clear=movers)
+        # a tracked mover's voxels are the give-way logic's business, not a blockage
+        grid = self._without_movers(self.map.occupied_grid(), movers)
         window = grid.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         cells = np.argwhere(window)
         if not len(cells):
@@ -293,12 +296,19 @@ class Flight:
                     return True
         return False
 
+    def _without_movers(self, grid, movers: Movers | None):
+        """`grid` without the voxels tracked movers left, where they are and along their trails."""
+        if movers is None or not (movers.now or movers.trail):
+            return grid
+        return with_moving_obstacles(grid, clear=movers.now, trail=movers.trail,
+                                     last_hit=self.map.last_hit_frames())
+
     # --- planning --------------------------------------------------------------------
 
     def _planning_radius_m(self) -> float:
         return self.config.robot_radius_m + self.config.tracking_margin_m
 
-    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers=(),
+    def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
@@ -317,9 +327,8 @@ class Flight:
         they are now, whose voxels are taken out of the map (time handles them).
         """
         c = self.config
-        grid = self.map.occupied_grid()
-        if movers:  # tracked movers are handled in time, not as walls where they were seen
-            grid = with_moving_obstacles(grid, clear=movers)
+        # tracked movers are handled in time, not as walls where they were seen
+        grid = self._without_movers(self.map.occupied_grid(), movers)
 
         def make(g, at):
             return problem_from_grid(g, at, self.goal, self._planning_radius_m(), c.risk_zone_m,
@@ -408,7 +417,7 @@ class Flight:
             try:
                 async with self._map_lock:
                     planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                      self.tracker.current(now), heading, runout)
+                                                      self.tracker.snapshot(now), heading, runout)
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -548,7 +557,17 @@ class Flight:
         behind = lead > (limit / 2 if self._vehicle_behind else limit)
         if behind and not self._vehicle_behind:
             self.log.lead_holds += 1
+            self._behind_since = now
         self._vehicle_behind = behind
+        if behind and now - self._behind_since > self.config.behind_replan_s and not self._need_plan.is_set():
+            # It cannot get there (something the map does not show, a setpoint the autopilot
+            # refuses): waiting on would hold it here for good, silently. Plan from where it is.
+            self.log.events.append(f"t={now:.1f}s: the vehicle has not caught up with its setpoint "
+                                   f"({lead:.2f} m) for {now - self._behind_since:.1f} s: replanning from where it is")
+            self._vehicle_behind, self._behind_since = False, None
+            self._hold_here()
+            self._need_plan.set()
+            return False  # no trajectory to hold any more: the hold point is the reference
         return behind
 
     def _stall(self, now: float) -> bool:
@@ -742,7 +761,8 @@ class Flight:
         depth[:, 8:24] = 0.5 * float(size[0])
         scratch.insert_depth(depth, Intrinsics.from_fov(32, 24, 90.0), look_at(eye, target), 8.0)
         grid = scratch.occupied_grid()
-        grid = with_moving_obstacles(grid, swept=[(np.array([target]), 0.3)], clear=[(target, 0.1)])
+        grid = with_moving_obstacles(grid, swept=[(np.array([target]), 0.3)], clear=[(target, 0.1)],
+                                     trail=[(eye, 0.1, 1)], last_hit=scratch.last_hit_frames())
         start, goal = lo + size * [0.15, 0.5, 0.5], lo + size * [0.9, 0.5, 0.5]
         for name in dict.fromkeys(n for n in (c.planner, c.replanner, c.fallback_planner) if n):
             problem = problem_from_grid(grid, start, goal, min(self._planning_radius_m(), 0.2), c.risk_zone_m,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from mapping import OccupancyGrid, World, planning_layers, rasterise
-from mapping.stamp_kernels import stamp_discs
+from mapping.stamp_kernels import clear_discs_not_hit_since, stamp_discs
 from planners import Problem
 
 
@@ -39,10 +39,14 @@ def problem_from_grid(
 MOVER_HALF_HEIGHT_M = 3.0  # a detection gives a centre and a radius, not a height: assume a tall one
 
 
-def with_moving_obstacles(grid: OccupancyGrid, swept=(), clear=()) -> OccupancyGrid:
+def with_moving_obstacles(grid: OccupancyGrid, swept=(), clear=(), trail=(),
+                          last_hit: np.ndarray | None = None) -> OccupancyGrid:
     """A copy of `grid` without the voxels of tracked moving obstacles where they are now
     (`clear`: (centre, radius) pairs), and with their predicted sweep marked occupied
     (`swept`: (centres (K, 3), radius) pairs: where each will be over the next seconds).
+    `trail`: (centre, radius, map frame) where a mover has been: cleared too, but only
+    voxels with no return since that frame (`last_hit`: the map's `last_hit_frames`), so
+    a wall the mover walked past, seen again since, stays a wall.
 
     The map sees a moving obstacle as voxels where it was; planning around those would
     chase it. Its motion is handled in time instead (waiting, side-stepping), and a
@@ -57,6 +61,12 @@ def with_moving_obstacles(grid: OccupancyGrid, swept=(), clear=()) -> OccupancyG
     if len(clear):
         centres, radii = _discs([c for c, _ in clear], [r + 2 * res for _, r in clear])
         stamp_discs(volume, origin3, res, centres, radii, half_height, False)
+    if len(trail):
+        if last_hit is None or last_hit.shape != volume.shape:
+            raise ValueError("clearing a trail needs the map's last-hit frames, shaped as the grid")
+        centres, radii = _discs([c for c, _, _ in trail], [r + 2 * res for _, r, _ in trail])
+        until = np.array([f for _, _, f in trail], dtype=np.int64)
+        clear_discs_not_hit_since(volume, last_hit, origin3, res, centres, radii, until, half_height)
     if len(swept):
         groups = [(np.atleast_2d(np.asarray(c, dtype=float)), r) for c, r in swept]
         centres, radii = _discs([p for c, _ in groups for p in c], [r for c, r in groups for _ in c])

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -51,6 +52,14 @@ class Track:
 
 
 TRAIL_SPACING_M = 0.25
+
+
+class Movers(NamedTuple):
+    """Moving obstacles as the planning grid must see them (`with_moving_obstacles`):
+    `now` where they are or just were, `trail` where they have been, with map frames."""
+
+    now: list
+    trail: list
 MAX_TRAIL_POINTS = 4000
 
 
@@ -59,10 +68,13 @@ class ObstacleTracker:
         self.tracks: dict[int, Track] = {}
         self.forget_after_s = forget_after_s
         # Where each mover has been seen, kept after its track is forgotten: the voxels it
-        # left there are not walls (the camera may never look back to clear them).
-        self.trails: dict[int, tuple[float, list[np.ndarray]]] = {}
+        # left there are not walls (the camera may never look back to clear them). Each
+        # point is [position, map frame]: until which map frame the mover was there.
+        self.trails: dict[int, tuple[float, list[list]]] = {}
 
-    def update(self, time_s: float, detections) -> None:
+    def update(self, time_s: float, detections, map_frame: int = 0) -> None:
+        """Add detections made at `time_s`; `map_frame` is the last map frame that may show
+        the movers where they are now (see `trail`)."""
         for det in detections:
             track = self.tracks.get(det.id)
             if track is None:
@@ -70,8 +82,10 @@ class ObstacleTracker:
             track.add(time_s, det.position_m)
             radius, trail = self.trails.setdefault(det.id, (float(det.radius_m), []))
             p = np.asarray(det.position_m, dtype=float)
-            if (not trail or np.linalg.norm(p - trail[-1]) >= TRAIL_SPACING_M) and len(trail) < MAX_TRAIL_POINTS:
-                trail.append(p)
+            if trail and np.linalg.norm(p - trail[-1][0]) < TRAIL_SPACING_M:
+                trail[-1][1] = max(trail[-1][1], int(map_frame))  # still here
+            elif len(trail) < MAX_TRAIL_POINTS:
+                trail.append([p, int(map_frame)])
         for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
             del self.tracks[ident]  # out of view for a while: no longer predicted
 
@@ -90,17 +104,23 @@ class ObstacleTracker:
         return None
 
     def current(self, now_s: float) -> list[tuple[np.ndarray, float]]:
-        """Where each tracked obstacle is predicted to be now and everywhere a mover has been
-        seen, with its radius: the voxels it left in the map are its trail, not walls
-        (recent tracks count even before their velocity is trusted)."""
+        """Where each tracked obstacle is predicted to be now and where it was just seen,
+        with its radius (recent tracks count even before their velocity is trusted)."""
         out = []
         for t in self.tracks.values():
             out += [(p, t.radius_m) for _, p in t.history]
             if len(t.history) >= 3:
                 out.append((t.predict(now_s), t.radius_m))
-        for radius, trail in self.trails.values():
-            out += [(p, radius) for p in trail]
         return out
+
+    def trail(self) -> list[tuple[np.ndarray, float, int]]:
+        """Everywhere a mover has been seen: (centre, radius, last map frame it was there).
+        The voxels it left there are its trail, not walls, unless the map has observed them
+        again since (a wall the mover passed)."""
+        return [(p, radius, frame) for radius, points in self.trails.values() for p, frame in points]
+
+    def snapshot(self, now_s: float) -> "Movers":
+        return Movers(self.current(now_s), self.trail())
 
     def swept(self, now_s: float, horizon_s: float = 4.0, step_s: float = 0.2) -> list[tuple[np.ndarray, float]]:
         """Each trusted track's predicted centres over the horizon, with its radius."""

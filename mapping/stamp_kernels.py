@@ -17,30 +17,53 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def stamp_discs(occupied, origin, res, centres, radii, half_height_m, value):
-    """Set (`value` True) or clear every cell of `occupied` (nx, ny, nz) whose centre lies
-    within `radii[k]` + half a cell diagonal of `centres[k]` across, and whose box comes
-    within `half_height_m` of it vertically. Coordinates are metres, `origin` the corner
-    of cell 0; a 2D grid is passed as (nx, ny, 1) with `half_height_m` = inf."""
+def _window(c, r, origin, res, n):
+    return max(int(math.floor((c - r - origin) / res)), 0), min(int(math.ceil((c + r - origin) / res)) + 1, n)
+
+
+@njit(cache=True, nogil=True)
+def _apply_discs(occupied, origin, res, centres, radii, half_height_m, value, last_hit, until_frames, use_stamps):
     nx, ny, nz = occupied.shape
     grow = res * math.sqrt(2.0) / 2.0  # a cell's centre within r + this: the disc overlaps the cell
     for k in range(centres.shape[0]):
         cx, cy, cz = centres[k, 0], centres[k, 1], centres[k, 2]
         r = radii[k] + grow
-        x0 = max(int(math.floor((cx - r - origin[0]) / res)), 0)
-        x1 = min(int(math.ceil((cx + r - origin[0]) / res)) + 1, nx)
-        y0 = max(int(math.floor((cy - r - origin[1]) / res)), 0)
-        y1 = min(int(math.ceil((cy + r - origin[1]) / res)) + 1, ny)
+        x0, x1 = _window(cx, r, origin[0], res, nx)
+        y0, y1 = _window(cy, r, origin[1], res, ny)
         if math.isinf(half_height_m):
             z0, z1 = 0, nz
         else:
-            z0 = max(int(math.floor((cz - half_height_m - origin[2]) / res)), 0)
-            z1 = min(int(math.ceil((cz + half_height_m - origin[2]) / res)) + 1, nz)
-        reach2 = r * r
+            z0, z1 = _window(cz, half_height_m, origin[2], res, nz)
         for i in range(x0, x1):
             dx = origin[0] + (i + 0.5) * res - cx
             for j in range(y0, y1):
                 dy = origin[1] + (j + 0.5) * res - cy
-                if dx * dx + dy * dy <= reach2:
-                    for z in range(z0, z1):
-                        occupied[i, j, z] = value
+                if dx * dx + dy * dy > r * r:
+                    continue
+                for z in range(z0, z1):
+                    if use_stamps and not (0 < last_hit[i, j, z] <= until_frames[k]):
+                        continue
+                    occupied[i, j, z] = value
+
+
+_NO_STAMPS = np.zeros((1, 1, 1), dtype=np.int32)
+_NO_STAMPS.flags.writeable = False  # as `VoxelMap.last_hit_frames`: one compiled variant serves both
+_NO_FRAMES = np.zeros(1, dtype=np.int64)
+
+
+def stamp_discs(occupied, origin, res, centres, radii, half_height_m, value) -> None:
+    """Set (`value` True) or clear every cell of `occupied` (nx, ny, nz) that the disc
+    k (centre `centres[k]`, radius `radii[k]`, reaching `half_height_m` up and down)
+    overlaps. Coordinates are metres, `origin` the corner of cell 0; a 2D grid is passed
+    as (nx, ny, 1) with `half_height_m` = inf."""
+    _apply_discs(occupied, origin, float(res), centres, radii, float(half_height_m), bool(value),
+                 _NO_STAMPS, _NO_FRAMES, False)
+
+
+def clear_discs_not_hit_since(occupied, last_hit, origin, res, centres, radii, until_frames, half_height_m) -> None:
+    """Like `stamp_discs(..., value=False)`, but a cell of disc k is cleared only if its
+    last return came at a map frame in 1..`until_frames[k]` (`last_hit` as
+    `VoxelMap.last_hit_frames`). A wall that returned again after the mover was there
+    keeps its voxels; so does one known only from a prior map (frame 0)."""
+    _apply_discs(occupied, origin, float(res), centres, radii, float(half_height_m), False,
+                 last_hit, np.asarray(until_frames, dtype=np.int64), True)

@@ -146,6 +146,7 @@ class VoxelMap:
         # Per-voxel frame stamps: `_stamp` records the last hit/miss update (non-zero means
         # observed), `_scratch` marks voxels while binning a frame; `_slot` goes with it.
         self._stamp = np.zeros(cells, dtype=np.int32)
+        self._last_hit = np.zeros(cells, dtype=np.int32)  # frame of the last return (0: none)
         self._scratch = np.zeros(cells, dtype=np.int32)
         self._slot = np.zeros(cells, dtype=np.int32)
         self._frame = 0
@@ -170,6 +171,18 @@ class VoxelMap:
         occupied = self._logodds[flat] > 0
         out[inside] = np.where(seen, np.where(occupied, OCCUPIED, FREE), UNKNOWN)
         return out
+
+    @property
+    def frames_integrated(self) -> int:
+        """How many depth frames (or point clouds) have been integrated so far."""
+        return self._frame
+
+    def last_hit_frames(self) -> np.ndarray:
+        """Per voxel (grid-shaped, read-only): the frame of its last return, 0 if none
+        (never seen occupied, or known only from a prior map)."""
+        view = self._last_hit.reshape(self.shape)
+        view.flags.writeable = False
+        return view
 
     def occupied_grid(self) -> OccupancyGrid:
         """Occupied voxels as a boolean grid for planning (unknown counts as free there)."""
@@ -266,6 +279,7 @@ class VoxelMap:
         """Forget everything (all voxels unknown)."""
         self._logodds[:] = 0
         self._stamp[:] = 0
+        self._last_hit[:] = 0
 
     # --- internals -------------------------------------------------------------------
 
@@ -297,6 +311,7 @@ class VoxelMap:
         self._frame += 1
         if self._frame >= 2**30 - 1:  # int32 stamps: renumber, keeping "observed"
             self._stamp[self._stamp != 0] = 1
+            self._last_hit[self._last_hit != 0] = 1
             self._frame = 1
         hit_mark, miss_mark = 2 * self._frame, 2 * self._frame + 1
         bin_mark, clear_mark = hit_mark, miss_mark  # on the scratch stamps
@@ -334,6 +349,7 @@ class VoxelMap:
             self._logodds, self._stamp, hit_mark, miss_mark, self._shape_arr,
             sensor, voxels, np.ascontiguousarray(centroids), clear_ends, edge_ends,
             self._l_hit, self._l_miss, self._l_min, self._l_max))
+        self._last_hit[voxels] = self._frame
 
 
 def load_cloud(path: str | Path) -> np.ndarray:

@@ -117,6 +117,24 @@ def test_the_trajectory_waits_for_a_vehicle_that_falls_behind():
     assert np.linalg.norm(v4) > 0 and np.linalg.norm(p4 - p3) > 0.1  # and the trajectory goes on
 
 
+def test_a_vehicle_that_never_catches_up_is_replanned_from_where_it_is():
+    f, link = make_flight(max_lead_m=0.3, behind_replan_s=5.0)
+    frames_seen(f, 1e9)
+    link.position_m = np.array([2.0, 1.6, 1.0])  # pushed off its path, and it stays there
+    for step in range(1, 81):  # 4 s: held, waiting for it
+        f.clock.t = 0.05 * step
+        frames_seen(f, f.clock.t)
+        f._setpoint()
+    assert f.trajectory is not None and not f._need_plan.is_set() and f.log.lead_holds == 1
+    for step in range(81, 141):  # past 5 s: plan again from where it is, and hold there meanwhile
+        f.clock.t = 0.05 * step
+        frames_seen(f, f.clock.t)
+        p, v, _ = f._setpoint()
+    assert f.trajectory is None and f._need_plan.is_set()
+    np.testing.assert_allclose(p, link.position_m) and np.testing.assert_allclose(v, 0)
+    assert any("not caught up" in e for e in f.log.events)
+
+
 def test_sensor_stream_lost_holds_then_continues():
     f, _ = make_flight()
     frames_seen(f, 0.0)

@@ -94,3 +94,45 @@ def test_a_tracked_movers_voxels_and_trail_are_taken_out_of_the_plan_map():
     assert not cleaned.occupied[75:85, 20:30, 5:15].any()  # the mover's own voxels are gone
     assert cleaned.occupied[40:44, 10:30, 0:20].all()  # the wall stays
     assert occupied[75:85, 20:30, 5:15].all()  # and the map itself is untouched
+
+
+def _patch(centre, half=(0.05, 0.25, 0.25), step=0.05):
+    axes = [np.arange(c - h, c + h + 1e-9, step) for c, h in zip(centre, half)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def test_a_movers_trail_is_cleared_but_a_wall_seen_again_since_stays():
+    from companion.planning import with_moving_obstacles
+    from mapping import VoxelMap
+
+    vmap = VoxelMap([0, 0, 0], [10, 5, 2], 0.1)
+    eye = [1.0, 2.5, 1.0]
+    vmap.insert_points(_patch([6.0, 2.5, 1.0]), eye)  # frame 1: the mover, seen at x = 6
+    tracker = ObstacleTracker(forget_after_s=1.0)
+    tracker.update(0.0, [Detection(7, np.array([6.0, 2.5, 1.0]), 0.3)], map_frame=vmap.frames_integrated)
+    wall = _patch([6.0, 2.95, 1.0], half=(0.25, 0.05, 0.25))  # a wall beside where the mover stood
+    vmap.insert_points(wall, eye)  # frame 2: seen after the mover was there
+    tracker.update(5.0, [])  # the mover is long gone: its track is forgotten, its trail is not
+    assert not tracker.current(5.0) and len(tracker.trail()) == 1
+
+    grid = vmap.occupied_grid()
+    cell = lambda p: tuple(np.floor(np.asarray(p) / 0.1).astype(int))  # noqa: E731
+    mover_cell, wall_cell = cell([5.98, 2.5, 1.0]), cell([6.0, 2.95, 1.0])
+    assert grid.occupied[mover_cell] and grid.occupied[wall_cell]
+    snap = tracker.snapshot(5.0)
+    cleaned = with_moving_obstacles(grid, clear=snap.now, trail=snap.trail, last_hit=vmap.last_hit_frames())
+    assert not cleaned.occupied[mover_cell]  # the mover's own voxels: its trail
+    assert cleaned.occupied[wall_cell]  # the wall, which returned since: kept
+    blind = with_moving_obstacles(grid, clear=[(p, r) for p, r, _ in snap.trail])
+    assert not blind.occupied[wall_cell]  # clearing the trail regardless would have erased it
+
+
+def test_a_trail_needs_the_maps_stamps():
+    import pytest
+
+    from companion.planning import with_moving_obstacles
+    from mapping import OccupancyGrid
+
+    grid = OccupancyGrid(np.zeros((10, 10, 10), dtype=bool), np.zeros(3), 0.1)
+    with pytest.raises(ValueError, match="last-hit frames"):
+        with_moving_obstacles(grid, trail=[(np.array([0.5, 0.5, 0.5]), 0.2, 3)])

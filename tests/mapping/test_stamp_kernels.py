@@ -45,3 +45,18 @@ def test_no_discs_change_nothing():
     grid = np.ones((5, 5, 5), bool)
     stamp_discs(grid, np.zeros(3), 0.1, np.zeros((0, 3)), np.zeros(0), 1.0, False)
     assert grid.all()
+
+
+def test_a_trail_clears_only_voxels_with_no_return_since():
+    from mapping.stamp_kernels import clear_discs_not_hit_since
+
+    grid = np.ones((10, 10, 3), bool)
+    last_hit = np.zeros((10, 10, 3), np.int32)  # z = 0: no return ever (a prior map's voxel)
+    last_hit[:, :, 1] = 5  # last return at frame 5
+    last_hit[:, :, 2] = 9  # and at frame 9
+    clear_discs_not_hit_since(grid, last_hit, np.zeros(3), 0.1, np.array([[0.5, 0.5, 0.0]]), np.array([0.2]),
+                              np.array([7]), math.inf)
+    inside, outside = (5, 5), (0, 0)
+    assert grid[inside + (0,)] and grid[inside + (2,)]  # prior-only, and returned after frame 7: kept
+    assert not grid[inside + (1,)]  # no return since frame 7: cleared
+    assert grid[outside].all()

@@ -234,3 +234,20 @@ def test_the_outlier_filter_is_pluggable_and_the_default_is_open3d():
     cloud = np.vstack([rng.normal(0, 0.05, (500, 3)), [[3.0, 3.0, 3.0]]])
     kept = statistical_inliers(cloud, 6, 3.0)
     assert kept.dtype == np.int64 and 500 not in kept and len(kept) > 450
+
+
+def test_last_hit_frames_record_returns_only():
+    vmap = VoxelMap([0, 0, 0], [4, 2, 2], 0.1)
+    vmap.add_prior([[3.05, 0.55, 1.05]])
+    patch = np.stack(np.meshgrid(np.arange(2.0, 2.09, 0.02), np.arange(0.8, 1.21, 0.05), np.arange(0.8, 1.21, 0.05),
+                                 indexing="ij"), axis=-1).reshape(-1, 3)
+    vmap.insert_points(patch, [0.5, 1.0, 1.0])  # frame 1: a surface at x = 2
+    vmap.insert_points(patch + [1.0, 0.0, 0.0], [0.5, 1.0, 1.0])  # frame 2: it is gone; one at x = 3 instead
+    last = vmap.last_hit_frames()
+    assert vmap.frames_integrated == 2
+    assert last[20, 10, 10] == 1  # returned in frame 1 only (frame 2's rays pass through it)
+    assert last[30, 10, 10] == 2
+    assert last[30, 5, 10] == 0  # the prior map's voxel: no return from the camera
+    assert last[10, 10, 10] == 0  # free space
+    with pytest.raises(ValueError):
+        last[0, 0, 0] = 1  # read-only: the map owns it
