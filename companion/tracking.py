@@ -30,6 +30,7 @@ class Track:
     id: int
     radius_m: float
     history: deque = field(default_factory=lambda: deque(maxlen=12))  # (t, position)
+    first_map_frame: int = 0  # the map frame that could show it when it was first detected
 
     def add(self, time_s: float, position_m: np.ndarray) -> None:
         if self.history and time_s <= self.history[-1][0]:
@@ -52,6 +53,7 @@ class Track:
 
 
 TRAIL_SPACING_M = 0.25
+BACKFILL_S = 2.0  # how far back along its velocity a new track's trail reaches (see _backfill)
 
 
 class Movers(NamedTuple):
@@ -78,7 +80,7 @@ class ObstacleTracker:
         for det in detections:
             track = self.tracks.get(det.id)
             if track is None:
-                track = self.tracks[det.id] = Track(det.id, float(det.radius_m))
+                track = self.tracks[det.id] = Track(det.id, float(det.radius_m), first_map_frame=int(map_frame))
             track.add(time_s, det.position_m)
             radius, trail = self.trails.setdefault(det.id, (float(det.radius_m), []))
             p = np.asarray(det.position_m, dtype=float)
@@ -86,8 +88,26 @@ class ObstacleTracker:
                 trail[-1][1] = max(trail[-1][1], int(map_frame))  # still here
             elif len(trail) < MAX_TRAIL_POINTS:
                 trail.append([p, int(map_frame)])
+            if len(track.history) == 3 and trail:
+                self._backfill(track, trail)
         for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
             del self.tracks[ident]  # out of view for a while: no longer predicted
+
+    def _backfill(self, track: Track, trail: list) -> None:
+        """Once a track's velocity is known, add where it came from to its trail.
+
+        A detection is the obstacle's centre in view; its near surface is in the depth
+        frames earlier (a 1.5 m cylinder's edge, seconds before its centre: measured in
+        dynamic-down-2d), and those voxels are not walls either. Back along the estimated
+        velocity for `BACKFILL_S`, valid up to the first detection's map frame."""
+        v = track.velocity_m_s
+        speed = float(np.linalg.norm(v))
+        if speed < 0.05:
+            return
+        _, first_p = track.history[0]
+        frame = track.first_map_frame
+        steps = np.arange(TRAIL_SPACING_M, speed * BACKFILL_S + 1e-9, TRAIL_SPACING_M) / speed
+        trail[:0] = [[first_p - v * dt, frame] for dt in steps[::-1]][: max(MAX_TRAIL_POINTS - len(trail), 0)]
 
     def trusted(self) -> list[Track]:
         return [t for t in self.tracks.values() if len(t.history) >= 3]  # enough to trust a velocity

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion.tracking import ObstacleTracker
 from mapping.sensor_wire import Detection
@@ -128,11 +129,21 @@ def test_a_movers_trail_is_cleared_but_a_wall_seen_again_since_stays():
 
 
 def test_a_trail_needs_the_maps_stamps():
-    import pytest
-
     from companion.planning import with_moving_obstacles
     from mapping import OccupancyGrid
 
     grid = OccupancyGrid(np.zeros((10, 10, 10), dtype=bool), np.zeros(3), 0.1)
     with pytest.raises(ValueError, match="last-hit frames"):
         with_moving_obstacles(grid, trail=[(np.array([0.5, 0.5, 0.5]), 0.2, 3)])
+
+
+def test_a_new_tracks_trail_reaches_back_along_its_velocity():
+    """Its near surface was in the depth frames before its centre came into view."""
+    tracker = ObstacleTracker()
+    for k, t in enumerate(np.arange(0, 0.3, 0.1)):
+        tracker.update(t, [Detection(3, np.array([5.0, 9.0 - t, 1.0]), 1.5)], map_frame=40 + k)
+    trail = tracker.trail()
+    back = [(p, f) for p, _, f in trail if p[1] > 9.0 + 1e-9]
+    assert back and max(p[1] for p, _ in back) == pytest.approx(9.0 + 2.0, abs=0.3)  # 2 s back at 1 m/s
+    assert all(f == 40 for _, f in back)  # valid up to the first detection's map frame
+    assert all(abs(p[0] - 5.0) < 1e-6 for p, _ in back)
