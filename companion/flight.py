@@ -47,6 +47,19 @@ PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicl
 # space the camera has seen.
 RUNWAY_LATENCY_S = 0.2
 RUNWAY_SPARE_M = 0.1
+
+
+def runway_needed_m(speed_m_s: float, accel_m_s2: float) -> float:
+    """Distance to stop from `speed_m_s`: braking, plus the latency run, plus a spare."""
+    return speed_m_s ** 2 / (2 * accel_m_s2) + speed_m_s * RUNWAY_LATENCY_S + RUNWAY_SPARE_M
+
+
+def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
+    """The fastest speed whose `runway_needed_m` fits in `seen_m` (its inverse; 0 if none)."""
+    a, lat = accel_m_s2, RUNWAY_LATENCY_S
+    return a * (math.sqrt(lat ** 2 + 2 * max(seen_m - RUNWAY_SPARE_M, 0.0) / a) - lat)
+
+
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
@@ -182,6 +195,7 @@ class Flight:
         self._map_lagging = False
         self._vehicle_behind = False
         self._behind_since: float | None = None
+        self._lead_m = 0.0  # how far the vehicle trails its setpoint, as `_behind` last measured
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -324,7 +338,7 @@ class Flight:
         `swept`: moving obstacles' predicted sweeps, planned around. `evade`: side-step
         points out of a moving obstacle's way; the path goes to the first one that is free
         (and off the sweep) before heading for the goal. `movers`: tracked obstacles where
-        they are now, whose voxels are taken out of the map (time handles them).
+        they are now and have been, whose voxels are taken out of the map (time handles them).
         """
         c = self.config
         # tracked movers are handled in time, not as walls where they were seen
@@ -558,24 +572,30 @@ class Flight:
         if behind and not self._vehicle_behind:
             self.log.lead_holds += 1
             self._behind_since = now
-        self._vehicle_behind = behind
-        if behind and now - self._behind_since > self.config.behind_replan_s and not self._need_plan.is_set():
-            # It cannot get there (something the map does not show, a setpoint the autopilot
-            # refuses): waiting on would hold it here for good, silently. Plan from where it is.
-            self.log.events.append(f"t={now:.1f}s: the vehicle has not caught up with its setpoint "
-                                   f"({lead:.2f} m) for {now - self._behind_since:.1f} s: replanning from where it is")
-            self._vehicle_behind, self._behind_since = False, None
-            self._hold_here()
-            self._need_plan.set()
-            return False  # no trajectory to hold any more: the hold point is the reference
+        self._vehicle_behind, self._lead_m = behind, lead
         return behind
+
+    def _replan_if_stuck_behind(self, now: float) -> bool:
+        """After `behind_replan_s` of waiting for a vehicle that does not catch up (something
+        the map does not show, a setpoint the autopilot refuses), plan from where it is:
+        waiting on would hold it there for good, silently. True when it did."""
+        if now - self._behind_since <= self.config.behind_replan_s or self._need_plan.is_set():
+            return False
+        self.log.events.append(f"t={now:.1f}s: the vehicle has not caught up with its setpoint "
+                               f"({self._lead_m:.2f} m) for {now - self._behind_since:.1f} s: replanning from where it is")
+        self._vehicle_behind, self._behind_since = False, None
+        self._hold_here()
+        self._need_plan.set()
+        return True
 
     def _stall(self, now: float) -> bool:
         """Hold the trajectory's clock: sensors lost, map lagging, an operator's hold, the
         vehicle fallen behind, or a replan that is late, in which case the vehicle stops
         where the new plan will start."""
-        if self._sensors_lost(now) or self._map_lags(now) or self.paused or self._behind(now):
+        if self._sensors_lost(now) or self._map_lags(now) or self.paused:
             return True
+        if self._behind(now):
+            return not self._replan_if_stuck_behind(now)  # replanned: the hold point is the reference
         if self._replan_asked is not None:
             return now > self._replan_asked[0] + PLAN_LEAD_S
         return False
@@ -629,10 +649,8 @@ class Flight:
         speed = float(np.linalg.norm(here.velocity_m_s))
         if speed < 0.05:
             return 1.0
-        latency_m = speed * RUNWAY_LATENCY_S
-        need_m = speed ** 2 / (2 * c.accel_m_s2) + latency_m + RUNWAY_SPARE_M
         pts, s, i0 = traj.ahead(tau)
-        within = s <= need_m + c.resolution_m
+        within = s <= runway_needed_m(speed, c.accel_m_s2) + c.resolution_m
         seen = np.zeros(len(pts), dtype=bool)
         seen[0] = True  # where the vehicle is: the stopping distance lies ahead of it
         if self._seen_for is traj:
@@ -640,12 +658,9 @@ class Flight:
         unknown = np.flatnonzero(~seen[within] & (self.map.state(pts[within]) == UNKNOWN))
         target = 1.0
         if len(unknown):
-            seen_m = float(s[within][unknown[0]])
-            # The fastest v that stops in time: v^2 / 2a + v * latency + spare <= seen_m
-            # (the latency run is at the speed flown, not the trajectory's nominal speed).
-            a = c.accel_m_s2
-            allowed = a * (math.sqrt(RUNWAY_LATENCY_S ** 2 + 2 * max(seen_m - RUNWAY_SPARE_M, 0.0) / a)
-                           - RUNWAY_LATENCY_S)
+            # The speed flown must stop within what is seen (its latency run at that speed,
+            # not at the trajectory's nominal one).
+            allowed = runway_speed_m_s(float(s[within][unknown[0]]), c.accel_m_s2)
             target = float(np.clip(allowed / speed, min(c.unseen_speed_share, 1.0), 1.0))
         # Change speed within the acceleration limit, not in one step.
         step = c.accel_m_s2 * (1.0 / c.setpoint_rate_hz) / speed

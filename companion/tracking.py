@@ -53,6 +53,7 @@ class Track:
 
 
 TRAIL_SPACING_M = 0.25
+MAX_TRAIL_POINTS = 4000
 BACKFILL_S = 2.0  # how far back along its velocity a new track's trail reaches (see _backfill)
 
 
@@ -62,7 +63,6 @@ class Movers(NamedTuple):
 
     now: list
     trail: list
-MAX_TRAIL_POINTS = 4000
 
 
 class ObstacleTracker:

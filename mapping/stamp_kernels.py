@@ -22,7 +22,7 @@ def _window(c, r, origin, res, n):
 
 
 @njit(cache=True, nogil=True)
-def _apply_discs(occupied, origin, res, centres, radii, half_height_m, value, last_hit, until_frames, use_stamps):
+def _apply_discs(occupied, origin, res, centres, radii, half_height_m, value, last_hit, until_frames, use_last_hit):
     nx, ny, nz = occupied.shape
     grow = res * math.sqrt(2.0) / 2.0  # a cell's centre within r + this: the disc overlaps the cell
     for k in range(centres.shape[0]):
@@ -41,13 +41,13 @@ def _apply_discs(occupied, origin, res, centres, radii, half_height_m, value, la
                 if dx * dx + dy * dy > r * r:
                     continue
                 for z in range(z0, z1):
-                    if use_stamps and not (0 < last_hit[i, j, z] <= until_frames[k]):
+                    if use_last_hit and not (0 < last_hit[i, j, z] <= until_frames[k]):
                         continue
                     occupied[i, j, z] = value
 
 
-_NO_STAMPS = np.zeros((1, 1, 1), dtype=np.int32)
-_NO_STAMPS.flags.writeable = False  # as `VoxelMap.last_hit_frames`: one compiled variant serves both
+_NO_LAST_HIT = np.zeros((1, 1, 1), dtype=np.int32)
+_NO_LAST_HIT.flags.writeable = False  # as `VoxelMap.last_hit_frames`: one compiled variant serves both
 _NO_FRAMES = np.zeros(1, dtype=np.int64)
 
 
@@ -57,7 +57,7 @@ def stamp_discs(occupied, origin, res, centres, radii, half_height_m, value) -> 
     overlaps. Coordinates are metres, `origin` the corner of cell 0; a 2D grid is passed
     as (nx, ny, 1) with `half_height_m` = inf."""
     _apply_discs(occupied, origin, float(res), centres, radii, float(half_height_m), bool(value),
-                 _NO_STAMPS, _NO_FRAMES, False)
+                 _NO_LAST_HIT, _NO_FRAMES, False)
 
 
 def clear_discs_not_hit_since(occupied, last_hit, origin, res, centres, radii, until_frames, half_height_m) -> None:
