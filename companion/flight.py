@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from companion.outlier_process import OutlierFilterProcess
-from companion.planning import nearest_free, problem_from_grid, with_moving_obstacles
+from companion.planning import nearest_free, problem_from_grid, unseen_climb_cost, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
@@ -63,6 +63,9 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
+# The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
+# climbs this much shallower than the camera's vertical half-field count as seen in time.
+VIEW_PITCH_MARGIN_DEG = 5.0
 
 
 @dataclass
@@ -343,10 +346,12 @@ class Flight:
         c = self.config
         # tracked movers are handled in time, not as walls where they were seen
         grid = self._without_movers(self.map.occupied_grid(), movers)
+        blind_cost = self._unseen_climb_cost(start)
 
         def make(g, at):
             return problem_from_grid(g, at, self.goal, self._planning_radius_m(), c.risk_zone_m,
-                                     seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s)
+                                     seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
+                                     extra_cost=blind_cost)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
         if len(evade):
@@ -374,6 +379,20 @@ class Flight:
         if float(leaving @ heading) < 0 and runout is not None and len(runout) > 1 and problem.path_free(runout):
             return PlannedPath(np.vstack([runout, runout[-2::-1], path[1:]]), turn_back_points=2 * len(runout) - 2)
         return PlannedPath(path)
+
+    def _unseen_climb_cost(self, apex: np.ndarray) -> np.ndarray | None:
+        """The planning cost of climbing blind from `apex` (`unseen_climb_cost`): per metre,
+        the extra time of flying at `unseen_speed_share` of the cruise speed. The camera's
+        vertical half-field comes from the last depth frame; None before the first one."""
+        share = min(self.config.unseen_speed_share, 1.0)
+        if share >= 1.0 or not self._recent_frames:
+            return None
+        frame = self._recent_frames[-1]
+        _, fy, _, cy = (float(v) for v in frame.intrinsics)
+        rows = frame.depth_m.shape[0]
+        half_field_deg = math.degrees(math.atan(min(cy, rows - cy) / fy))
+        return unseen_climb_cost(self.map.known_grid(), self.map.origin_m, self.map.resolution_m, apex,
+                                 max(half_field_deg - VIEW_PITCH_MARGIN_DEG, 0.0), 1.0 / max(share, 0.05) - 1.0)
 
     def _runout(self, t_s: float, speed_m_s: float) -> np.ndarray:
         """The trajectory's positions from trajectory time `t_s` over the distance the
@@ -651,10 +670,12 @@ class Flight:
             return 1.0
         pts, s, i0 = traj.ahead(tau)
         within = s <= runway_needed_m(speed, c.accel_m_s2) + c.resolution_m
-        seen = np.zeros(len(pts), dtype=bool)
-        seen[0] = True  # where the vehicle is: the stopping distance lies ahead of it
+        # Where the vehicle's body is now nothing else can be: the stopping distance counts
+        # from the edge of it (a path leaving its hover upwards is not flown blind there).
+        seen = np.linalg.norm(pts - self.link.position_m, axis=1) <= c.robot_radius_m
+        seen[0] = True
         if self._seen_for is traj:
-            seen[1:] = self._seen[i0:]
+            seen[1:] |= self._seen[i0:]
         unknown = np.flatnonzero(~seen[within] & (self.map.state(pts[within]) == UNKNOWN))
         target = 1.0
         if len(unknown):

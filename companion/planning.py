@@ -20,8 +20,14 @@ def problem_from_grid(
     seed: int = 0,
     time_limit_s: float = 10.0,
     name: str = "",
+    extra_cost: np.ndarray | None = None,
 ) -> Problem:
+    """`extra_cost`: more cost per metre per cell (such as `unseen_climb_cost`), added to
+    the risk zone's."""
     layers = planning_layers(grid, robot_radius_m, risk_zone_m)
+    risk = layers.risk_cost if risk_zone_m > 0 else None
+    if extra_cost is not None:
+        risk = extra_cost if risk is None else risk + extra_cost
     return Problem(
         occupied=layers.blocked.occupied,
         origin_m=layers.blocked.origin_m,
@@ -29,11 +35,48 @@ def problem_from_grid(
         start=np.asarray(start, dtype=float),
         goal=np.asarray(goal, dtype=float),
         robot_radius_m=robot_radius_m,
-        risk_cost=layers.risk_cost if risk_zone_m > 0 else None,
+        risk_cost=risk,
         seed=seed,
         time_limit_s=time_limit_s,
         name=name,
     )
+
+
+UNSEEN_COST_RAMP_M = 0.5  # the cost grows over this depth outside the view cone to its full value
+
+
+def unseen_climb_cost(known: np.ndarray, origin_m, resolution_m: float, apex_m, max_climb_deg: float,
+                      cost_per_m: float) -> np.ndarray | None:
+    """Extra cost per metre (float32, the grid's shape) in the unknown cells that a camera
+    looking level will not have seen before the vehicle gets there: those outside the
+    cone of climbs (and descents) no steeper than `max_climb_deg` from `apex_m`, the
+    plan's start. None for a 2D grid or a zero cost.
+
+    Why: a body-fixed depth camera sees a band of +-half its vertical field of view. A
+    path climbing more steeply than that into unknown space is flown blind, at the speed
+    that can stop within what has been seen (measured: RRT-Connect's climbs over walls of
+    unknown height cost 5-7 s per flight on indoor-unstructured-3d). Costing it lets
+    planners go round instead when that is shorter in time; the cone is from the start
+    because each replan draws it again from where the vehicle then is.
+
+    Like the risk zone's, the cost is graded by depth (here vertically outside the cone,
+    reaching `cost_per_m` at `UNSEEN_COST_RAMP_M`), so that post-processing, which may not
+    take a path deeper than it was (`planners.postprocess`), keeps it near the cone.
+    """
+    if known.ndim != 3 or cost_per_m <= 0:
+        return None
+    nx, ny, nz = known.shape
+    origin = np.asarray(origin_m, dtype=float)
+    apex = np.asarray(apex_m, dtype=float)
+    x = origin[0] + (np.arange(nx) + 0.5) * resolution_m - apex[0]
+    y = origin[1] + (np.arange(ny) + 0.5) * resolution_m - apex[1]
+    z = origin[2] + (np.arange(nz) + 0.5) * resolution_m - apex[2]
+    # a cell's slack: the apex's own layer and the next one stay inside the cone
+    reach = np.tan(np.radians(max_climb_deg)) * np.hypot(x[:, None], y[None, :]) + resolution_m
+    depth = np.abs(z).astype(np.float32)[None, None, :] - reach.astype(np.float32)[:, :, None]
+    cost = np.clip(depth * np.float32(cost_per_m / UNSEEN_COST_RAMP_M), 0.0, np.float32(cost_per_m))
+    cost[known] = 0.0
+    return cost
 
 
 MOVER_HALF_HEIGHT_M = 3.0  # a detection gives a centre and a radius, not a height: assume a tall one
