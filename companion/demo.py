@@ -173,13 +173,14 @@ def run(args) -> int:
     except Exception as exc:  # the flight failed: still report what happened, and exit 1
         log, flight, error = None, None, f"{type(exc).__name__}: {exc}"
     finally:
+        sitl_peak_rss_mb = _peak_rss_mb(sitl.pid)
         sitl.send_signal(signal.SIGTERM)
         try:
             sitl.wait(timeout=20)
         except subprocess.TimeoutExpired:
             sitl.kill()
     referee = json.loads(sitl_report.read_text()) if sitl_report.exists() else {}
-    usage = _usage(cpu0, time.monotonic() - wall0)
+    usage = _usage(cpu0, time.monotonic() - wall0, log, sitl_peak_rss_mb)
     report = _report(world, log, referee, error, time.monotonic() - wall0, usage,
                      flight.config.speed_m_s if flight else args.flight_speed)
     out.write_text(json.dumps(report, indent=1))
@@ -202,14 +203,42 @@ def run(args) -> int:
     return 0 if report["success"] else 1
 
 
-def _usage(before, wall_s: float) -> dict:
-    """CPU and peak memory of the companion (this process) and of the SITL (its child)."""
+def _usage(before, wall_s: float, log=None, sitl_peak_rss_mb: float | None = None) -> dict:
+    """CPU and peak memory of the companion (this process plus its outlier-filter helper,
+    as the helper reported them) and of the SITL.
+
+    The children's rusage counts every child reaped, the helper too: the SITL's CPU is
+    what is left of it, and its peak memory is read from /proc before it stops
+    (`sitl_peak_rss_mb`; the children's largest peak where that is unavailable)."""
     me, child = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu_s = (me.ru_utime + me.ru_stime) - (before.ru_utime + before.ru_stime)
-    return {"cpu_percent_mean": round(100 * cpu_s / max(wall_s, 1e-9), 1),
-            "max_rss_mb": round(me.ru_maxrss / 1024, 1),  # Linux reports KiB
-            "sitl_cpu_percent_mean": round(100 * (child.ru_utime + child.ru_stime) / max(wall_s, 1e-9), 1),
-            "sitl_max_rss_mb": round(child.ru_maxrss / 1024, 1)}
+    helper_cpu_s = getattr(log, "helper_cpu_s", None)
+    helper_rss_mb = getattr(log, "helper_max_rss_mb", None)
+    self_rss_mb = me.ru_maxrss / 1024  # Linux reports KiB
+    sitl_cpu_s = (child.ru_utime + child.ru_stime) - (helper_cpu_s or 0.0)
+
+    def percent(seconds: float) -> float:
+        return round(100 * seconds / max(wall_s, 1e-9), 1)
+
+    return {"cpu_percent_mean": percent(cpu_s + (helper_cpu_s or 0.0)),
+            # both peaks added: an upper bound on what the two held at once
+            "max_rss_mb": round(self_rss_mb + (helper_rss_mb or 0.0), 1),
+            "helper_cpu_percent_mean": percent(helper_cpu_s) if helper_cpu_s is not None else None,
+            "helper_max_rss_mb": round(helper_rss_mb, 1) if helper_rss_mb is not None else None,
+            "sitl_cpu_percent_mean": percent(max(sitl_cpu_s, 0.0)),
+            "sitl_max_rss_mb": round(sitl_peak_rss_mb if sitl_peak_rss_mb is not None else child.ru_maxrss / 1024, 1)}
+
+
+def _peak_rss_mb(pid: int) -> float | None:
+    """A running process's peak resident memory (Linux's VmHWM), or None where unknown."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 def _percentile(values, q: float) -> float | None:

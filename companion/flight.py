@@ -155,6 +155,8 @@ class FlightLog:
     stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
     lead_holds: int = 0  # times the trajectory waited for a vehicle that fell behind it
     slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
+    helper_cpu_s: float | None = None  # the outlier filter's helper process, as it reported when closed
+    helper_max_rss_mb: float | None = None
 
 
 class PlannedPath(NamedTuple):
@@ -871,6 +873,8 @@ class Flight:
                 self.log.events.append(f"outlier filter: {self._outlier_process.calls} frames filtered "
                                        f"in the helper process")
                 self._outlier_process.close()
+                self.log.helper_cpu_s = self._outlier_process.cpu_s
+                self.log.helper_max_rss_mb = self._outlier_process.max_rss_mb
                 self._outlier_process = None
                 self.map.outlier_filter = in_process_filter
             self._frame_ready.set()

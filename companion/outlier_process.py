@@ -14,6 +14,7 @@ smoothness.
 
 from __future__ import annotations
 
+import resource
 import socket
 import subprocess
 import sys
@@ -26,13 +27,16 @@ from mapping import statistical_inliers
 
 
 def _serve(conn) -> None:
-    """The helper's loop: (points, neighbors, std_ratio) in, kept indices (or an error) out."""
+    """The helper's loop: (points, neighbors, std_ratio) in, kept indices (or an error) out.
+    None asks it to stop; it answers with its own CPU seconds and peak RSS (KiB) first."""
     while True:
         try:
             request = conn.recv()
         except (EOFError, OSError):
             return
         if request is None:
+            usage = resource.getrusage(resource.RUSAGE_SELF)
+            conn.send(("usage", usage.ru_utime + usage.ru_stime, usage.ru_maxrss))
             return
         points, neighbors, std_ratio = request
         try:
@@ -53,6 +57,9 @@ class OutlierFilterProcess:
         self._lock = threading.Lock()  # one request on the pipe at a time
         self.failure: str | None = None
         self.calls = 0
+        # what the helper used, as it reported when closed (None if it could not say)
+        self.cpu_s: float | None = None
+        self.max_rss_mb: float | None = None
         self._process = self._conn = None
         ours, theirs = socket.socketpair()
         try:
@@ -98,10 +105,14 @@ class OutlierFilterProcess:
         self._stop_process()
         return None
 
-    def _stop_process(self) -> None:
+    def _stop_process(self, ask_usage: bool = False) -> None:
         try:
             self._conn.send(None)
-        except (OSError, ValueError):
+            if ask_usage and self._conn.poll(1.0):
+                status, cpu_s, max_rss_kib = self._conn.recv()
+                if status == "usage":
+                    self.cpu_s, self.max_rss_mb = float(cpu_s), float(max_rss_kib) / 1024  # Linux: KiB
+        except (EOFError, OSError, ValueError, TypeError):
             pass
         try:
             self._process.wait(timeout=1.0)
@@ -114,7 +125,7 @@ class OutlierFilterProcess:
         with self._lock:
             if self.failure is None:
                 self.failure = "closed"
-                self._stop_process()
+                self._stop_process(ask_usage=True)
 
     @property
     def alive(self) -> bool:

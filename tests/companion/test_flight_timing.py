@@ -32,3 +32,22 @@ def test_cruise_and_flight_ratios_follow_their_definitions():
     assert out["flight_time_ratio"] == pytest.approx(18.0 / 14.0, abs=0.01)
     assert out["slowed_for_unseen_s"] == 2.0
     assert out["setpoint_jitter_p99_ms"] < 0.01
+
+
+def test_the_companions_usage_counts_its_helper_process_and_not_the_sitls():
+    import resource
+
+    from companion.demo import _usage
+
+    log = FlightLog()
+    log.helper_cpu_s, log.helper_max_rss_mb = 0.5, 200.0
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    mine_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out = _usage(before, 1.0, log, sitl_peak_rss_mb=123.0)
+    assert out["cpu_percent_mean"] >= 50.0 and out["helper_cpu_percent_mean"] == 50.0
+    assert out["max_rss_mb"] >= mine_mb + 200.0 - 0.1 and out["helper_max_rss_mb"] == 200.0
+    assert out["sitl_max_rss_mb"] == 123.0
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert out["sitl_cpu_percent_mean"] == round(100 * max(children.ru_utime + children.ru_stime - 0.5, 0.0), 1)
+    without = _usage(before, 1.0, FlightLog())  # no helper (it failed, or ran in-process)
+    assert without["helper_cpu_percent_mean"] is None and without["helper_max_rss_mb"] is None

@@ -63,3 +63,14 @@ def test_a_helper_that_cannot_start_filters_in_process(monkeypatch):
     assert np.array_equal(helper(points, 6, 3.0), statistical_inliers(points, 6, 3.0))
     assert "could not start" in helper.failure and not helper.alive
     helper.close()  # nothing to stop: no error
+
+
+def test_a_closed_helper_reports_what_it_used():
+    """The companion's CPU and memory in the report include the helper's (it says them on close)."""
+    h = OutlierFilterProcess()
+    for seed in range(3):
+        h(cloud(seed, n=20000), 6, 3.0)
+    h.close()
+    assert h.cpu_s is not None and h.cpu_s > 0.1  # Open3D's import alone is more than this
+    assert 50 < h.max_rss_mb < 4000  # an interpreter with Open3D loaded, in MB
+    assert not h.alive
