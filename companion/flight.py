@@ -63,6 +63,7 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
+STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
 VIEW_PITCH_MARGIN_DEG = 5.0
@@ -87,6 +88,10 @@ class FlightConfig:
     # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
     max_lead_m: float = 0.75
     behind_replan_s: float = 5.0  # held this long for a vehicle that does not catch up: plan from where it is
+    # No progress (0.2 m) for this long with nothing holding the vehicle on purpose: plan
+    # from where it is; after `max_stuck_replans` of those in a row the goal is unreachable.
+    stuck_replan_s: float = 10.0
+    max_stuck_replans: int = 3
     # Into space the camera has not seen the vehicle slows down so that it can stop within
     # what it has seen, to no less than this share of its speed (a path the camera cannot
     # see, straight up, still gets flown); 1 turns the slowing off.
@@ -201,6 +206,9 @@ class Flight:
         self._vehicle_behind = False
         self._behind_since: float | None = None
         self._lead_m = 0.0  # how far the vehicle trails its setpoint, as `_behind` last measured
+        self._progress_at: tuple[float, np.ndarray] | None = None  # (vehicle time, where) of the last progress
+        self._stuck_replans = 0  # in a row, without progress between them
+        self._plan_failures_in_a_row = 0
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -460,6 +468,7 @@ class Flight:
                 self._replan_asked = None
                 self._detour_pending = False
                 failures_in_a_row += 1
+                self._plan_failures_in_a_row = failures_in_a_row
                 if failures_in_a_row >= self.config.max_plan_failures:
                     action = self.config.unreachable_action
                     self.log.failsafes.append(
@@ -473,7 +482,7 @@ class Flight:
                 self._need_plan.set()
                 continue
             self.log.plan_times_s.append(time.perf_counter() - t0)
-            failures_in_a_row = 0
+            failures_in_a_row = self._plan_failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
             # Already held at the splice point: no stopping distance to fly.
             path = planned.path[planned.turn_back_points:] if late else planned.path
@@ -668,7 +677,9 @@ class Flight:
         traj, tau = self.trajectory, now - self.trajectory_t0
         here = traj.sample(tau)
         speed = float(np.linalg.norm(here.velocity_m_s))
-        if speed < 0.05:
+        if not math.isfinite(self._rate_smoothed):
+            self._rate_smoothed = 1.0  # never carry a broken rate on
+        if not math.isfinite(speed) or speed < 0.05:
             return 1.0
         pts, s, i0 = traj.ahead(tau)
         within = s <= runway_needed_m(speed, c.accel_m_s2) + c.resolution_m
@@ -749,6 +760,8 @@ class Flight:
                         self.log.reached_goal = True
                         self.log.goal_time_s = now
                         self._done.set()
+                if not self._done.is_set():
+                    self._watch_progress(now, pos)
                 if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
                     self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
                     self._done.set()
@@ -770,6 +783,72 @@ class Flight:
                 await self.clock.sleep(self._stream.period_s)
         finally:
             self._stream.stop()
+
+    def _watch_progress(self, now: float, position: np.ndarray) -> None:
+        """Replan from where the vehicle is when it has made no progress (`STUCK_MOVE_M`)
+        for `stuck_replan_s` while nothing holds it on purpose (an operator's hold, lost
+        sensors, a lagging map, a wait for a moving obstacle, failing plans, which have
+        their own limits), with an event saying what held it; after `max_stuck_replans`
+        in a row, the goal counts as unreachable.
+
+        Why: twice in about a hundred benchmark flights the vehicle hovered without an
+        event until the mission timed out (270 s), and the cause was not found. This is
+        the net under whatever held it, and its event records the state to find it by.
+        """
+        c = self.config
+        if self.log.cruise_start_s is None:
+            return
+        if self._progress_at is None or np.linalg.norm(position - self._progress_at[1]) > STUCK_MOVE_M:
+            if self._progress_at is not None:
+                self._stuck_replans = 0
+            self._progress_at = (now, np.array(position, dtype=float))
+            return
+        on_purpose = self.paused or self._sensor_lost or self._map_lagging or self._waiting_since is not None \
+            or self._plan_failures_in_a_row > 0
+        if on_purpose:
+            self._progress_at = (now, np.array(position, dtype=float))
+            return
+        since = self._progress_at[0]
+        if now - since <= c.stuck_replan_s:
+            return
+        self._progress_at = (now, np.array(position, dtype=float))
+        self._stuck_replans += 1
+        self.log.events.append(f"t={now:.1f}s: no progress for {now - since:.0f} s ({self._hold_state(now)}): "
+                               f"replanning from where it is")
+        if self._stuck_replans > c.max_stuck_replans:
+            self.log.failsafes.append(f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: no "
+                                      f"progress after {c.max_stuck_replans} replans; {c.unreachable_action}")
+            self.log.unreachable = True
+            self.end = c.unreachable_action
+            self._done.set()
+            return
+        self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
+        self._vehicle_behind, self._behind_since = False, None
+        self._rate_smoothed = 1.0
+        self._hold_here()
+        self._need_plan.set()
+
+    def _hold_state(self, now: float) -> str:
+        """What the decision state is, in words, for an event."""
+        parts = []
+        if self.trajectory is None:
+            parts.append("no trajectory" + ("" if self.hold_point is None else
+                                            f", holding at {np.round(self.hold_point, 2).tolist()}"))
+        else:
+            tau = now - self.trajectory_t0
+            end = self.trajectory.positions_m[-1]
+            parts.append(f"trajectory at {tau:.1f} of {self.trajectory.duration_s:.1f} s, ending at "
+                         f"{np.round(end, 2).tolist()}, setpoint {np.round(self.trajectory.sample(tau).position_m, 2).tolist()}")
+        if self._replan_asked is not None:
+            parts.append(f"replan asked at {self._replan_asked[0]:.1f} s")
+        if self._need_plan.is_set():
+            parts.append("a plan is due")
+        if self._detour_pending:
+            parts.append("detour pending")
+        if self._vehicle_behind:
+            parts.append(f"vehicle {self._lead_m:.2f} m behind")
+        parts.append(f"rate {self._rate_smoothed:.2f}")
+        return "; ".join(parts)
 
     def finish(self, end: str, why: str) -> None:
         """End the mission now (an operator's land, return or abort)."""

@@ -275,3 +275,53 @@ def test_replan_latency_ends_at_the_first_setpoint_even_when_the_new_trajectory_
     f._on_sent(100.08, f.clock.now(), reference)
     f._on_sent(100.13, f.clock.now(), f._reference())  # the same trajectory: counted once
     assert f.log.replan_latencies_s == [pytest.approx(0.08)]
+
+
+def _watch(f, link, from_s, to_s):
+    t = from_s
+    while t < to_s - 1e-9:
+        t += 0.05
+        f.clock.t = t
+        f._watch_progress(t, link.position_m)
+
+
+def test_a_vehicle_that_makes_no_progress_is_replanned_with_an_event_that_says_why():
+    """A trajectory that ends short of the goal left the vehicle hovering, silently, until
+    the mission timed out; now it is replanned from where it is after `stuck_replan_s`."""
+    f, link = make_flight()
+    f.log.cruise_start_s = 0.0
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [3.0, 1.0, 1.0]]), speed_m_s=1.0)  # goal: x = 9
+    link.position_m = np.array([3.0, 1.0, 1.0])
+    _watch(f, link, 0.0, 9.5)
+    assert f.trajectory is not None and not f._need_plan.is_set()
+    _watch(f, link, 9.5, 10.2)
+    assert f.trajectory is None and f._need_plan.is_set()
+    np.testing.assert_allclose(f.hold_point, [3.0, 1.0, 1.0])
+    event = next(e for e in f.log.events if "no progress" in e)
+    assert "ending at [3.0, 1.0, 1.0]" in event and "replanning from where it is" in event
+    assert not f._done.is_set()
+
+
+def test_holds_on_purpose_are_not_taken_for_being_stuck_and_progress_resets_the_count():
+    f, link = make_flight()
+    f.log.cruise_start_s = 0.0
+    f.paused = True  # an operator's hold
+    _watch(f, link, 0.0, 30.0)
+    f.paused, f._waiting_since = False, 30.0  # giving way to a moving obstacle
+    _watch(f, link, 30.0, 60.0)
+    assert not any("no progress" in e for e in f.log.events) and f.trajectory is not None
+    f._waiting_since = None
+    _watch(f, link, 60.0, 71.0)
+    assert f._stuck_replans == 1
+    link.position_m = link.position_m + [0.5, 0.0, 0.0]  # it moved
+    _watch(f, link, 71.0, 71.1)
+    assert f._stuck_replans == 0
+
+
+def test_a_vehicle_that_stays_stuck_after_replans_ends_the_mission_as_unreachable():
+    f, link = make_flight(max_stuck_replans=2, unreachable_action="return")
+    f.log.cruise_start_s = 0.0
+    _watch(f, link, 0.0, 10.0 * 3 + 1.0)
+    assert sum("no progress" in e for e in f.log.events) == 3
+    assert f._done.is_set() and f.end == "return" and f.log.unreachable
+    assert any("unreachable: no progress" in e for e in f.log.failsafes)
