@@ -141,7 +141,10 @@ def time_parametrise(
         v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * accel_m_s2 * ds[i - 1]))
     for i in range(len(v) - 2, 0, -1):  # brake (the start speed is given, not chosen)
         v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * accel_m_s2 * ds[i]))
-    dt = 2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9)
+    # Uniform acceleration between the points' speeds; a segment between two stops (a path
+    # that hooks back and forth, each turn a stop) has no such speed, and took 1e8 s: the
+    # vehicle parked there. It is flown accelerating and braking over its length instead.
+    dt = np.minimum(2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9), 2.0 * np.sqrt(ds / accel_m_s2))
     times = np.concatenate([[0.0], np.cumsum(dt)])
     tangents = np.gradient(pts, axis=0)
     norms = np.linalg.norm(tangents, axis=1, keepdims=True)

@@ -106,6 +106,20 @@ def test_trajectory_respects_limits_and_rests_at_the_ends(speed, accel):
     assert np.linalg.norm(mid.velocity_m_s) > 0
 
 
+def test_a_path_that_hooks_back_and_forth_is_flown_in_seconds_not_parked_on():
+    """Two turn-backs in a row are two stops with nothing between them: the segment took
+    1e8 s, and a vehicle on it hovered silently until the mission timed out."""
+    hook = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.95, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    traj = time_parametrise(hook, speed_m_s=1.0, accel_m_s2=1.5, lateral_accel_m_s2=1.5)
+    length = float(np.linalg.norm(np.diff(hook, axis=0), axis=1).sum())
+    assert traj.duration_s < length / 1.0 + 6.0  # cruise plus stopping and starting three times
+    b = int(np.argmin(np.linalg.norm(traj.positions_m - hook[1], axis=1)))
+    assert np.allclose(traj.positions_m[b + 1], hook[2])
+    between = traj.times_s[b + 1] - traj.times_s[b]  # the 5 cm between the two stops
+    assert between == pytest.approx(2 * np.sqrt(0.05 / 1.5))  # accelerating and braking over it
+    np.testing.assert_allclose(traj.sample(traj.duration_s).position_m, hook[-1])
+
+
 def _open_room(wall=False) -> Problem:
     occ = np.zeros((80, 80), dtype=bool)
     if wall:
