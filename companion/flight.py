@@ -470,13 +470,8 @@ class Flight:
                 failures_in_a_row += 1
                 self._plan_failures_in_a_row = failures_in_a_row
                 if failures_in_a_row >= self.config.max_plan_failures:
-                    action = self.config.unreachable_action
-                    self.log.failsafes.append(
-                        f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: held while "
-                        f"{failures_in_a_row} plans failed (last: {exc.status.value}); {action}")
-                    self.log.unreachable = True
-                    self.end = action
-                    self._done.set()
+                    self._give_up_unreachable(now, f"held while {failures_in_a_row} plans failed "
+                                                   f"(last: {exc.status.value})")
                     return
                 await self.clock.sleep(0.5)
                 self._need_plan.set()
@@ -613,9 +608,7 @@ class Flight:
             return False
         self.log.events.append(f"t={now:.1f}s: the vehicle has not caught up with its setpoint "
                                f"({self._lead_m:.2f} m) for {now - self._behind_since:.1f} s: replanning from where it is")
-        self._vehicle_behind, self._behind_since = False, None
-        self._hold_here()
-        self._need_plan.set()
+        self._replan_from_here()
         return True
 
     def _stall(self, now: float) -> bool:
@@ -798,14 +791,12 @@ class Flight:
         c = self.config
         if self.log.cruise_start_s is None:
             return
-        if self._progress_at is None or np.linalg.norm(position - self._progress_at[1]) > STUCK_MOVE_M:
-            if self._progress_at is not None:
-                self._stuck_replans = 0
-            self._progress_at = (now, np.array(position, dtype=float))
-            return
+        moved = self._progress_at is not None and np.linalg.norm(position - self._progress_at[1]) > STUCK_MOVE_M
+        if moved:
+            self._stuck_replans = 0
         on_purpose = self.paused or self._sensor_lost or self._map_lagging or self._waiting_since is not None \
             or self._plan_failures_in_a_row > 0
-        if on_purpose:
+        if self._progress_at is None or moved or on_purpose:
             self._progress_at = (now, np.array(position, dtype=float))
             return
         since = self._progress_at[0]
@@ -816,15 +807,23 @@ class Flight:
         self.log.events.append(f"t={now:.1f}s: no progress for {now - since:.0f} s ({self._hold_state(now)}): "
                                f"replanning from where it is")
         if self._stuck_replans > c.max_stuck_replans:
-            self.log.failsafes.append(f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: no "
-                                      f"progress after {c.max_stuck_replans} replans; {c.unreachable_action}")
-            self.log.unreachable = True
-            self.end = c.unreachable_action
-            self._done.set()
+            self._give_up_unreachable(now, f"no progress after {c.max_stuck_replans} replans")
             return
         self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
-        self._vehicle_behind, self._behind_since = False, None
         self._rate_smoothed = 1.0
+        self._replan_from_here()
+
+    def _give_up_unreachable(self, now: float, why: str) -> None:
+        """The goal-unreachable failsafe: report why, end the mission with `unreachable_action`."""
+        action = self.config.unreachable_action
+        self.log.failsafes.append(f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: {why}; {action}")
+        self.log.unreachable = True
+        self.end = action
+        self._done.set()
+
+    def _replan_from_here(self) -> None:
+        """Hold where the vehicle is and ask for a plan from there (no lead hold pending)."""
+        self._vehicle_behind, self._behind_since = False, None
         self._hold_here()
         self._need_plan.set()
 
