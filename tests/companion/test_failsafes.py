@@ -233,6 +233,27 @@ def test_a_start_cell_blocked_by_inflation_steps_to_the_nearest_free_cell():
     assert np.linalg.norm(path[1] - start) <= 1.0  # first a short step away
 
 
+def test_a_step_back_out_of_the_inflation_from_rest_is_flown_in_seconds():
+    """The vehicle at rest 8 cm inside the inflation of a voxel on its way: the path steps
+    back to the nearest free cell, then turns round it. Start and turn are both stops
+    less than a densified step apart; that segment once took 1.6e8 s, and the vehicle
+    hovered at the start until the mission timed out (the silent hovers of the benchmarks)."""
+    f, _ = make_flight()
+    start = np.array([1.03, 1.05, 1.05])
+    wall = start + np.array([0.5, 0.0, 0.0])  # its box is 0.47 m ahead: the start is blocked
+    idx = np.ravel_multi_index(tuple(((wall - f.map.origin_m) / f.map.resolution_m).astype(int)), f.map.shape)
+    f.map._logodds[idx] = 1.0
+    f.map._stamp[idx] = 1
+    path = f._plan_sync(start, "astar").path
+    step_back, onwards = path[1] - path[0], path[2] - path[1]
+    assert np.linalg.norm(step_back) < 0.1 and step_back @ onwards < 0  # the hook this is about
+    c = f.config
+    traj = time_parametrise(path, speed_m_s=c.speed_m_s, accel_m_s2=c.accel_m_s2,
+                            lateral_accel_m_s2=c.lateral_accel_m_s2, start_speed_m_s=0.0)
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    assert traj.duration_s < 1.5 * length / c.speed_m_s + 2.0
+
+
 @pytest.mark.parametrize("action", ["land", "return"])
 def test_unreachable_goal_holds_reports_then_acts_as_configured(monkeypatch, action):
     f, link = make_flight(max_plan_failures=3, unreachable_action=action)
