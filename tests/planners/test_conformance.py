@@ -60,7 +60,9 @@ def test_planner_finds_a_collision_free_path(planner, scenario):
         assert_collision_free(w, path)
     straight = float(np.linalg.norm(w.goal - w.start))
     assert result.length_m >= straight - 1e-6
-    assert result.length_m <= result.raw_length_m + 1e-6  # post-processing only shortens
+    # post-processing shortens; moving a corner out of an obstacle's way, where that is
+    # quicker to fly, may add a little
+    assert result.length_m <= 1.01 * result.raw_length_m + 1e-6
     json.dumps(result.to_json())  # serialisable
 
 

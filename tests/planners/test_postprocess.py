@@ -73,6 +73,62 @@ def test_smoothing_repairs_tight_corners():
     assert result.length_m <= result.raw_length_m + 1e-9
 
 
+def _flight_time_s(path) -> float:
+    return time_parametrise(path, speed_m_s=1.0, accel_m_s2=1.5, lateral_accel_m_s2=1.5).duration_s
+
+
+def _min_cruise_speed(path) -> float:
+    v = np.linalg.norm(time_parametrise(path, 1.0, 1.5, 1.5).velocities_m_s, axis=1)
+    return float(v[10:-10].min())
+
+
+def _box() -> Problem:
+    occ = np.zeros((100, 100), dtype=bool)
+    occ[30:50, 30:50] = True  # a box at x, y 3-5 m
+    return Problem(occ, np.zeros(2), 0.1, start=[5.05, 1.0], goal=[1.0, 9.0])
+
+
+def test_a_corner_that_touches_an_obstacle_moves_out_and_is_flown_round_not_slowed_at():
+    """Rounding a taut path's corner cuts into what it touches; the corner moves out of
+    the turn by the cut instead of being tightened to sharp."""
+    p = _box()
+    taut = np.array([[5.05, 1.0], [5.05, 5.05], [5.05 - 4 * np.sin(np.pi / 4), 5.05 + 4 * np.cos(np.pi / 4)]])
+    assert p.path_free(taut)  # north up the box's east side, then north-west past its corner
+    kept = postprocess._rounded_free(p, taut, 1.0, 0.05, move_corners=False)
+    curve = postprocess.smooth(p, taut)
+    assert p.path_free(curve) and p.path_free(kept)
+    np.testing.assert_allclose(curve[[0, -1]], taut[[0, -1]])
+    assert _min_cruise_speed(kept) < 0.55 < 0.75 < _min_cruise_speed(curve)
+    assert _flight_time_s(curve) < _flight_time_s(kept)
+    assert np.linalg.norm(curve - taut[1], axis=1).min() < 0.2  # it still turns at the corner
+
+
+def test_a_run_of_short_legs_round_an_edge_becomes_one_corner():
+    """Tightening leaves cell steps where a path bends round an edge; each caps its
+    neighbours' rounding at a fraction of a cell (measured: such turns flown at 0.4 m/s)."""
+    p = _box()
+    steps = np.array([[5.05, 1.0], [5.05, 4.98], [5.03, 5.06], [4.98, 5.1], [1.0, 9.0]])  # two 7 cm legs
+    assert p.path_free(steps)
+    merged = postprocess._merge_short_legs(p, steps, 0.25)
+    assert len(merged) == 3 and p.path_free(merged)
+    kept = postprocess._rounded_free(p, steps, 1.0, 0.05, move_corners=False)
+    curve = postprocess.smooth(p, steps)
+    assert p.path_free(curve)
+    assert _min_cruise_speed(kept) < 0.45 and _min_cruise_speed(curve) > 0.7
+    assert _flight_time_s(curve) < _flight_time_s(kept) - 0.1
+
+
+def test_a_wider_turn_is_taken_only_when_it_is_quicker():
+    """In a corridor one robot wide, moving the corner out lengthens the path more than the
+    wider turn saves: the curve keeps to the taut path, no longer than A*'s own."""
+    p = _corridor()
+    raw = create("astar", smooth=False).plan(p).raw_path
+    taut = postprocess.tighten(p, postprocess.shortcut(p, raw))
+    curve = postprocess.smooth(p, taut)
+    assert p.path_free(curve)
+    assert np.linalg.norm(np.diff(curve, axis=0), axis=1).sum() <= np.linalg.norm(np.diff(raw, axis=0), axis=1).sum()
+
+
 def test_smoothed_curve_is_free_and_continuous():
     p = problem("forest-3d")
     result = create("rrtconnect").plan(p)
@@ -194,3 +250,14 @@ def test_a_splice_follows_the_old_trajectory_until_the_new_one_starts():
         np.testing.assert_allclose(joined.sample(0.3 + t).position_m, new.sample(t).position_m, atol=1e-9)
     assert np.all(np.diff(joined.times_s) >= 0) and joined.accelerations_m_s2.shape == joined.positions_m.shape
     assert splice(old, 3.0, 3.0, new) is new
+
+
+def test_a_corner_tightened_to_sharp_is_flown_through_exactly_and_the_others_stay_round():
+    """A sharp corner splits the curve, so no sample chord cuts across it; before, one
+    corner that could not be rounded made the whole path the sharp polyline."""
+    wps = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [8.0, 4.0]])
+    curve = postprocess._rounded_curve(wps, np.array([1.0, 1.0, 0.0, 1.0]), 0.05)
+    assert np.linalg.norm(curve - wps[2], axis=1).min() < 1e-12  # on the sharp corner
+    assert np.linalg.norm(curve - wps[1], axis=1).min() > 0.1  # round the other
+    np.testing.assert_allclose(curve[[0, -1]], wps[[0, -1]])
+    assert np.linalg.norm(np.diff(curve, axis=0), axis=1).max() <= 0.05 + 1e-9
