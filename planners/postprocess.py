@@ -71,6 +71,11 @@ def _control_polygon(waypoints: np.ndarray, radii: np.ndarray) -> np.ndarray:
     return np.array(ctrl)
 
 
+def _segment_risks(problem: Problem, points: np.ndarray) -> np.ndarray:
+    """Per segment of the polyline `points`: -1 where blocked, else the largest risk cost it touches."""
+    return kernels.segment_risks(problem.grid3, problem.risk3, problem.has_risk, problem.to_cells3(points))
+
+
 def _merge_short_legs(problem: Problem, wps: np.ndarray, min_leg_m: float) -> np.ndarray:
     """`wps` with each run of corners joined by legs shorter than `min_leg_m` (the cell
     steps tightening leaves along an obstacle's edge) replaced by one corner where the
@@ -78,7 +83,6 @@ def _merge_short_legs(problem: Problem, wps: np.ndarray, min_leg_m: float) -> np
     risk zone and at most a cell longer. A run of short legs caps every rounding at a
     fraction of them: it was flown at half speed (0.12 m radius, measured)."""
     pts = [p for p in np.asarray(wps, dtype=float)]
-    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
     i = 1
     while i < len(pts) - 2:
         j = i
@@ -101,8 +105,8 @@ def _merge_short_legs(problem: Problem, wps: np.ndarray, min_leg_m: float) -> np
                 i = j + 1
                 continue
         run = np.vstack(pts[i - 1:j + 2])
-        old_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(run))
-        new_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(np.vstack([before, apex, after])))
+        old_risk = _segment_risks(problem, run)
+        new_risk = _segment_risks(problem, np.vstack([before, apex, after]))
         longer_m = np.linalg.norm(apex - before) + np.linalg.norm(after - apex) \
             - np.linalg.norm(np.diff(run, axis=0), axis=1).sum()
         if (new_risk >= 0).all() and new_risk.max() <= max(old_risk.max(), 0.0) + 1e-6 \
@@ -129,7 +133,6 @@ def _clear_corners(problem: Problem, wps: np.ndarray, moved: np.ndarray, radii: 
     Why by hand: no library smoother knows a grid's inflation. A taut path touches the
     obstacle on the inside of each turn, just where rounding cuts; a corner moved out
     by the cut is rounded at its radius instead of being tightened to a sharp one."""
-    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
     any_moved = False
     for i in corners:
         prev_seg, next_seg = wps[i] - moved[i - 1], moved[i + 1] - wps[i]
@@ -146,7 +149,7 @@ def _clear_corners(problem: Problem, wps: np.ndarray, moved: np.ndarray, radii: 
             c = min(r, 0.45 * lp, 0.45 * ln)
             corner = wps[i] + outward * _rounding_cut(c, a, b)
             legs = np.vstack([moved[i - 1], corner, moved[i + 1]])
-            legs_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(legs))
+            legs_risk = _segment_risks(problem, legs)
             if (legs_risk >= 0).all() and (legs_risk <= leg_limit[i - 1:i + 1] + 1e-6).all():
                 moved[i], radii[i], any_moved = corner, r, True
                 break
@@ -213,33 +216,36 @@ def smooth(
     spacing = spacing_m or min(problem.resolution_m / 2, 0.25)
     if len(wps) <= 2:
         return resample(wps, spacing)
-    curves = [c for c in (_rounded_free(problem, wps, corner_radius_m, spacing, move_corners=False),
-                          _rounded_free(problem, _merge_short_legs(problem, wps, 2.5 * problem.resolution_m),
-                                        corner_radius_m, spacing, move_corners=True)) if c is not None]
+    kept, repaired = _rounded_free(problem, wps, corner_radius_m, spacing, move_corners=False)
+    merged = _merge_short_legs(problem, wps, 2.5 * problem.resolution_m)
+    if kept is not None and not repaired and len(merged) == len(wps):
+        return kept  # no corner cut anything and nothing merged: moving corners would change nothing
+    moved, _ = _rounded_free(problem, merged, corner_radius_m, spacing, move_corners=True)
+    curves = [c for c in (kept, moved) if c is not None]
     if not curves:
         return wps.copy()  # the shortcut polyline: free by construction
     return min(curves, key=lambda c: time_parametrise(c, JUDGE_SPEED_M_S, JUDGE_ACCEL_M_S2, JUDGE_ACCEL_M_S2).duration_s)
 
 
 def _rounded_free(problem: Problem, wps: np.ndarray, corner_radius_m: float, spacing: float,
-                  move_corners: bool) -> np.ndarray | None:
+                  move_corners: bool) -> tuple[np.ndarray | None, bool]:
     """The rounded curve of the free polyline `wps`, repaired until it is free and no
-    deeper in the risk zone than the polyline; None if the repairs run out."""
+    deeper in the risk zone than the polyline (None if the repairs run out), and whether
+    it needed repairs."""
     radii = np.full(len(wps), float(corner_radius_m))
-    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
     # Risk the polyline takes on each side of each corner: the curve may not exceed it.
-    leg_risk = np.maximum(kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(wps)), 0.0)
+    leg_risk = np.maximum(_segment_risks(problem, wps), 0.0)
     corner_risk = np.maximum(np.concatenate([[leg_risk[0]], leg_risk]), np.concatenate([leg_risk, [leg_risk[-1]]]))
     moved = wps.copy()
     cleared = np.full(len(wps), not move_corners)  # corners already moved out (or not to be)
-    for _ in range(_MAX_REPAIRS):
+    for attempt in range(_MAX_REPAIRS):
         curve = _rounded_curve(moved, radii, spacing)
-        seg_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(curve))
+        seg_risk = _segment_risks(problem, curve)
         mid = 0.5 * (curve[:-1] + curve[1:])
         nearest = np.argmin(np.linalg.norm(mid[:, None, :] - moved[None, :, :], axis=2), axis=1)
         bad = (seg_risk < 0) | (seg_risk > corner_risk[nearest] + 1e-6)
         if not bad.any():
-            return curve
+            return curve, attempt > 0
         # The corners nearest to where the curve went wrong: move them out of their turns
         # (once each), else tighten them, down to sharp; where one is sharp already, the
         # curve there is its neighbours' doing: tighten them.
@@ -252,7 +258,7 @@ def _rounded_free(problem: Problem, wps: np.ndarray, corner_radius_m: float, spa
         corners = np.unique(np.clip(np.concatenate([corners, pinned - 1, pinned + 1]), 1, len(wps) - 2))
         radii[corners] *= 0.4
         radii[radii < problem.resolution_m / 2] = 0.0
-    return None
+    return None, True
 
 
 def refine(problem: Problem, raw_path: np.ndarray, corner_radius_m: float = DEFAULT_CORNER_RADIUS_M) -> np.ndarray:
@@ -293,9 +299,8 @@ def blend_start(problem: Problem, path: np.ndarray, heading, blend_m: float = 1.
     u = np.linspace(0.0, 1.0, max(int(np.ceil(blend_m / (spacing_m or min(problem.resolution_m / 2, 0.25)))), 4) + 1)
     u = u[:, None]
     curve = (1 - u) ** 3 * pts[0] + 3 * u * (1 - u) ** 2 * c1 + 3 * u ** 2 * (1 - u) * c2 + u ** 3 * rejoin
-    grid, risk, use_risk = problem.grid3, problem.risk3, problem.has_risk
-    new_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(curve))
-    old_risk = kernels.segment_risks(grid, risk, use_risk, problem.to_cells3(np.vstack([pts[:j + 1], rejoin])))
+    new_risk = _segment_risks(problem, curve)
+    old_risk = _segment_risks(problem, np.vstack([pts[:j + 1], rejoin]))
     if (new_risk < 0).any() or new_risk.max() > max(old_risk.max(), 0.0) + 1e-6:
         return pts.copy()
     rest = pts[j + 1:]

@@ -94,7 +94,7 @@ def test_a_corner_that_touches_an_obstacle_moves_out_and_is_flown_round_not_slow
     p = _box()
     taut = np.array([[5.05, 1.0], [5.05, 5.05], [5.05 - 4 * np.sin(np.pi / 4), 5.05 + 4 * np.cos(np.pi / 4)]])
     assert p.path_free(taut)  # north up the box's east side, then north-west past its corner
-    kept = postprocess._rounded_free(p, taut, 1.0, 0.05, move_corners=False)
+    kept, _ = postprocess._rounded_free(p, taut, 1.0, 0.05, move_corners=False)
     curve = postprocess.smooth(p, taut)
     assert p.path_free(curve) and p.path_free(kept)
     np.testing.assert_allclose(curve[[0, -1]], taut[[0, -1]])
@@ -111,7 +111,7 @@ def test_a_run_of_short_legs_round_an_edge_becomes_one_corner():
     assert p.path_free(steps)
     merged = postprocess._merge_short_legs(p, steps, 0.25)
     assert len(merged) == 3 and p.path_free(merged)
-    kept = postprocess._rounded_free(p, steps, 1.0, 0.05, move_corners=False)
+    kept, _ = postprocess._rounded_free(p, steps, 1.0, 0.05, move_corners=False)
     curve = postprocess.smooth(p, steps)
     assert p.path_free(curve)
     assert _min_cruise_speed(kept) < 0.45 and _min_cruise_speed(curve) > 0.7
