@@ -297,6 +297,7 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
     times = [t for t, *_ in track]
     plan_times = log.plan_times_s if log else []
     timing = flight_timing(log, speed_m_s) if log else {}
+    from companion.tracking_error import tracking_errors
     return {
         "world": world.name,
         "success": bool(log and log.reached_goal and log.landed and not collisions and not error),
@@ -324,5 +325,8 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         **(usage or {}),
         "error": error,
         "first_plan_path": log.first_path_m if log else [],
+        "tracking": tracking_errors(log.setpoints, log.track) if log else {},
         "track": [[round(v, 3) for v in p] for p in track[::5]],
+        "setpoints": [[round(v, 3) for v in p] for p in (log.setpoints if log else [])],
+        "track_full": [[round(v, 3) for v in p] for p in track],
     }

@@ -140,6 +140,9 @@ class FlightLog:
     replans: int = 0
     plan_failures: int = 0
     track: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, z
+    # Beside each track point, what was asked: t, setpoint x, y, z, velocity x, y, z and the
+    # reference's kind (0 follow, 1 trajectory held, 2 hold point): tracking error is measured from it.
+    setpoints: list[tuple[float, ...]] = field(default_factory=list)
     reached_goal: bool = False
     landed: bool = False
     events: list[str] = field(default_factory=list)
@@ -721,6 +724,9 @@ class Flight:
         self.log.setpoint_wall_s.append(wall_s)
         self.log.setpoint_vehicle_s.append(vehicle_s)
         self.log.track.append((vehicle_s, *map(float, self.link.position_m)))
+        position, velocity, _ = reference.setpoint(vehicle_s)
+        kind = 2 if reference.trajectory is None else (1 if reference.frozen_at_s is not None else 0)
+        self.log.setpoints.append((vehicle_s, *map(float, position), *map(float, velocity), kind))
 
     def _start_stream(self) -> None:
         if self._stream is None:

@@ -1,0 +1,65 @@
+"""How well the vehicle followed its setpoints: error along and across the path, by phase.
+
+Pure: it takes the flight log's setpoints and the positions read back when each went
+out, and says how far the vehicle was from what it was asked, split into the phases
+where autopilots differ (cruising straight, turning, climbing, held or stopping). This
+is what sizes the tracking margin and tells one autopilot from another.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MOVING_ABOVE_M_S = 0.2  # a setpoint slower than this is a hold or a stop
+TURN_ABOVE_DEG_S = 20.0  # the setpoint's heading turning faster than this is a turn
+CLIMB_ABOVE_M_S = 0.3  # vertical setpoint speed above this is a climb or a descent
+
+FOLLOW, FROZEN, HOLD = 0, 1, 2  # the reference's kind, as `FlightLog.setpoints` records it
+
+
+def _stats(values: np.ndarray, prefix: str) -> dict:
+    if not len(values):
+        return {f"{prefix}_p50_m": None, f"{prefix}_p95_m": None, f"{prefix}_max_m": None}
+    return {f"{prefix}_p50_m": round(float(np.percentile(values, 50)), 3),
+            f"{prefix}_p95_m": round(float(np.percentile(values, 95)), 3),
+            f"{prefix}_max_m": round(float(np.max(values)), 3)}
+
+
+def tracking_errors(setpoints, track) -> dict:
+    """`setpoints` (N, 8): t, setpoint xyz, velocity xyz, kind; `track` (N, 4): t, xyz, the
+    position read when each setpoint went out. Distances in metres; "along" is positive
+    ahead of the setpoint, negative behind it."""
+    sp = np.asarray(setpoints, dtype=float).reshape(-1, 8)
+    tr = np.asarray(track, dtype=float).reshape(-1, 4)
+    n = min(len(sp), len(tr))
+    if n < 2:
+        return {"samples": n}
+    sp, tr = sp[:n], tr[:n]
+    ok = np.isfinite(sp[:, 1:7]).all(axis=1) & np.isfinite(tr[:, 1:]).all(axis=1)
+    sp, tr = sp[ok], tr[ok]
+    t, position_sp, velocity_sp, kind = sp[:, 0], sp[:, 1:4], sp[:, 4:7], sp[:, 7].astype(int)
+    error = tr[:, 1:] - position_sp
+    distance = np.linalg.norm(error, axis=1)
+    speed = np.linalg.norm(velocity_sp, axis=1)
+    moving = (kind == FOLLOW) & (speed > MOVING_ABOVE_M_S)
+    unit = np.zeros_like(velocity_sp)
+    unit[moving] = velocity_sp[moving] / speed[moving, None]
+    along = np.einsum("ij,ij->i", error, unit)
+    across = np.linalg.norm(error - along[:, None] * unit, axis=1)
+    # Heading rate of the horizontal setpoint velocity (deg/s), for the turns.
+    heading = np.unwrap(np.arctan2(velocity_sp[:, 1], velocity_sp[:, 0]))
+    dt = np.maximum(np.gradient(t), 1e-3)
+    turn_rate = np.degrees(np.abs(np.gradient(heading) / dt))
+    horizontal = np.linalg.norm(velocity_sp[:, :2], axis=1) > MOVING_ABOVE_M_S
+    turning = moving & horizontal & (turn_rate > TURN_ABOVE_DEG_S)
+    climbing = moving & (np.abs(velocity_sp[:, 2]) > CLIMB_ABOVE_M_S)
+    straight = moving & ~turning & ~climbing
+    held = ~moving
+    out = {"samples": int(len(t)), **_stats(distance, "error"), **_stats(distance[moving], "moving_error"),
+           **_stats(across[moving], "across"),
+           "along_p5_m": round(float(np.percentile(along[moving], 5)), 3) if moving.any() else None,
+           "along_p95_m": round(float(np.percentile(along[moving], 95)), 3) if moving.any() else None}
+    for name, mask in (("straight", straight), ("turn", turning), ("climb", climbing), ("held", held)):
+        out[f"{name}_share"] = round(float(mask.mean()), 3)
+        out.update(_stats(distance[mask], name))
+    return out
