@@ -58,15 +58,22 @@ def register_into(bsub) -> None:
     s.add_argument("--scenarios", default=DEFAULT_WORLDS, help="comma-separated 3D built-in worlds or globs")
     s.add_argument("--planners", default="astar,rrtconnect", help="used for the first plan and for replanning")
     s.add_argument("--runs", type=int, default=5, help="seeds per world x planner")
-    s.add_argument("--speed", type=float, default=1.0, metavar="K", help="SITL speed factor")
+    s.add_argument("--speed", type=float, default=1.0, metavar="K",
+                   help="SITL speed factor (with --autopilot px4: PX4_SIM_SPEED_FACTOR)")
+    s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
+                   help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower "
+                        "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
     s.add_argument("--out", default="out/bench-flights", metavar="DIR", help="runs.csv, summary.md, reports")
     s.set_defaults(handler=run_flights)
 
 
 def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
-             extra: tuple = ()) -> dict:
-    """One `trilha demo` run; its report, or a failure record when it crashed or hung."""
+             extra: tuple = (), autopilot: str = "sitl") -> dict:
+    """One `trilha demo` run; its report, or a failure record when it crashed or hung.
+    `autopilot="px4"` boots a fresh PX4 SITL for the run and flies it through the follower."""
+    if autopilot == "px4":
+        return _fly_px4(world, planner, seed, speed, report, timeout_s, extra)
     cmd = [sys.executable, "-m", "companion", "demo", "--world", world, "--planner", planner, "--replanner", planner,
            "--seed", str(seed), "--speed", str(speed), "--report", str(report), "--png", "", *extra]
     try:
@@ -74,6 +81,31 @@ def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, ti
                               env=dict(os.environ, PYTHONWARNINGS="ignore"))
     except subprocess.TimeoutExpired:
         return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
+    if not report.exists():
+        tail = proc.stderr.strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+        return {"success": False, "error": f"crashed: {tail[0]}", "collisions": []}
+    return json.loads(report.read_text())
+
+
+def _fly_px4(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
+             extra: tuple = ()) -> dict:
+    from companion import px4_sitl
+
+    try:
+        px4 = px4_sitl.start(speed_factor=speed)
+    except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
+        return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
+    try:
+        cmd = [sys.executable, "-m", "companion", "demo", "--world", world, "--planner", planner,
+               "--replanner", planner, "--seed", str(seed), "--follow", px4_sitl.GCS_URL,
+               "--connect", px4_sitl.OFFBOARD_URL, "--report", str(report), "--png", "", *extra]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                                  env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        except subprocess.TimeoutExpired:
+            return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
+    finally:
+        px4.stop()
     if not report.exists():
         tail = proc.stderr.strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
         return {"success": False, "error": f"crashed: {tail[0]}", "collisions": []}
@@ -95,6 +127,9 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 max_rss_mb=r.get("max_rss_mb"), error=r.get("error") or "",
                 plan_time_mean_s=r.get("plan_time_mean_s"), plan_time_std_s=r.get("plan_time_std_s"),
                 battery_used_pct=r.get("battery_used_pct"),
+                tracking_error_p95_m=(r.get("tracking") or {}).get("error_p95_m"),
+                tracking_error_max_m=(r.get("tracking") or {}).get("error_max_m"),
+                stalled_s=r.get("stalled_s"), guard_trips=r.get("guard_trips", 0),
                 latencies=r.get("replan_latencies_s") or [])
 
 
@@ -102,13 +137,15 @@ def _fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:
     return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else format(value * scale, spec)
 
 
-def summarise(rows: list[dict], speed: float) -> str:
-    lines = [f"speed factor {speed:g}; every cell pools its runs (latency: every replan of every run)", "",
+def summarise(rows: list[dict], speed: float, autopilot: str = "Trilha's SITL") -> str:
+    lines = [f"{autopilot}, speed factor {speed:g}; every cell pools its runs (latency: every replan of every run); "
+             "min clearance is beyond the robot radius; tracking error is the vehicle's distance from its setpoint", "",
              "| world | planner | success | collisions | replans (mean) | replan latency p95 ms | "
              "setpoint jitter p99 ms (worst run) | flight time / (length/speed + take-off + landing) mean (max) | "
              "cruise time / (length/speed) mean (max) | without waits | without waits or unseen slowing | "
-             "min clearance m |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "min clearance m | tracking error p95 m mean (max) | tracking error max m | stalled s mean (max) | "
+             "guard trips |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     cells = sorted({(r["world"], r["planner"]) for r in rows}, key=lambda c: (c[0], c[1]))
     for world, planner in cells:
         cell = [r for r in rows if r["world"] == world and r["planner"] == planner]
@@ -120,6 +157,9 @@ def summarise(rows: list[dict], speed: float) -> str:
         noslow = [r["cruise_time_ratio_without_waits_or_slowing"] for r in cell
                   if r.get("cruise_time_ratio_without_waits_or_slowing") is not None]
         clear = [r["min_clearance_m"] for r in cell if r["min_clearance_m"] is not None]
+        track95 = [r["tracking_error_p95_m"] for r in cell if r.get("tracking_error_p95_m") is not None]
+        trackmax = [r["tracking_error_max_m"] for r in cell if r.get("tracking_error_max_m") is not None]
+        stalled = [r["stalled_s"] for r in cell if r.get("stalled_s") is not None]
         lines.append(
             f"| {world} | {planner} | {sum(r['success'] for r in cell)}/{len(cell)} | "
             f"{sum(r['collisions'] for r in cell)} | {np.mean([r['replans'] for r in cell]):.1f} | "
@@ -128,7 +168,11 @@ def summarise(rows: list[dict], speed: float) -> str:
             f"{_fmt(np.mean(ratio) if ratio else None, '.2f')} ({_fmt(max(ratio) if ratio else None, '.2f')}) | "
             f"{_fmt(np.mean(nowait) if nowait else None, '.2f')} | "
             f"{_fmt(np.mean(noslow) if noslow else None, '.2f')} ({_fmt(max(noslow) if noslow else None, '.2f')}) | "
-            f"{_fmt(min(clear) if clear else None, '.3f')} |")
+            f"{_fmt(min(clear) if clear else None, '.3f')} | "
+            f"{_fmt(np.mean(track95) if track95 else None, '.2f')} ({_fmt(max(track95) if track95 else None, '.2f')}) | "
+            f"{_fmt(max(trackmax) if trackmax else None, '.2f')} | "
+            f"{_fmt(np.mean(stalled) if stalled else None, '.1f')} ({_fmt(max(stalled) if stalled else None, '.1f')}) | "
+            f"{sum(r.get('guard_trips') or 0 for r in cell)} |")
     lines += _dissertation_flights(rows)
     failures = [r for r in rows if not r["success"]]
     if failures:
@@ -189,9 +233,9 @@ def run_flights(args) -> int:
     jobs = [(w, p, s) for w in worlds for p in planners for s in range(args.runs)]
     t0 = time.monotonic()
     flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
-                     lambda j, report: fly_once(*j, args.speed, report, args.timeout))
+                     lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot))
     rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
-    summary = summarise(rows, args.speed)
+    summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4" else "Trilha's SITL")
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
     summary += "\n\n" + "\n".join(f"![{f.stem}]({f.name})" for f in figs)
     _write(out, rows, summary, fields=[k for k in rows[0] if k != "latencies"])

@@ -33,7 +33,9 @@ from companion.outlier_process import OutlierFilterProcess
 from companion.planning import nearest_free, problem_from_grid, unseen_climb_cost, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
+from companion import guard
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
+from companion.tracking_error import TrackingMonitor, correct_setpoint
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
@@ -83,6 +85,17 @@ class FlightConfig:
     # trajectory within a few centimetres, and a path on the inflated boundary grazed a
     # wall once in 30 real-time flights (2 mm).
     tracking_margin_m: float = 0.1
+    # ... the least margin: the margin planned with follows the vehicle's measured distance
+    # from its setpoints (p95 over the last 20 s, `TrackingMonitor`) up to this. PX4 SIH holds
+    # a fixed setpoint only within 0.5-0.6 m (p95), Trilha's ideal SITL within centimetres.
+    max_tracking_margin_m: float = 0.5
+    # The outer loop on the vehicle's error (`correct_setpoint`): 0 sends the trajectory as it is.
+    tracking_correction_gain: float = 1.5
+    # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
+    # at its velocity comes within the robot radius plus this of a mapped obstacle: hold
+    # pushed away from it, and replan; a negative margin turns the guard off.
+    guard_trip_margin_m: float = 0.1
+    guard_lookahead_s: float = 0.5
     # The trajectory may lead the vehicle by at most this much: a vehicle that falls behind
     # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
     # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
@@ -162,6 +175,8 @@ class FlightLog:
     cruise_start_s: float | None = None
     stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
     lead_holds: int = 0  # times the trajectory waited for a vehicle that fell behind it
+    guard_trips: int = 0  # times the guard held the vehicle away from a mapped obstacle
+    margins_m: list[float] = field(default_factory=list)  # the tracking margin each plan was made with
     slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
     helper_cpu_s: float | None = None  # the outlier filter's helper process, as it reported when closed
     helper_max_rss_mb: float | None = None
@@ -220,6 +235,9 @@ class Flight:
         self._helper_failure_logged = False
         self._reported_send_error: str | None = None
         self.paused = False  # an operator's hold (the service's POST /command)
+        self.tracking = TrackingMonitor()
+        self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
+        self._guard_until = -np.inf  # vehicle time until which a guard hold stands
         self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
@@ -336,7 +354,20 @@ class Flight:
     # --- planning --------------------------------------------------------------------
 
     def _planning_radius_m(self) -> float:
-        return self.config.robot_radius_m + self.config.tracking_margin_m
+        """The robot radius plus the margin of the plan being flown: checks of the trajectory
+        ahead use the margin it was planned with, or they would flag it as blocked."""
+        return self.config.robot_radius_m + self._margin_m
+
+    def _measured_margin_m(self, now: float) -> float:
+        """The margin for the next plan: the vehicle's p95 distance from its setpoints, in
+        0.05 m steps (a margin that changes every plan would make the blockage check flap),
+        between `tracking_margin_m` and `max_tracking_margin_m`."""
+        c = self.config
+        measured = self.tracking.percentile_m(now)
+        if measured is None:
+            return max(self._margin_m, c.tracking_margin_m)
+        stepped = math.ceil(measured / 0.05 - 1e-9) * 0.05
+        return float(np.clip(stepped, c.tracking_margin_m, max(c.max_tracking_margin_m, c.tracking_margin_m)))
 
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> "PlannedPath":
@@ -448,6 +479,8 @@ class Flight:
                 if not held and speed > 0.2:
                     heading = at_splice.velocity_m_s
                     runout = self._runout(now + lead_s - self.trajectory_t0, speed)
+            elif self.hold_point is not None and now < self._guard_until:
+                start, speed = self.hold_point.copy(), 0.0  # the guard's hold: where the vehicle goes
             else:
                 start, speed = self.link.position_m.copy(), 0.0
             name = self.config.planner if first else self.config.replanner
@@ -460,10 +493,24 @@ class Flight:
                     clearance = track.radius_m + self.config.robot_radius_m + self._moving_margin() + 0.3
                     evade = evasion_targets(track, start, now + lead_s, clearance)
             t0 = time.perf_counter()
+            margin = self._measured_margin_m(now)
             try:
                 async with self._map_lock:
-                    planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                      self.tracker.snapshot(now), heading, runout)
+                    try:
+                        self._margin_m = margin
+                        planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                          self.tracker.snapshot(now), heading, runout)
+                    except PlanningError as exc:
+                        if margin <= self.config.tracking_margin_m or exc.status.value == "invalid_goal":
+                            raise
+                        # Too tight for the margin the vehicle's tracking asks for: fly it with
+                        # the least margin rather than not at all (the guard still watches).
+                        self.log.events.append(f"t={now:.1f}s: no path with a {margin:.2f} m tracking margin "
+                                               f"({exc.status.value}): planning with "
+                                               f"{self.config.tracking_margin_m:.2f} m")
+                        self._margin_m = self.config.tracking_margin_m
+                        planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                          self.tracker.snapshot(now), heading, runout)
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -480,6 +527,7 @@ class Flight:
                 self._need_plan.set()
                 continue
             self.log.plan_times_s.append(time.perf_counter() - t0)
+            self.log.margins_m.append(round(self._margin_m, 3))
             failures_in_a_row = self._plan_failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
             # Already held at the splice point: no stopping distance to fly.
@@ -726,11 +774,48 @@ class Flight:
         self.log.track.append((vehicle_s, *map(float, self.link.position_m)))
         position, velocity, _ = reference.setpoint(vehicle_s)
         kind = 2 if reference.trajectory is None else (1 if reference.frozen_at_s is not None else 0)
+        self.tracking.add(vehicle_s, position, self.link.position_m)
         self.log.setpoints.append((vehicle_s, *map(float, position), *map(float, velocity), kind))
+
+    def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
+        """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
+        position_m = correct_setpoint(position_m, self.link.position_m, self.config.tracking_correction_gain)
+        self.link.send_setpoint_blocking(position_m, velocity_m_s, yaw_deg, acceleration_m_s2)
+
+    def _guard(self, now: float) -> None:
+        """Hold the vehicle away from a mapped obstacle that it is at, or about to be at
+        (`companion.guard`), and replan from there. The planned path kept its margin; this is
+        for a vehicle that does not keep to it."""
+        c = self.config
+        if c.guard_trip_margin_m < 0 or self.log.cruise_start_s is None or now < self._guard_until:
+            return
+        position, velocity = self.link.position_m.copy(), self.link.velocity_m_s.copy()
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+            return
+        reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
+        centres = self.map.occupied_centres_near(position, reach)
+        # The vehicle's own course over `guard_lookahead_s` (an instant brake after that
+        # latency): the full stopping path, straight on, would trip in every turn near a wall.
+        verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
+                              c.guard_trip_margin_m, self._margin_m, brake_m_s2=1e9, latency_s=c.guard_lookahead_s)
+        if verdict.escape_point_m is None:
+            return
+        self.log.guard_trips += 1
+        self.log.failsafes.append(f"t={now:.1f}s: guard: the vehicle at {np.round(position, 2).tolist()} "
+                                  f"({float(np.linalg.norm(velocity)):.2f} m/s) comes {verdict.clearance_m:.2f} m "
+                                  f"from a mapped obstacle: holding at {np.round(verdict.escape_point_m, 2).tolist()} "
+                                  f"and replanning")
+        self._guard_until = now + 1.0
+        self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
+        self._vehicle_behind, self._behind_since = False, None
+        self.trajectory = None
+        self.hold_point = verdict.escape_point_m
+        self._publish()
+        self._need_plan.set()
 
     def _start_stream(self) -> None:
         if self._stream is None:
-            self._stream = SetpointStream(self.link.send_setpoint_blocking, self.clock, self.config.setpoint_rate_hz,
+            self._stream = SetpointStream(self._send_setpoint, self.clock, self.config.setpoint_rate_hz,
                                           on_sent=self._on_sent)
         if not self._stream.running:
             self._publish()
@@ -744,6 +829,7 @@ class Flight:
             while not self._done.is_set():
                 self._publish()
                 now = self.clock.now()
+                self._guard(now)
                 pos = self.link.position_m
                 if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
                         and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:

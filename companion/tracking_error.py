@@ -63,3 +63,48 @@ def tracking_errors(setpoints, track) -> dict:
         out[f"{name}_share"] = round(float(mask.mean()), 3)
         out.update(_stats(distance[mask], name))
     return out
+
+
+class TrackingMonitor:
+    """The vehicle's recent distance from its setpoints, as it flies: what the planning
+    margin must cover on this autopilot. Appended from the setpoint stream's thread
+    (a deque append is atomic), read on the decision loop."""
+
+    def __init__(self, window_s: float = 20.0, max_samples: int = 4000):
+        from collections import deque
+
+        self.window_s = window_s
+        self._samples: "deque[tuple[float, float]]" = deque(maxlen=max_samples)
+
+    def add(self, t_s: float, setpoint_m, position_m) -> None:
+        distance = float(np.linalg.norm(np.asarray(position_m, dtype=float) - np.asarray(setpoint_m, dtype=float)))
+        if np.isfinite(distance):
+            self._samples.append((t_s, distance))
+
+    def percentile_m(self, now_s: float, q: float = 95.0, min_samples: int = 20) -> float | None:
+        """The q-th percentile of the distance over the last `window_s`; None with too few samples."""
+        recent = [d for t, d in list(self._samples) if now_s - t <= self.window_s]
+        if len(recent) < min_samples:
+            return None
+        return float(np.percentile(recent, q))
+
+
+def correct_setpoint(setpoint_m, position_m, gain: float, max_m: float = 0.5) -> np.ndarray:
+    """The position to send so that the autopilot's own position loop pulls harder toward
+    `setpoint_m`: the setpoint moved on by `gain` times the vehicle's error, at most `max_m`.
+
+    Why: PX4's position loop (MPC_XY_P 0.95 /s) leaves its estimate 0.5-0.6 m (p95) from a
+    fixed setpoint in SIH, because the estimate keeps moving under it; the companion sees the
+    same estimate and closes an outer loop on it. Measured on `companion.response`'s
+    sequence, one PX4 SIH run per gain 0 / 1 / 2: hover p95 0.59 / 0.50 / 0.37 m, cruise
+    0.53 / 0.33 / 0.44 m, after a dead stop 1.09 / 0.56 / 0.42 m, but a 2 m position step
+    overshoots 0.15 / 0.34 / 0.65 m; the companion's default is 1.5."""
+    setpoint = np.asarray(setpoint_m, dtype=float)
+    error = setpoint - np.asarray(position_m, dtype=float)
+    if gain <= 0 or not np.all(np.isfinite(error)):
+        return setpoint
+    push = gain * error
+    norm = float(np.linalg.norm(push))
+    if norm > max_m:
+        push *= max_m / norm
+    return setpoint + push

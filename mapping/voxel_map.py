@@ -189,6 +189,20 @@ class VoxelMap:
         occupied = (self._logodds > 0).reshape(self.shape)
         return OccupancyGrid(occupied, self.origin_m.copy(), self.resolution_m)
 
+    def occupied_centres_near(self, centre_m, half_extent_m: float) -> np.ndarray:
+        """Centres (N, 3) of the occupied voxels in the box `centre_m` +- `half_extent_m`:
+        a cheap local query (it reads only that window), for checks at the setpoint rate."""
+        c = np.asarray(centre_m, dtype=float).reshape(3)
+        if not np.all(np.isfinite(c)):
+            return np.zeros((0, 3))
+        lo = np.clip(np.floor((c - half_extent_m - self.origin_m) / self.resolution_m).astype(np.int64), 0, self._shape_arr)
+        hi = np.clip(np.ceil((c + half_extent_m - self.origin_m) / self.resolution_m).astype(np.int64), 0, self._shape_arr)
+        if np.any(hi <= lo):
+            return np.zeros((0, 3))
+        window = self._logodds.reshape(self.shape)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] > 0
+        cells = np.argwhere(window)
+        return self.origin_m + (cells + lo + 0.5) * self.resolution_m
+
     def known_grid(self) -> np.ndarray:
         """True where the voxel has been observed (free or occupied)."""
         return (self._stamp != 0).reshape(self.shape)

@@ -114,8 +114,11 @@ class Autopilot:
     """The simulated flight controller: modes, commands, setpoint tracking, battery."""
 
     def __init__(self, start_enu: np.ndarray, params: VehicleParams | None = None,
-                 battery: BatteryParams | None = None, default_takeoff_m: float | None = None):
+                 battery: BatteryParams | None = None, default_takeoff_m: float | None = None,
+                 rng: np.random.Generator | None = None):
         self.params = params or VehicleParams()
+        self._rng = rng or np.random.default_rng(0)
+        self._estimate_bias = np.zeros(3)  # see VehicleParams.estimate_bias_*
         start = np.asarray(start_enu, dtype=float)
         self.home = np.array([start[0], start[1], 0.0])
         self.state = VehicleState(position_m=self.home.copy())
@@ -260,7 +263,7 @@ class Autopilot:
             self.battery.update(0.0, False, dt)
             return
         sp = self._current_setpoint()
-        acc = controller_acceleration(self.state, sp, self.params, self._integral, dt)
+        acc = controller_acceleration(self._estimated_state(dt), sp, self.params, self._integral, dt)
         self.state = step(self.state, acc, sp.yaw_rad, sp.yaw_rate_rad_s, dt, self.params, self.armed, wind_m_s)
         self.battery.update(self.state.thrust_fraction, self.armed, dt)
         self._transitions()
@@ -325,6 +328,21 @@ class Autopilot:
             self._landed_at = None
 
     # --- helpers ---------------------------------------------------------------------
+
+    def _estimated_state(self, dt: float) -> VehicleState:
+        """The state as the controller sees it: the velocity with the estimate's bias (airborne)."""
+        p = self.params
+        sigma = np.array([p.estimate_bias_xy_m_s, p.estimate_bias_xy_m_s, p.estimate_bias_z_m_s])
+        if not sigma.any():
+            return self.state
+        if self.state.on_ground or not self.armed:
+            self._estimate_bias[:] = 0.0
+            return self.state
+        a = np.exp(-dt / p.estimate_bias_tau_s)
+        self._estimate_bias = a * self._estimate_bias + sigma * np.sqrt(1 - a * a) * self._rng.standard_normal(3)
+        seen = self.state.copy()
+        seen.velocity_m_s = seen.velocity_m_s + self._estimate_bias
+        return seen
 
     def _hold_here(self) -> None:
         self._hold_point = self.state.position_m.copy()

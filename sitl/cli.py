@@ -27,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, metavar="K", help="simulated seconds per wall second")
     p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--response", choices=("px4", "ideal"), default="px4",
+                   help="the vehicle's control response: calibrated on PX4 SIH (default: gains, limits and the "
+                        "estimate's wander), or the ideal one that follows setpoints within centimetres")
     p.add_argument("--report", default=None, metavar="FILE", help="write the referee's JSON report here at exit")
     p.add_argument("--log", default=None, metavar="FILE", help="JSON-lines ground-truth log (10 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
@@ -105,7 +108,8 @@ def run(args) -> int:
     config = SitlConfig(mavlink=args.mavlink, gcs=gcs, sensors=sensors, speed=args.speed, home=home,
                         seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera, renderer=args.renderer,
                         duration_s=args.duration, wait_for_sensors=args.wait_for_sensors,
-                        wind_m_s=wind, gust_m_s=args.gusts, position_noise_m=args.position_noise)
+                        wind_m_s=wind, gust_m_s=args.gusts, position_noise_m=args.position_noise,
+                        response=args.response)
     try:
         report = asyncio.run(Sitl(world, config).run())
     except OSError as exc:

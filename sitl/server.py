@@ -45,6 +45,7 @@ class SitlConfig:
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, ENU
     gust_m_s: float = 0.0  # standard deviation of the gusts around it
     position_noise_m: float = 0.0  # std dev of the position the vehicle reports (seeded)
+    response: str = "px4"  # the vehicle's control response: "px4" (calibrated on PX4 SIH) or "ideal"
 
 
 def handle_signals(stop: asyncio.Event, on_report=None) -> None:
@@ -89,7 +90,9 @@ class Sitl:
         self.world = world
         self.config = config
         self.rng = np.random.default_rng(config.seed)
-        self.autopilot = Autopilot(world.start)
+        from sitl.vehicle import RESPONSES
+
+        self.autopilot = Autopilot(world.start, RESPONSES[config.response], rng=np.random.default_rng(config.seed + 7919))
         self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line,
                                         position_noise_m=config.position_noise_m, rng=self.rng)
         self.referee = Referee(world, self.autopilot)

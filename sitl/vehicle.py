@@ -32,6 +32,24 @@ class VehicleParams:
     velocity_gain: float = 2.5  # 1/s, velocity error -> acceleration
     velocity_integral_gain: float = 1.0  # 1/s^2, removes the steady error drag and wind leave
     integral_limit_m_s2: float = 2.0
+    # PX4's estimate moves under its controller (GPS corrections): modelled as a bias on the
+    # velocity the controller sees, an Ornstein-Uhlenbeck process per axis (std m/s, time
+    # constant s). The vehicle then wanders from a fixed setpoint as PX4 SIH does (0 = exact).
+    estimate_bias_xy_m_s: float = 0.0
+    estimate_bias_z_m_s: float = 0.0
+    estimate_bias_tau_s: float = 3.0
+
+
+# The response of PX4 SIH (PX4-Autopilot a70a558, default parameters), as Trilha's manoeuvre
+# sequence measured it (`companion.response`, `trilha bench response`): MPC_XY_P 0.95,
+# MPC_XY_VEL_P_ACC 1.8, MPC_XY_VEL_I_ACC 0.4, MPC_TILTMAX_AIR 45, and a fixed setpoint held
+# within 0.5-0.6 m (p95) by its estimate. The default of Trilha's SITL.
+PX4_SIH = VehicleParams(max_tilt_deg=45.0, position_gain=0.95, velocity_gain=1.8, velocity_integral_gain=0.4,
+                        max_speed_m_s=5.0, max_climb_m_s=3.0, max_descent_m_s=1.5,
+                        estimate_bias_xy_m_s=0.25, estimate_bias_z_m_s=0.12, estimate_bias_tau_s=3.0)
+# The SITL before it was calibrated: a vehicle that follows its setpoints within centimetres.
+IDEAL = VehicleParams()
+RESPONSES = {"px4": PX4_SIH, "ideal": IDEAL}
 
 
 @dataclass

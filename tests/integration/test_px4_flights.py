@@ -1,0 +1,51 @@
+"""The companion flies PX4's own SITL (SIH physics) through the follower, and the referee finds no collision.
+
+PX4 is started for each flight through its runner (`companion.px4_sitl`): `TRILHA_PX4_RUNNER`,
+or `../shared/px4/run-px4` beside this repository. Where neither exists these tests are
+reported as skipped with the reason and how to enable them; with `TRILHA_REQUIRE_PX4=1`
+(set by `.ci/run`) a missing runner fails them instead, so CI never passes without them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from companion import px4_sitl
+
+RUNNER = px4_sitl.find_runner()
+REQUIRED = os.environ.get("TRILHA_REQUIRE_PX4") == "1"
+
+
+@pytest.fixture
+def px4(tmp_path):
+    if RUNNER is None:
+        if REQUIRED:
+            pytest.fail(f"TRILHA_REQUIRE_PX4=1 but {px4_sitl.how_to_enable()}")
+        pytest.skip(f"PX4 flights did not run: {px4_sitl.how_to_enable()}")
+    vehicle = px4_sitl.start(workdir=tmp_path / "px4", runner=RUNNER)
+    yield vehicle
+    vehicle.stop()
+
+
+@pytest.mark.parametrize("world", ["indoor-unstructured-3d", "forest-3d"])
+def test_companion_flies_px4_without_collision(tmp_path, px4, world):
+    report = tmp_path / "report.json"
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--follow", px4_sitl.GCS_URL,
+                          "--connect", px4_sitl.OFFBOARD_URL, "--report", str(report), "--png", ""],
+                         capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert report.exists(), (out.stderr[-3000:], px4.console_tail())
+    data = json.loads(report.read_text())
+    summary = (data["events"][-15:], data["failsafes"], data["error"], data.get("tracking"))
+    assert data["collisions"] == [], summary
+    assert data["reached_goal"] and data["landed"], summary
+    assert data["min_clearance_m"] > 0, summary
+    referee = json.loads((tmp_path / "report-referee.json").read_text())
+    assert referee["autopilot"] == [1, 1]  # it was PX4 that flew: the follower heard system 1
+    assert not referee["telemetry_stale"], referee["telemetry_stale"]
+    # The report measured how PX4 tracked its setpoints over the whole flight.
+    assert data["tracking"]["samples"] > 200
