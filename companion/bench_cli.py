@@ -53,6 +53,9 @@ def register(sub) -> None:
     bench_mapping.register_into(bsub)
     bench_sitl.register_into(bsub)
     bench_flights.register_into(bsub)
+    from companion import response
+
+    response.register_into(bsub)
 
 
 def _select(spec: str, names: list[str], what: str) -> list[str]:

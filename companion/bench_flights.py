@@ -63,6 +63,8 @@ def register_into(bsub) -> None:
     s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
                    help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower "
                         "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
+    s.add_argument("--response", choices=("px4", "ideal"), default="px4",
+                   help="Trilha's SITL: the vehicle's control response (calibrated on PX4 SIH, or ideal)")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
     s.add_argument("--out", default="out/bench-flights", metavar="DIR", help="runs.csv, summary.md, reports")
     s.set_defaults(handler=run_flights)
@@ -233,9 +235,11 @@ def run_flights(args) -> int:
     jobs = [(w, p, s) for w in worlds for p in planners for s in range(args.runs)]
     t0 = time.monotonic()
     flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
-                     lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot))
+                     lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot,
+                                                extra=() if args.autopilot == "px4" else ("--response", args.response)))
     rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
-    summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4" else "Trilha's SITL")
+    summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4"
+                        else f"Trilha's SITL ({args.response} response)")
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
     summary += "\n\n" + "\n".join(f"![{f.stem}]({f.name})" for f in figs)
     _write(out, rows, summary, fields=[k for k in rows[0] if k != "latencies"])

@@ -94,7 +94,9 @@ class FlightConfig:
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
     # at its velocity comes within the robot radius plus this of a mapped obstacle: hold
     # pushed away from it, and replan; a negative margin turns the guard off.
-    guard_trip_margin_m: float = 0.1
+    # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
+    # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
+    guard_trip_margin_m: float = 0.25
     guard_lookahead_s: float = 0.5
     # The trajectory may lead the vehicle by at most this much: a vehicle that falls behind
     # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
@@ -496,21 +498,20 @@ class Flight:
             margin = self._measured_margin_m(now)
             try:
                 async with self._map_lock:
-                    try:
-                        self._margin_m = margin
-                        planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                          self.tracker.snapshot(now), heading, runout)
-                    except PlanningError as exc:
-                        if margin <= self.config.tracking_margin_m or exc.status.value == "invalid_goal":
-                            raise
-                        # Too tight for the margin the vehicle's tracking asks for: fly it with
-                        # the least margin rather than not at all (the guard still watches).
-                        self.log.events.append(f"t={now:.1f}s: no path with a {margin:.2f} m tracking margin "
-                                               f"({exc.status.value}): planning with "
-                                               f"{self.config.tracking_margin_m:.2f} m")
-                        self._margin_m = self.config.tracking_margin_m
-                        planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                          self.tracker.snapshot(now), heading, runout)
+                    least = self.config.tracking_margin_m
+                    # Too tight for the margin the vehicle's tracking asks for: halfway down, then
+                    # the least margin, rather than not at all (the guard still watches).
+                    tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
+                    for i, self._margin_m in enumerate(tries):
+                        try:
+                            planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                              self.tracker.snapshot(now), heading, runout)
+                            break
+                        except PlanningError as exc:
+                            if i == len(tries) - 1 or exc.status.value == "invalid_goal":
+                                raise
+                            self.log.events.append(f"t={now:.1f}s: no path with a {self._margin_m:.2f} m tracking "
+                                                   f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")

@@ -282,3 +282,94 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
     master.close()
     t_arr, p_arr = np.array(times), np.array(positions)
     return {"t_s": t_arr, "position_m": p_arr, "analysis": analyse(sequence, t_arr, p_arr)}
+
+
+# --- `trilha bench response` ---------------------------------------------------------
+
+def register_into(bsub) -> None:
+    r = bsub.add_parser("response", help="fly one fixed setpoint sequence (step, dead stop, turn, climb) through PX4 "
+                                         "SIH and Trilha's SITL and compare how each vehicle followed it")
+    r.add_argument("--autopilots", default="px4,sitl", help="comma-separated: px4, sitl (px4 response), sitl-ideal")
+    r.add_argument("--runs", type=int, default=2, help="runs per autopilot (seeds 0..N-1 for the SITL)")
+    r.add_argument("--gain", type=float, default=0.0, help="the companion's outer-loop gain (0: setpoints as they are)")
+    r.add_argument("--out", default="out/bench-response", metavar="DIR")
+    r.set_defaults(handler=run_bench)
+
+
+def fly_with(autopilot: str, seed: int = 0, gain: float = 0.0, sitl_speed: float = 1.0) -> dict:
+    """Boot the autopilot ("px4", "sitl" or "sitl-ideal"), fly `manoeuvres()` through it, stop it:
+    the analysis."""
+    import socket
+    import subprocess
+    import sys
+
+    from companion import px4_sitl
+
+    sequence = manoeuvres()
+    if autopilot == "px4":
+        px4 = px4_sitl.start()
+        try:
+            return fly_manoeuvres("udpin:127.0.0.1:14540", sequence, correction_gain=gain)["analysis"]
+        finally:
+            px4.stop()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    response = "ideal" if autopilot == "sitl-ideal" else "px4"
+    sitl = subprocess.Popen([sys.executable, "-m", "companion", "sitl", "--world", "none", "--mavlink",
+                             f"udpout:127.0.0.1:{port}", "--gcs", "none", "--sensors", "none", "--no-camera",
+                             "--seed", str(seed), "--response", response, "--speed", f"{sitl_speed:g}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        return fly_manoeuvres(f"udpin:127.0.0.1:{port}", sequence, correction_gain=gain)["analysis"]
+    finally:
+        sitl.terminate()
+        sitl.wait(timeout=10)
+
+
+PHASES = ("settle", "cruise", "stop", "turn", "climb", "descent")
+
+
+def summarise(results: dict[str, list[dict]]) -> str:
+    """Per autopilot, the mean over its runs of each phase's p95 distance from the setpoint."""
+    names = list(results)
+    lines = ["| measure | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+
+    def mean(runs, get):
+        vals = [get(r) for r in runs if get(r) is not None]
+        return f"{np.mean(vals):.2f} ({min(vals):.2f}-{max(vals):.2f})" if vals else "-"
+
+    for phase in PHASES:
+        lines.append(f"| {phase}: distance from setpoint p95 m | " +
+                     " | ".join(mean(results[n], lambda r, ph=phase: (r.get(ph) or {}).get("p95_m")) for n in names) + " |")
+    for key, label in (("dead_stop_overshoot_m", "overshoot after a dead stop from 1 m/s, m"),
+                       ("step_rise_90_s", "2 m position step: 90% rise time s"),
+                       ("step_overshoot_m", "2 m position step: overshoot m")):
+        lines.append(f"| {label} | " + " | ".join(mean(results[n], lambda r, k=key: r.get(k)) for n in names) + " |")
+    return "\n".join(lines)
+
+
+def run_bench(args) -> int:
+    import json
+    from pathlib import Path
+
+    from companion.bench_cli import _progress
+
+    autopilots = [a.strip() for a in args.autopilots.split(",") if a.strip()]
+    results: dict[str, list[dict]] = {}
+    jobs = [(a, s) for a in autopilots for s in range(args.runs)]
+    for i, (autopilot, seed) in enumerate(jobs):
+        _progress(i, len(jobs), f"{autopilot} run {seed}")
+        try:
+            results.setdefault(autopilot, []).append(fly_with(autopilot, seed, args.gain))
+        except Exception as exc:  # one failed run is reported, the others still count
+            print(f"\n{autopilot} run {seed} failed: {exc}")
+    _progress(len(jobs), len(jobs), "done")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs.json").write_text(json.dumps(results, indent=1))
+    summary = (f"`trilha bench response --runs {args.runs} --gain {args.gain:g}`: mean (min-max) over runs\n\n"
+               + summarise(results))
+    (out / "summary.md").write_text(summary + "\n")
+    print(summary)
+    return 0

@@ -1,0 +1,44 @@
+"""Trilha's SITL, with its default response, follows the same setpoints the way PX4 SIH does.
+
+The same manoeuvre sequence (`companion.response`: hover, 2 m position step, a cruise at
+1 m/s that stops dead, a turn at speed, a climb and a descent) goes through PX4 SIH and
+through Trilha's SITL; their distances from the setpoint must agree within the tolerances
+below, and the old ideal response must not (so the comparison can fail). PX4 is found as
+in test_px4_flights.py.
+
+Tolerances (PX4 SIH's own run-to-run spread on this sequence is about 2x per phase):
+- the 2 m position step's 90% rise time within 0.6 s of PX4's (its position loop gain);
+- the mean over phases of the p95 distance from the setpoint within 0.5x-2x of PX4's.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from companion import px4_sitl
+from companion.response import PHASES, fly_with
+
+RUNNER = px4_sitl.find_runner()
+REQUIRED = os.environ.get("TRILHA_REQUIRE_PX4") == "1"
+
+
+def _mean_p95(analysis: dict) -> float:
+    return float(np.mean([analysis[p]["p95_m"] for p in PHASES]))
+
+
+def test_sitl_responds_like_px4_and_the_ideal_response_does_not():
+    if RUNNER is None:
+        if REQUIRED:
+            pytest.fail(f"TRILHA_REQUIRE_PX4=1 but {px4_sitl.how_to_enable()}")
+        pytest.skip(f"the PX4 comparison did not run: {px4_sitl.how_to_enable()}")
+    px4 = fly_with("px4")
+    sitl = fly_with("sitl", seed=1, sitl_speed=3.0)
+    ideal = fly_with("sitl-ideal", sitl_speed=3.0)
+    detail = {"px4": px4, "sitl": sitl}
+    assert abs(sitl["step_rise_90_s"] - px4["step_rise_90_s"]) <= 0.6, detail
+    ratio = _mean_p95(sitl) / _mean_p95(px4)
+    assert 0.5 <= ratio <= 2.0, (ratio, detail)
+    assert _mean_p95(ideal) < 0.5 * _mean_p95(px4), (ideal, px4)
