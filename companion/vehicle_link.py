@@ -17,15 +17,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-
-def enu_to_ned(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
-
-
-def ned_to_enu(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
+from mapping.frames import enu_to_ned, ned_to_enu  # noqa: F401  (re-exported: tests and callers use them here)
 
 
 def yaw_enu_to_ned_deg(yaw_deg: float) -> float:

@@ -26,14 +26,17 @@ class SitlHandle(tuple):
 
 
 @contextmanager
-def sitl(world: str, tmp_path: Path, speed: float = 4.0, camera: bool = False, extra=()):
-    """Yields (mavlink_port, sensor_port, report_path); stops the process (SIGTERM) at exit."""
+def sitl(world: str, tmp_path: Path, speed: float = 4.0, camera: bool = False, extra=(), response: str = "ideal"):
+    """Yields (mavlink_port, sensor_port, report_path); stops the process (SIGTERM) at exit.
+
+    `response` is the ideal one by default: these tests check the protocol and the modes at
+    exact positions; flights through `trilha demo` use the SITL's PX4-calibrated default."""
     mav_port = free_port()
     sensor_port = free_port(socket.SOCK_STREAM)
     report = tmp_path / "report.json"
     args = [sys.executable, "-m", "companion", "sitl", "--world", world,
             "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none",
-            "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--speed", str(speed), "--report", str(report), *extra]
+            "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--speed", str(speed), "--report", str(report), "--response", response, *extra]
     if not camera:
         args.append("--no-camera")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -45,7 +45,7 @@ def leader(tmp_path, speed=2.0):
     companion's port and its ground-station stream to the follower's."""
     ports = {"mav": free_port(), "gcs": free_port()}
     report = tmp_path / "leader.json"
-    proc = _start(["sitl", "--world", "none", "--mavlink", f"udpout:127.0.0.1:{ports['mav']}",
+    proc = _start(["sitl", "--world", "none", "--response", "ideal", "--mavlink", f"udpout:127.0.0.1:{ports['mav']}",
                    "--gcs", f"udpout:127.0.0.1:{ports['gcs']}", "--sensors", "none", "--speed", str(speed),
                    "--report", str(report)])
     try:

@@ -1,0 +1,79 @@
+"""The tracking-error measure, the outer loop's correction, the margin monitor and the guard (pure parts)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion import guard
+from companion.response import analyse, manoeuvres
+from companion.tracking_error import TrackingMonitor, correct_setpoint, tracking_errors
+from mapping.frames import enu_to_ned, ned_to_enu
+from mapping.voxel_map import VoxelMap
+
+
+def test_frames_round_trip():
+    v = np.array([1.0, 2.0, 3.0])
+    assert np.allclose(enu_to_ned(v), [2.0, 1.0, -3.0])
+    assert np.allclose(ned_to_enu(enu_to_ned(v)), v)
+
+
+def test_tracking_errors_split_along_and_across():
+    t = np.arange(0, 10, 0.05)
+    sp = np.zeros((len(t), 8))
+    sp[:, 0] = t
+    sp[:, 1] = t  # moving east at 1 m/s
+    sp[:, 4] = 1.0
+    track = np.column_stack([t, t - 0.3, np.full_like(t, 0.2), np.zeros_like(t)])  # 0.3 behind, 0.2 aside
+    out = tracking_errors(sp, track)
+    assert abs(out["along_p5_m"] + 0.3) < 1e-3
+    assert abs(out["across_p95_m"] - 0.2) < 1e-3
+    assert abs(out["error_p95_m"] - np.hypot(0.3, 0.2)) < 1e-3
+    assert out["straight_share"] == 1.0 and out["held_share"] == 0.0
+
+
+def test_monitor_gives_the_recent_p95_only():
+    m = TrackingMonitor(window_s=5.0)
+    for i in range(200):
+        m.add(i * 0.05, [0, 0, 0], [1.0 if i < 100 else 0.1, 0, 0])  # far, then close
+    assert m.percentile_m(10.0) < 0.2  # the far half is older than the window
+    assert TrackingMonitor().percentile_m(0.0) is None
+
+
+def test_correction_leads_the_setpoint_by_the_error_bounded():
+    assert np.allclose(correct_setpoint([1, 0, 0], [0.8, 0, 0], 1.5), [1.3, 0, 0])
+    far = correct_setpoint([5, 0, 0], [0, 0, 0], 1.5, max_m=0.5)
+    assert np.allclose(far, [5.5, 0, 0])
+    assert np.allclose(correct_setpoint([1, 0, 0], [np.nan] * 3, 1.5), [1, 0, 0])
+
+
+def _wall_map():
+    m = VoxelMap((0, 0, 0), (5, 5, 3), 0.1)
+    m.add_prior(np.array([[2.01, y, z] for y in np.arange(0, 5, 0.05) for z in np.arange(0, 3, 0.05)]))
+    return m
+
+
+def test_guard_trips_heading_into_a_wall_and_pushes_away():
+    m = _wall_map()
+    centres = m.occupied_centres_near((1.6, 2.5, 1.5), 1.5)
+    verdict = guard.check((1.6, 2.5, 1.5), (1.0, 0, 0), centres, 0.1, 0.3, 0.25, 0.4, 1e9, 0.5)
+    assert verdict.escape_point_m is not None
+    assert verdict.escape_point_m[0] <= 2.0 - 0.3 - 0.4 + 1e-6  # out to radius + hold margin
+    # Flying along the wall at a safe distance, or away from it: no trip.
+    assert guard.check((1.2, 2.5, 1.5), (0, 1.0, 0), centres, 0.1, 0.3, 0.25, 0.4, 1e9, 0.5).escape_point_m is None
+    assert guard.check((1.6, 2.5, 1.5), (-1.0, 0, 0), m.occupied_centres_near((1.6, 2.5, 1.5), 1.5),
+                       0.1, 0.3, 0.1, 0.4, 1e9, 0.5).escape_point_m is None
+
+
+def test_occupied_centres_near_reads_only_the_window():
+    m = _wall_map()
+    assert len(m.occupied_centres_near((0.5, 2.5, 1.5), 0.5)) == 0
+    near = m.occupied_centres_near((1.9, 2.5, 1.5), 0.5)
+    assert len(near) and np.all(np.abs(near[:, 0] - 2.05) < 1e-9)
+    assert len(m.occupied_centres_near((np.nan, 0, 0), 1.0)) == 0
+
+
+def test_response_analysis_of_a_perfect_follower_is_zero():
+    seq = manoeuvres()
+    out = analyse(seq, seq.t_s, seq.position_m)
+    assert out["cruise"]["p95_m"] == 0.0 and out["turn"]["max_m"] == 0.0
+    assert out["dead_stop_overshoot_m"] <= 1e-9 and out["step_settle_s"] == 0.0
