@@ -73,24 +73,12 @@ def register_into(bsub) -> None:
 def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
              extra: tuple = (), autopilot: str = "sitl") -> dict:
     """One `trilha demo` run; its report, or a failure record when it crashed or hung.
-    `autopilot="px4"` boots a fresh PX4 SITL for the run and flies it through the follower."""
-    if autopilot == "px4":
-        return _fly_px4(world, planner, seed, speed, report, timeout_s, extra)
+    `autopilot="px4"` boots a fresh PX4 SITL (at speed factor `speed`) for the run and flies
+    it through the follower."""
     cmd = [sys.executable, "-m", "companion", "demo", "--world", world, "--planner", planner, "--replanner", planner,
-           "--seed", str(seed), "--speed", str(speed), "--report", str(report), "--png", "", *extra]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                              env=dict(os.environ, PYTHONWARNINGS="ignore"))
-    except subprocess.TimeoutExpired:
-        return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
-    if not report.exists():
-        tail = proc.stderr.strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
-        return {"success": False, "error": f"crashed: {tail[0]}", "collisions": []}
-    return json.loads(report.read_text())
-
-
-def _fly_px4(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
-             extra: tuple = ()) -> dict:
+           "--seed", str(seed), "--report", str(report), "--png", "", *extra]
+    if autopilot != "px4":
+        return _run_demo([*cmd, "--speed", str(speed)], report, timeout_s)
     from companion import px4_sitl
 
     try:
@@ -98,16 +86,17 @@ def _fly_px4(world: str, planner: str, seed: int, speed: float, report: Path, ti
     except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
         return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
     try:
-        cmd = [sys.executable, "-m", "companion", "demo", "--world", world, "--planner", planner,
-               "--replanner", planner, "--seed", str(seed), "--follow", px4_sitl.GCS_URL,
-               "--connect", px4_sitl.OFFBOARD_URL, "--report", str(report), "--png", "", *extra]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                                  env=dict(os.environ, PYTHONWARNINGS="ignore"))
-        except subprocess.TimeoutExpired:
-            return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
+        return _run_demo([*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL], report, timeout_s)
     finally:
         px4.stop()
+
+
+def _run_demo(cmd: list[str], report: Path, timeout_s: float) -> dict:
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                              env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    except subprocess.TimeoutExpired:
+        return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
     if not report.exists():
         tail = proc.stderr.strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
         return {"success": False, "error": f"crashed: {tail[0]}", "collisions": []}

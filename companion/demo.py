@@ -331,6 +331,7 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "first_plan_path": log.first_path_m if log else [],
         "tracking": tracking_errors(log.setpoints, log.track) if log else {},
         "track": [[round(v, 3) for v in p] for p in track[::5]],
-        "setpoints": [[round(v, 3) for v in p] for p in (log.setpoints if log else [])],
-        "track_full": [[round(v, 3) for v in p] for p in track],
+        # Every setpoint sent with the position read as it went out: t, setpoint xyz, its
+        # velocity xyz, the reference's kind, position xyz (`track` above is every 5th).
+        "setpoints": [[round(v, 3) for v in (*s, *p[1:])] for s, p in zip(log.setpoints, track)] if log else [],
     }

@@ -239,7 +239,7 @@ class Flight:
         self.paused = False  # an operator's hold (the service's POST /command)
         self.tracking = TrackingMonitor()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
-        self._guard_until = -np.inf  # vehicle time until which a guard hold stands
+        self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
         self.link_lost = False
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
@@ -481,8 +481,16 @@ class Flight:
                 if not held and speed > 0.2:
                     heading = at_splice.velocity_m_s
                     runout = self._runout(now + lead_s - self.trajectory_t0, speed)
-            elif self.hold_point is not None and now < self._guard_until:
-                start, speed = self.hold_point.copy(), 0.0  # the guard's hold: where the vehicle goes
+            elif self._guard_hold is not None:
+                # The guard's hold: plan from it once the vehicle is there (or after 3 s); a plan
+                # flown at once from a vehicle still drifting in tripped the guard again every
+                # second (measured on PX4: 12 trips in 14 s at one wall).
+                deadline = now + 3.0
+                while (np.linalg.norm(self.link.position_m - self._guard_hold) > 0.25 and self.clock.now() < deadline
+                       and not self._done.is_set()):
+                    await self.clock.sleep(0.1)
+                now = self.clock.now()
+                start, speed = self._guard_hold.copy(), 0.0
             else:
                 start, speed = self.link.position_m.copy(), 0.0
             name = self.config.planner if first else self.config.replanner
@@ -553,6 +561,7 @@ class Flight:
                 self.trajectory = splice(old, published - old_t0, now + lead_s - old_t0, traj)
                 self.trajectory_t0 = published
             self.hold_point = None
+            self._guard_hold = None
             self._replan_asked = None
             self._detour_pending = False
             self._trajectory_answers_wall = asked[1] if asked else None
@@ -563,8 +572,9 @@ class Flight:
             self._publish()
 
     def _hold_here(self) -> None:
+        """Hold where the vehicle is (or at the guard's hold point while that stands)."""
         self.trajectory = None
-        self.hold_point = self.link.position_m.copy()
+        self.hold_point = self.link.position_m.copy() if self._guard_hold is None else self._guard_hold.copy()
         self._publish()
 
     # --- setpoints -------------------------------------------------------------------
@@ -788,17 +798,15 @@ class Flight:
         (`companion.guard`), and replan from there. The planned path kept its margin; this is
         for a vehicle that does not keep to it."""
         c = self.config
-        if c.guard_trip_margin_m < 0 or self.log.cruise_start_s is None or now < self._guard_until:
-            return
+        if c.guard_trip_margin_m < 0 or self.log.cruise_start_s is None or self._guard_hold is not None:
+            return  # off, not cruising yet, or already holding where it is safe
         position, velocity = self.link.position_m.copy(), self.link.velocity_m_s.copy()
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
         centres = self.map.occupied_centres_near(position, reach)
-        # The vehicle's own course over `guard_lookahead_s` (an instant brake after that
-        # latency): the full stopping path, straight on, would trip in every turn near a wall.
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
-                              c.guard_trip_margin_m, self._margin_m, brake_m_s2=1e9, latency_s=c.guard_lookahead_s)
+                              c.guard_trip_margin_m, self._margin_m, c.guard_lookahead_s)
         if verdict.escape_point_m is None:
             return
         self.log.guard_trips += 1
@@ -806,7 +814,7 @@ class Flight:
                                   f"({float(np.linalg.norm(velocity)):.2f} m/s) comes {verdict.clearance_m:.2f} m "
                                   f"from a mapped obstacle: holding at {np.round(verdict.escape_point_m, 2).tolist()} "
                                   f"and replanning")
-        self._guard_until = now + 1.0
+        self._guard_hold = verdict.escape_point_m.copy()
         self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
         self._vehicle_behind, self._behind_since = False, None
         self.trajectory = None

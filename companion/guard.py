@@ -2,9 +2,11 @@
 
 Plans keep a margin from what is mapped, but a vehicle that tracks its setpoints loosely
 (PX4 SIH: 0.5-0.6 m p95 from a fixed setpoint) can still drift toward a wall. Every
-decision tick the companion checks the line from where the vehicle is to where it would
-stop if it braked now; when that comes within the robot radius plus a small margin of an
-occupied voxel, it holds at a point pushed away from the obstacle and replans from there.
+decision tick the companion checks the vehicle's own course, from where it is along its
+velocity for a short look-ahead; when that comes within the robot radius plus a margin of
+an occupied voxel, it holds at a point pushed away from the obstacle and replans from
+there. (The full stopping path, straight on, would trip in every turn near a wall: the
+trajectory bends where the velocity does not yet.)
 Pure: positions, velocities and voxel centres in, a verdict out.
 """
 
@@ -18,20 +20,14 @@ from scipy.spatial import cKDTree
 
 @dataclass(frozen=True)
 class GuardVerdict:
-    clearance_m: float  # from the robot's centre to the nearest voxel's box, over the stopping path
-    stop_point_m: np.ndarray
+    clearance_m: float  # from the robot's centre to the nearest voxel's box, over the course checked
     escape_point_m: np.ndarray | None  # where to hold, when the guard trips; None when clear
 
 
-def stopping_path(position_m, velocity_m_s, brake_m_s2: float, latency_s: float, samples: int = 8) -> np.ndarray:
-    """Points from `position_m` to where the vehicle stops braking at `brake_m_s2` after `latency_s`."""
+def course(position_m, velocity_m_s, lookahead_s: float, samples: int = 8) -> np.ndarray:
+    """Points from `position_m` along `velocity_m_s` for `lookahead_s`."""
     p = np.asarray(position_m, dtype=float)
-    v = np.asarray(velocity_m_s, dtype=float)
-    speed = float(np.linalg.norm(v))
-    if speed < 1e-6:
-        return p[None, :]
-    distance = speed * latency_s + speed ** 2 / (2 * brake_m_s2)
-    return p + np.linspace(0.0, 1.0, samples)[:, None] * (v / speed * distance)
+    return p + np.linspace(0.0, lookahead_s, samples)[:, None] * np.asarray(velocity_m_s, dtype=float)
 
 
 def box_distances(points: np.ndarray, centres: np.ndarray, half_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -50,18 +46,17 @@ def box_distances(points: np.ndarray, centres: np.ndarray, half_m: float) -> tup
 
 
 def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, radius_m: float,
-          trip_margin_m: float, hold_margin_m: float, brake_m_s2: float, latency_s: float) -> GuardVerdict:
-    """Trip when the stopping path comes within `radius_m + trip_margin_m` of a voxel; the
-    escape point is the vehicle's position pushed out to `radius_m + hold_margin_m` from
-    what is near (at most 1 m)."""
-    path = stopping_path(position_m, velocity_m_s, brake_m_s2, latency_s)
+          trip_margin_m: float, hold_margin_m: float, lookahead_s: float) -> GuardVerdict:
+    """Trip when the course over `lookahead_s` comes within `radius_m + trip_margin_m` of a
+    voxel (`centres`, boxes of `resolution_m`); the escape point is the vehicle's position
+    pushed out to `radius_m + hold_margin_m` from what is near (at most 1 m)."""
     if not len(centres):
-        return GuardVerdict(np.inf, path[-1], None)
+        return GuardVerdict(np.inf, None)
     half = resolution_m / 2
-    dist, _ = box_distances(path, centres, half)
+    dist, _ = box_distances(course(position_m, velocity_m_s, lookahead_s), centres, half)
     clearance = float(dist.min())
     if clearance >= radius_m + trip_margin_m:
-        return GuardVerdict(clearance, path[-1], None)
+        return GuardVerdict(clearance, None)
     point = np.asarray(position_m, dtype=float).copy()
     want = radius_m + hold_margin_m
     for _ in range(6):  # push away from the nearest box, then from whatever is nearest after that
@@ -73,4 +68,4 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     shift = point - np.asarray(position_m, dtype=float)
     if np.linalg.norm(shift) > 1.0:
         point = np.asarray(position_m, dtype=float) + shift / np.linalg.norm(shift)
-    return GuardVerdict(clearance, path[-1], point)
+    return GuardVerdict(clearance, point)

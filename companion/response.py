@@ -61,7 +61,6 @@ class _Builder:
         delta = np.asarray(delta, dtype=float)
         length = float(np.linalg.norm(delta))
         u = delta / length
-        ramp = speed_m_s ** 2 / (2 * accel_m_s2)
         s = v = 0.0
         start = self.p.copy()
         while s < length:
@@ -78,7 +77,6 @@ class _Builder:
             self.t += self.dt
             if v <= 0 and a < 0:
                 break
-        del ramp
         self.p = start + u * min(s, length)
 
     def arc(self, centre, radius_m: float, from_rad: float, to_rad: float, speed_m_s: float, phase: str) -> None:
@@ -173,6 +171,7 @@ def analyse(sequence: Sequence, t_s, position_m) -> dict:
 # (ignore yaw rate), or the position and yaw alone.
 MASK_FEED_FORWARD = 0b0000_1000_0000_0000
 MASK_POSITION_ONLY = 0b0000_1001_1111_1000
+PX4_MAIN_OFFBOARD = 6  # PX4's main mode (custom_mode >> 16)
 
 
 def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, correction_gain: float = 0.0) -> dict:
@@ -184,6 +183,8 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
 
     from mapping.frames import enu_to_ned, ned_to_enu
 
+    mavlink = mavutil.mavlink
+
     master = mavutil.mavlink_connection(url, source_system=245, source_component=191)
     deadline = time.monotonic() + timeout_s
     hb = master.wait_heartbeat(timeout=30)
@@ -191,7 +192,8 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         raise ConnectionError(f"no heartbeat on {url}")
     target = (master.target_system, master.target_component or 1)
     mav = master.mav
-    mav.command_long_send(*target, 511, 0, 32, 20_000, 0, 0, 0, 0, 0)  # LOCAL_POSITION_NED at 50 Hz
+    mav.command_long_send(*target, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                          mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000, 0, 0, 0, 0, 0)  # 50 Hz
 
     def position():
         msg = master.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2)
@@ -199,20 +201,18 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
             raise ConnectionError("the autopilot sends no LOCAL_POSITION_NED")
         return msg.time_boot_ms / 1000.0, ned_to_enu([msg.x, msg.y, msg.z])
 
-    t0, start = position()
-    for _ in range(25):  # let the estimate settle a little at rest
-        t0, start = position()
-    origin = start.copy()
-    origin[2] = start[2]
+    for _ in range(25):  # let the estimate settle a little at rest; the sequence is relative to it
+        _, origin = position()
 
     def send(p, v, a, feed_forward: bool, boot_ms: int) -> None:
         n = enu_to_ned(p + origin)
         vn, an = enu_to_ned(v), enu_to_ned(a)
         mask = MASK_FEED_FORWARD if feed_forward else MASK_POSITION_ONLY
-        mav.set_position_target_local_ned_send(boot_ms, *target, 1, mask, *n, *vn, *an, math.radians(90.0), 0.0)
+        mav.set_position_target_local_ned_send(boot_ms, *target, mavlink.MAV_FRAME_LOCAL_NED, mask, *n, *vn, *an,
+                                               math.radians(90.0), 0.0)
 
     def heartbeat():
-        mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, autopilot invalid, active
+        mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
 
     # Stream the hover point, ask for OFFBOARD, arm.
     hover = sequence.position_m[0]
@@ -228,14 +228,15 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
             heartbeat()
             last_hb = time.monotonic()
         beat = master.messages.get("HEARTBEAT")
-        offboard = beat is not None and (beat.custom_mode >> 16) & 0xFF == 6
-        armed = beat is not None and beat.base_mode & 128
+        offboard = beat is not None and (beat.custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+        armed = beat is not None and beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if time.monotonic() - asked > 1.0:
             asked = time.monotonic()
             if not offboard:
-                mav.command_long_send(*target, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+                mav.command_long_send(*target, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0, 0, 0, 0, 0)
             elif not armed:
-                mav.command_long_send(*target, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+                mav.command_long_send(*target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         if offboard and armed:
             break
         state = "arming" if offboard else "offboard"
@@ -278,7 +279,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
             send(target_p, sequence.velocity_m_s[i], sequence.acceleration_m_s2[i],
                  bool(sequence.feed_forward[i]), int(t * 1000))
             next_send = t + SETPOINT_PERIOD_S
-    mav.command_long_send(*target, 21, 0, 0, 0, 0, 0, 0, 0, 0)  # land
+    mav.command_long_send(*target, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
     master.close()
     t_arr, p_arr = np.array(times), np.array(positions)
     return {"t_s": t_arr, "position_m": p_arr, "analysis": analyse(sequence, t_arr, p_arr)}

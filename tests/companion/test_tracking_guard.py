@@ -55,13 +55,13 @@ def _wall_map():
 def test_guard_trips_heading_into_a_wall_and_pushes_away():
     m = _wall_map()
     centres = m.occupied_centres_near((1.6, 2.5, 1.5), 1.5)
-    verdict = guard.check((1.6, 2.5, 1.5), (1.0, 0, 0), centres, 0.1, 0.3, 0.25, 0.4, 1e9, 0.5)
+    verdict = guard.check((1.6, 2.5, 1.5), (1.0, 0, 0), centres, 0.1, 0.3, 0.25, 0.4, 0.5)
     assert verdict.escape_point_m is not None
     assert verdict.escape_point_m[0] <= 2.0 - 0.3 - 0.4 + 1e-6  # out to radius + hold margin
     # Flying along the wall at a safe distance, or away from it: no trip.
-    assert guard.check((1.2, 2.5, 1.5), (0, 1.0, 0), centres, 0.1, 0.3, 0.25, 0.4, 1e9, 0.5).escape_point_m is None
+    assert guard.check((1.2, 2.5, 1.5), (0, 1.0, 0), centres, 0.1, 0.3, 0.25, 0.4, 0.5).escape_point_m is None
     assert guard.check((1.6, 2.5, 1.5), (-1.0, 0, 0), m.occupied_centres_near((1.6, 2.5, 1.5), 1.5),
-                       0.1, 0.3, 0.1, 0.4, 1e9, 0.5).escape_point_m is None
+                       0.1, 0.3, 0.1, 0.4, 0.5).escape_point_m is None
 
 
 def test_occupied_centres_near_reads_only_the_window():
