@@ -65,6 +65,7 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
+GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -92,8 +93,9 @@ class FlightConfig:
     # The outer loop on the vehicle's error (`correct_setpoint`): 0 sends the trajectory as it is.
     tracking_correction_gain: float = 1.5
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
-    # at its velocity comes within the robot radius plus this of a mapped obstacle: hold
-    # pushed away from it, and replan; a negative margin turns the guard off.
+    # at its velocity comes within the robot radius plus this of a mapped obstacle (less
+    # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
+    # away from it, and replan; a negative margin turns the guard off.
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -805,8 +807,11 @@ class Flight:
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
         centres = self.map.occupied_centres_near(position, reach)
+        # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
+        # 34 trips in one PX4 flight planned with 0.2 m), and hold out at that margin.
+        trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
-                              c.guard_trip_margin_m, self._margin_m, c.guard_lookahead_s)
+                              trip_m, max(self._margin_m, trip_m + 0.05), c.guard_lookahead_s)
         if verdict.escape_point_m is None:
             return
         self.log.guard_trips += 1
