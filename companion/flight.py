@@ -35,7 +35,7 @@ from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion import guard
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
-from companion.tracking_error import TrackingMonitor, correct_setpoint
+from companion.tracking_error import SetpointCorrector, TrackingMonitor
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, VoxelMap, look_at
 from mapping.sensor_wire import DepthFrame
@@ -92,6 +92,7 @@ class FlightConfig:
     max_tracking_margin_m: float = 0.5
     # The outer loop on the vehicle's error (`correct_setpoint`): 0 sends the trajectory as it is.
     tracking_correction_gain: float = 1.5
+    tracking_correction_integral_gain: float = 0.6  # 1/s, bounded at 0.3 m (`SetpointCorrector`)
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
     # at its velocity comes within the robot radius plus this of a mapped obstacle (less
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
@@ -240,6 +241,7 @@ class Flight:
         self._reported_send_error: str | None = None
         self.paused = False  # an operator's hold (the service's POST /command)
         self.tracking = TrackingMonitor()
+        self._corrector = SetpointCorrector(config.tracking_correction_gain, config.tracking_correction_integral_gain)
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
         self.link_lost = False
@@ -792,7 +794,7 @@ class Flight:
 
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
-        position_m = correct_setpoint(position_m, self.link.position_m, self.config.tracking_correction_gain)
+        position_m = self._corrector(self.clock.now(), position_m, self.link.position_m)
         self.link.send_setpoint_blocking(position_m, velocity_m_s, yaw_deg, acceleration_m_s2)
 
     def _guard(self, now: float) -> None:

@@ -174,16 +174,19 @@ MASK_POSITION_ONLY = 0b0000_1001_1111_1000
 PX4_MAIN_OFFBOARD = 6  # PX4's main mode (custom_mode >> 16)
 
 
-def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, correction_gain: float = 0.0) -> dict:
+def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, correction_gain: float = 0.0,
+                   integral_gain: float = 0.0) -> dict:
     """Fly `sequence` through the autopilot at `url` (pymavlink, e.g. udpin:127.0.0.1:14540):
     stream the first setpoint, switch to OFFBOARD, arm, then run the sequence on the
     autopilot's clock, land. Returns the recorded t, position (ENU, relative to where it
     started) and the analysis."""
     from pymavlink import mavutil
 
+    from companion.tracking_error import SetpointCorrector
     from mapping.frames import enu_to_ned, ned_to_enu
 
     mavlink = mavutil.mavlink
+    corrector = SetpointCorrector(correction_gain, integral_gain)  # the companion's outer loop, as it flies
 
     master = mavutil.mavlink_connection(url, source_system=245, source_component=191)
     deadline = time.monotonic() + timeout_s
@@ -271,11 +274,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         positions.append(p - origin)
         if t >= next_send:
             i = sequence.at(tau)
-            target_p = sequence.position_m[i]
-            if correction_gain:
-                error = target_p - (p - origin)
-                norm = float(np.linalg.norm(error))
-                target_p = target_p + correction_gain * error * min(1.0, 1.0 / max(norm, 1e-9))
+            target_p = corrector(tau, sequence.position_m[i], p - origin)
             send(target_p, sequence.velocity_m_s[i], sequence.acceleration_m_s2[i],
                  bool(sequence.feed_forward[i]), int(t * 1000))
             next_send = t + SETPOINT_PERIOD_S

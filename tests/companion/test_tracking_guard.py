@@ -77,3 +77,14 @@ def test_response_analysis_of_a_perfect_follower_is_zero():
     out = analyse(seq, seq.t_s, seq.position_m)
     assert out["cruise"]["p95_m"] == 0.0 and out["turn"]["max_m"] == 0.0
     assert out["dead_stop_overshoot_m"] <= 1e-9 and out["step_settle_s"] == 0.0
+
+
+def test_corrector_integral_removes_a_standing_error_and_resets_on_a_jump():
+    from companion.tracking_error import SetpointCorrector
+
+    c = SetpointCorrector(gain=0.0, integral_gain=1.0, integral_max_m=0.3)
+    for i in range(100):  # a vehicle that stays 0.2 m short for 5 s
+        out = c(i * 0.05, [1.0, 0, 0], [0.8, 0, 0])
+    assert abs(out[0] - 1.3) < 1e-9  # the integral grew to its bound
+    out = c(5.05, [5.0, 0, 0], [0.8, 0, 0])  # a new hold point far away: start again
+    assert np.allclose(out, [5.0, 0, 0])
