@@ -25,7 +25,10 @@ from pathlib import Path
 
 MISSION_FIELDS = {"bounds_min", "bounds_max", "planner", "replanner", "speed_m_s", "robot_radius_m", "risk_zone_m",
                   "horizon_m", "takeoff_altitude_m", "unreachable_action"}
-NON_NEGATIVE = {"dynamic_margin_m", "tracking_margin_m", "seed"}
+NON_NEGATIVE = {"dynamic_margin_m", "tracking_margin_m", "seed", "max_tracking_margin_m", "tracking_correction_gain",
+                "tracking_correction_integral_gain", "guard_trip_margin_m"}
+AT_MOST = {"tracking_correction_gain": 3.0, "tracking_correction_integral_gain": 2.0, "max_tracking_margin_m": 2.0,
+           "guard_lookahead_s": 3.0}  # beyond these the outer loop oscillates or nothing fits the margin
 SHARES = {"low_battery"}  # 0..1
 EXTRA_FIELDS = {"prior_map": str}  # not FlightConfig fields: read by the service
 
@@ -102,6 +105,9 @@ def check_config(data, source: str = "config", planners: list[str] | None = None
                 continue
         elif value <= 0:
             problems.append((key, f"must be positive, got {value}"))
+            continue
+        if key in AT_MOST and value > AT_MOST[key]:
+            problems.append((key, f"must be at most {AT_MOST[key]:g}, got {value}"))
             continue
         if key in SHARES and value >= 1:
             problems.append((key, f"is a share of the battery, 0..1, got {value}"))

@@ -96,7 +96,8 @@ class FlightConfig:
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
     # at its velocity comes within the robot radius plus this of a mapped obstacle (less
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
-    # away from it, and replan; a negative margin turns the guard off.
+    # away from it, and replan. `guard = false` turns it off.
+    guard: bool = True
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -802,7 +803,7 @@ class Flight:
         (`companion.guard`), and replan from there. The planned path kept its margin; this is
         for a vehicle that does not keep to it."""
         c = self.config
-        if c.guard_trip_margin_m < 0 or self.log.cruise_start_s is None or self._guard_hold is not None:
+        if not c.guard or self.log.cruise_start_s is None or self._guard_hold is not None:
             return  # off, not cruising yet, or already holding where it is safe
         position, velocity = self.link.position_m.copy(), self.link.velocity_m_s.copy()
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):

@@ -66,3 +66,18 @@ def test_a_prior_world_marks_its_solids_and_the_sensors_can_clear_them():
     for _ in range(20):  # rays through the wall's voxel: seen free often enough, the prior gives way
         vmap.insert_points(np.array([[8.0, 5.0, 3.0]]), [4.0, 5.0, 3.0])
     assert vmap.state(wall)[0] == 0
+
+
+def test_tracking_and_guard_settings_are_checked():
+    from companion.config import ConfigError, check_config
+
+    ok = check_config({"max_tracking_margin_m": 0.3, "tracking_correction_gain": 0.0, "guard": False})
+    assert ok == {"max_tracking_margin_m": 0.3, "tracking_correction_gain": 0.0, "guard": False}
+    try:
+        check_config({"tracking_correction_gain": 9, "guard_trip_margin_m": -1, "guard": "no"})
+    except ConfigError as exc:
+        text = str(exc)
+    else:
+        raise AssertionError("accepted")
+    assert "tracking_correction_gain: must be at most 3" in text
+    assert "guard_trip_margin_m: must not be negative" in text and "guard: must be true or false" in text
