@@ -220,6 +220,11 @@ def run_flights(args) -> int:
     if not worlds:
         raise UserError("no 3D world selected: flights need 3D worlds")
     planners = _select(args.planners, available(), "planner")
+    if args.autopilot == "px4":
+        from companion import px4_sitl
+
+        if px4_sitl.find_runner() is None:
+            raise UserError(px4_sitl.how_to_enable())
     out = Path(args.out)
     jobs = [(w, p, s) for w in worlds for p in planners for s in range(args.runs)]
     t0 = time.monotonic()

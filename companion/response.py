@@ -355,7 +355,15 @@ def run_bench(args) -> int:
 
     from companion.bench_cli import _progress
 
+    from companion import px4_sitl
+    from companion.cli import UserError
+
     autopilots = [a.strip() for a in args.autopilots.split(",") if a.strip()]
+    unknown = [a for a in autopilots if a not in ("px4", "sitl", "sitl-ideal")]
+    if unknown or not autopilots or args.runs < 1:
+        raise UserError(f"--autopilots takes px4, sitl, sitl-ideal (got {args.autopilots!r}); --runs at least 1")
+    if "px4" in autopilots and px4_sitl.find_runner() is None:
+        raise UserError(px4_sitl.how_to_enable())
     results: dict[str, list[dict]] = {}
     jobs = [(a, s) for a in autopilots for s in range(args.runs)]
     for i, (autopilot, seed) in enumerate(jobs):

@@ -72,6 +72,15 @@ def test_bench_cli_refuses_bad_options_in_one_line(tmp_path):
     assert out.returncode == 2 and "--runs" in out.stderr and "Traceback" not in out.stderr
     out = trilha("bench", "report", str(tmp_path))
     assert out.returncode == 2 and "runs.csv" in out.stderr
+    out = trilha("bench", "response", "--autopilots", "px5")
+    assert out.returncode == 2 and "--autopilots" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_px4_benchmarks_without_a_px4_say_how_to_get_one(monkeypatch):
+    monkeypatch.setenv("TRILHA_PX4_RUNNER", "/nonexistent/run-px4")
+    for args in (("bench", "flights", "--autopilot", "px4", "--runs", "1"), ("bench", "response")):
+        out = trilha(*args)
+        assert out.returncode == 2 and "TRILHA_PX4_RUNNER" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_the_same_sweep_runs_on_a_local_ray_instance():
