@@ -7,7 +7,7 @@ below, and the old ideal response must not (so the comparison can fail). PX4 is 
 in test_px4_flights.py.
 
 Tolerances (PX4 SIH's own run-to-run spread on this sequence is about 2x per phase, and
-its step's 90% rise time was 2.38-3.18 s over five runs, the start wandering under it):
+its step's 90% rise time was 2.38, 2.38 and 3.18 s in three runs, the start wandering under it):
 - the 2 m position step's 90% rise time within 1.0 s of PX4's (its position loop gain: a
   gain twice PX4's rises in about 1.2 s);
 - the mean over phases of the p95 distance from the setpoint within 0.5x-2x of PX4's.
@@ -40,6 +40,7 @@ def test_sitl_responds_like_px4_and_the_ideal_response_does_not():
     sitl = fly_with("sitl", seed=1, sitl_speed=3.0)
     ideal = fly_with("sitl-ideal", sitl_speed=3.0)
     detail = {"px4": px4, "sitl": sitl}
+    assert px4["step_rise_90_s"] is not None and sitl["step_rise_90_s"] is not None, detail
     assert abs(sitl["step_rise_90_s"] - px4["step_rise_90_s"]) <= 1.0, detail
     ratio = _mean_p95(sitl) / _mean_p95(px4)
     assert 0.5 <= ratio <= 2.0, (ratio, detail)
