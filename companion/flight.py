@@ -29,11 +29,11 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from companion import guard
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import nearest_free, problem_from_grid, unseen_climb_cost, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
-from companion import guard
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import SetpointCorrector, TrackingMonitor
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
@@ -90,7 +90,7 @@ class FlightConfig:
     # from its setpoints (p95 over the last 20 s, `TrackingMonitor`) up to this. PX4 SIH holds
     # a fixed setpoint only within 0.5-0.6 m (p95), Trilha's ideal SITL within centimetres.
     max_tracking_margin_m: float = 0.5
-    # The outer loop on the vehicle's error (`correct_setpoint`): 0 sends the trajectory as it is.
+    # The outer loop on the vehicle's error (`SetpointCorrector`): 0 and 0 send the trajectory as it is.
     tracking_correction_gain: float = 1.5
     tracking_correction_integral_gain: float = 0.6  # 1/s, bounded at 0.3 m (`SetpointCorrector`)
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
@@ -515,7 +515,8 @@ class Flight:
                     # Too tight for the margin the vehicle's tracking asks for: halfway down, then
                     # the least margin, rather than not at all (the guard still watches).
                     tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
-                    for i, self._margin_m in enumerate(tries):
+                    for i, tried in enumerate(tries):
+                        self._margin_m = tried  # what `_plan_sync` inflates by, and the trajectory then keeps
                         try:
                             planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
                                                               self.tracker.snapshot(now), heading, runout)
@@ -523,7 +524,7 @@ class Flight:
                         except PlanningError as exc:
                             if i == len(tries) - 1 or exc.status.value == "invalid_goal":
                                 raise
-                            self.log.events.append(f"t={now:.1f}s: no path with a {self._margin_m:.2f} m tracking "
+                            self.log.events.append(f"t={now:.1f}s: no path with a {tried:.2f} m tracking "
                                                    f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
             except PlanningError as exc:
                 self.log.plan_failures += 1

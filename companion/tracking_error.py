@@ -89,33 +89,20 @@ class TrackingMonitor:
         return float(np.percentile(recent, q))
 
 
-def correct_setpoint(setpoint_m, position_m, gain: float, max_m: float = 0.5) -> np.ndarray:
+class SetpointCorrector:
     """The position to send so that the autopilot's own position loop pulls harder toward
-    `setpoint_m`: the setpoint moved on by `gain` times the vehicle's error, at most `max_m`.
+    the setpoint: the setpoint moved on by `gain` times the vehicle's error plus a bounded
+    integral of it, at most `max_m` in all.
 
     Why: PX4's position loop (MPC_XY_P 0.95 /s) leaves its estimate 0.5-0.6 m (p95) from a
     fixed setpoint in SIH, because the estimate keeps moving under it; the companion sees the
     same estimate and closes an outer loop on it. Measured on `companion.response`'s
-    sequence, one PX4 SIH run per gain 0 / 1 / 2: hover p95 0.59 / 0.50 / 0.37 m, cruise
-    0.53 / 0.33 / 0.44 m, after a dead stop 1.09 / 0.56 / 0.42 m, but a 2 m position step
-    overshoots 0.15 / 0.34 / 0.65 m; the companion's default is 1.5. `SetpointCorrector`
-    adds a bounded integral to it."""
-    setpoint = np.asarray(setpoint_m, dtype=float)
-    error = setpoint - np.asarray(position_m, dtype=float)
-    if gain <= 0 or not np.all(np.isfinite(error)):
-        return setpoint
-    push = gain * error
-    norm = float(np.linalg.norm(push))
-    if norm > max_m:
-        push *= max_m / norm
-    return setpoint + push
-
-
-class SetpointCorrector:
-    """`correct_setpoint` with an integral: the estimate's wander is slow (periods of 5-10 s
-    on PX4 SIH), which a proportional push alone leaves half in place (measured, two PX4 SIH
-    runs each of the response sequence, gain 1.5 without / with an integral of 0.6 /s: hover
-    p95 0.51, 0.35 / 0.32, 0.34 m; overshoot after a dead stop 0.79, 0.64 / 0.66, 0.43 m). The integral is
+    sequence, one PX4 SIH run per gain 0 / 1 / 2 (no integral): hover p95 0.59 / 0.50 /
+    0.37 m, cruise 0.53 / 0.33 / 0.44 m, after a dead stop 1.09 / 0.56 / 0.42 m, but a 2 m
+    position step overshoots 0.15 / 0.34 / 0.65 m; the companion's gain is 1.5. The
+    wander is slow (periods of 5-10 s), which the proportional push alone leaves half in
+    place: two runs each at gain 1.5 without / with an integral of 0.6 /s gave hover p95
+    0.51, 0.35 / 0.32, 0.34 m and overshoot after a dead stop 0.79, 0.64 / 0.66, 0.43 m. The integral is
     bounded and starts again when the error jumps past `reset_above_m` (a new hold point,
     a new plan), so a lag that was meant is not carried into the next thing flown."""
 

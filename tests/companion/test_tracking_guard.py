@@ -6,7 +6,7 @@ import numpy as np
 
 from companion import guard
 from companion.response import analyse, manoeuvres
-from companion.tracking_error import TrackingMonitor, correct_setpoint, tracking_errors
+from companion.tracking_error import SetpointCorrector, TrackingMonitor, tracking_errors
 from mapping.frames import enu_to_ned, ned_to_enu
 from mapping.voxel_map import VoxelMap
 
@@ -40,6 +40,9 @@ def test_monitor_gives_the_recent_p95_only():
 
 
 def test_correction_leads_the_setpoint_by_the_error_bounded():
+    def correct_setpoint(setpoint, position, gain, max_m=0.5):  # the proportional part alone
+        return SetpointCorrector(gain, 0.0, max_m=max_m, reset_above_m=np.inf)(0.0, setpoint, position)
+
     assert np.allclose(correct_setpoint([1, 0, 0], [0.8, 0, 0], 1.5), [1.3, 0, 0])
     far = correct_setpoint([5, 0, 0], [0, 0, 0], 1.5, max_m=0.5)
     assert np.allclose(far, [5.5, 0, 0])
