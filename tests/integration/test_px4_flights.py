@@ -1,9 +1,7 @@
 """The companion flies PX4's own SITL (SIH physics) through the follower, and the referee finds no collision.
 
-PX4 is started for each flight through its runner (`companion.px4_sitl`): `TRILHA_PX4_RUNNER`,
-or `../shared/px4/run-px4` beside this repository. Where neither exists these tests are
-reported as skipped with the reason and how to enable them; with `TRILHA_REQUIRE_PX4=1`
-(set by `.ci/run`) a missing runner fails them instead, so CI never passes without them.
+PX4 is started for each flight through its runner (`tests/integration/px4_runner.py` says
+how it is found, and what happens where there is none).
 """
 
 from __future__ import annotations
@@ -16,18 +14,13 @@ import sys
 import pytest
 
 from companion import px4_sitl
-
-RUNNER = px4_sitl.find_runner()
-REQUIRED = os.environ.get("TRILHA_REQUIRE_PX4") == "1"
+from tests.integration.px4_runner import require_runner
 
 
 @pytest.fixture
 def px4(tmp_path):
-    if RUNNER is None:
-        if REQUIRED:
-            pytest.fail(f"TRILHA_REQUIRE_PX4=1 but {px4_sitl.how_to_enable()}")
-        pytest.skip(f"PX4 flights did not run: {px4_sitl.how_to_enable()}")
-    vehicle = px4_sitl.start(workdir=tmp_path / "px4", runner=RUNNER)
+    runner = require_runner("the PX4 flights")
+    vehicle = px4_sitl.start(workdir=tmp_path / "px4", runner=runner)
     yield vehicle
     vehicle.stop()
 

@@ -4,7 +4,7 @@ The same manoeuvre sequence (`companion.response`: hover, 2 m position step, a c
 1 m/s that stops dead, a turn at speed, a climb and a descent) goes through PX4 SIH and
 through Trilha's SITL; their distances from the setpoint must agree within the tolerances
 below, and the old ideal response must not (so the comparison can fail). PX4 is found as
-in test_px4_flights.py.
+`tests/integration/px4_runner.py` says.
 
 Tolerances (PX4 SIH's own run-to-run spread on this sequence is about 2x per phase, and
 its step's 90% rise time was 2.38, 2.38 and 3.18 s in three runs, the start wandering under it):
@@ -15,16 +15,10 @@ its step's 90% rise time was 2.38, 2.38 and 3.18 s in three runs, the start wand
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
-import pytest
 
-from companion import px4_sitl
 from companion.response import PHASES, fly_with
-
-RUNNER = px4_sitl.find_runner()
-REQUIRED = os.environ.get("TRILHA_REQUIRE_PX4") == "1"
+from tests.integration.px4_runner import require_runner
 
 
 def _mean_p95(analysis: dict) -> float:
@@ -32,10 +26,7 @@ def _mean_p95(analysis: dict) -> float:
 
 
 def test_sitl_responds_like_px4_and_the_ideal_response_does_not():
-    if RUNNER is None:
-        if REQUIRED:
-            pytest.fail(f"TRILHA_REQUIRE_PX4=1 but {px4_sitl.how_to_enable()}")
-        pytest.skip(f"the PX4 comparison did not run: {px4_sitl.how_to_enable()}")
+    require_runner("the PX4 response comparison")
     px4 = fly_with("px4")
     sitl = fly_with("sitl", seed=1, sitl_speed=3.0)
     ideal = fly_with("sitl-ideal", sitl_speed=3.0)
