@@ -25,13 +25,13 @@ def px4(tmp_path):
     vehicle.stop()
 
 
-# indoor-unstructured-3d on PX4 SIH still collides in about 1 flight in 4 (measured at the
-# commit that added this test: 3 of 4 flights clean, one -0.13 m with 12 guard holds; issue
-# 17's note). It runs every time and its outcome is reported (XPASS / XFAIL with the
-# referee's figures in the reason); it is not yet a gate. forest-3d is.
+# indoor-unstructured-3d on PX4 SIH still grazes an obstacle in about 1 flight in 3 (the PX4
+# benchmark at 4440340: 4 of 6 clean, grazes of -0.04 and -0.10 m; docs/results/flights-px4).
+# It runs every time and its outcome is reported (XPASS, or XFAIL with the referee's figures);
+# it is not yet a gate. forest-3d is.
 KNOWN_TO_COLLIDE_SOMETIMES = pytest.mark.xfail(
     reason="PX4 SIH's estimate wanders 0.5-0.7 m (p95) from its setpoint; in the unstructured room's "
-           "narrow gaps about 1 flight in 4 still grazes an obstacle", strict=False)
+           "narrow gaps about 1 flight in 3 still grazes an obstacle", strict=False)
 
 
 @pytest.mark.parametrize("world", [pytest.param("indoor-unstructured-3d", marks=KNOWN_TO_COLLIDE_SOMETIMES),
