@@ -246,6 +246,8 @@ class Flight:
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
         self.link_lost = False
+        self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
+        self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self.log = FlightLog()
         if prior_points is not None and len(prior_points):
@@ -877,6 +879,8 @@ class Flight:
                                               f"no resume without a new command")
                     self._done.set()
                     return
+                if self._watch_disarmed(now):
+                    return
                 if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
                     self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
                     self._done.set()
@@ -886,6 +890,23 @@ class Flight:
                 await self.clock.sleep(self._stream.period_s)
         finally:
             self._stream.stop()
+
+    def _watch_disarmed(self, now: float) -> bool:
+        """The autopilot disarmed mid-mission for 1 s (a crash, a failsafe of its own): end the
+        mission, with nothing more to command. Measured: a vehicle that crashed in the SITL
+        lay on the ground while the companion held, replanned and tripped its guard there for
+        270 s until the mission timed out, then was refused a landing."""
+        if self.link.armed:
+            self._disarmed_since = None
+            return False
+        self._disarmed_since = now if self._disarmed_since is None else self._disarmed_since
+        if now - self._disarmed_since < 1.0:
+            return False
+        self.disarmed_in_flight = True
+        self.log.failsafes.append(f"t={now:.1f}s: the autopilot disarmed during the mission (a crash or its own "
+                                  f"failsafe): mission ended")
+        self._done.set()
+        return True
 
     def _watch_progress(self, now: float, position: np.ndarray) -> None:
         """Replan from where the vehicle is when it has made no progress (`STUCK_MOVE_M`)
@@ -1044,6 +1065,9 @@ class Flight:
                     raise job.exception()
             if self.link_lost:
                 raise ConnectionError("autopilot link lost during the mission")
+            if self.disarmed_in_flight:
+                raise RuntimeError("the autopilot disarmed during the mission (a crash or its own failsafe); "
+                                   "nothing more was commanded")
             if self.end == "return":
                 await self.link.return_home(timeout_s=180)
                 self.log.landed = True

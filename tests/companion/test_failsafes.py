@@ -21,6 +21,7 @@ class FakeLink:
         self.position_m = np.array([1.0, 1.0, 1.0])
         self.velocity_m_s = np.zeros(3)
         self.battery_remaining = 0.9
+        self.armed = True
         self.sent = []
 
     def send_setpoint_blocking(self, p, v, yaw, acceleration=None):
@@ -346,3 +347,18 @@ def test_a_vehicle_that_stays_stuck_after_replans_ends_the_mission_as_unreachabl
     assert sum("no progress" in e for e in f.log.events) == 3
     assert f._done.is_set() and f.end == "return" and f.log.unreachable
     assert any("unreachable: no progress" in e for e in f.log.failsafes)
+
+
+def test_a_vehicle_disarmed_mid_mission_ends_it_without_more_commands():
+    f, link = make_flight()
+    frames_seen(f, 1e9)
+    f.log.takeoff_time_s = 0.0
+    link.armed = False  # crashed: the autopilot disarmed
+
+    async def run():
+        await asyncio.wait_for(f._decision_job(), 5)
+
+    asyncio.run(run())
+    assert f._done.is_set() and f.disarmed_in_flight
+    assert any("disarmed during the mission" in text for text in f.log.failsafes)
+    assert f.clock.t >= 1.0  # not on one stale message: it waited a second
