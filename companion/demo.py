@@ -145,6 +145,16 @@ def run(args) -> int:
                                    origin=origin if args.follow else None)
         except MissionError as exc:
             raise UserError(str(exc)) from None
+    from companion.mission import Mission, MissionError, check_in_bounds
+
+    try:  # the world's goal, or the mission's waypoints, inside the area that the flight keeps to
+        if mission is None:
+            check_in_bounds(Mission(waypoints=(world.goal,), robot_radius_m=world.robot_radius_m),
+                            world.bounds_min, world.bounds_max, f"{world.name}: goal")
+        elif mission.bounds_min is None:
+            check_in_bounds(mission, world.bounds_min - origin, world.bounds_max - origin, str(args.mission))
+    except MissionError as exc:
+        raise UserError(str(exc)) from None
     from companion.service import load_settings
 
     settings, prior = load_settings(args.config, args.prior_map, None)

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from companion import guard
+from companion.clearance_push import push_clear
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import nearest_free, problem_from_grid, unseen_climb_cost, with_moving_obstacles
 from companion.sensor_link import SensorLink, VehicleClock
@@ -65,6 +66,8 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
+PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
+NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
@@ -102,6 +105,12 @@ class FlightConfig:
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
     guard_lookahead_s: float = 0.5
+    # Slower where the clearance is less than the vehicle's measured tracking error
+    # (`Flight._near_obstacle_speed_cap`): a lagging vehicle cuts the inside of turns.
+    slow_near_obstacles: bool = True
+    # Paths pushed away from walls where there is room (`companion.clearance_push`): a
+    # shortest path hugs them at the margin that the tightest gap on the way allowed.
+    push_clear: bool = True
     # The trajectory may lead the vehicle by at most this much: a vehicle that falls behind
     # (wind, a slow airframe, a simulator slower than its speed factor) would otherwise cut
     # across to a setpoint far ahead, off the checked path; the trajectory waits for it.
@@ -433,6 +442,49 @@ class Flight:
             return PlannedPath(np.vstack([runout, runout[-2::-1], path[1:]]), turn_back_points=2 * len(runout) - 2)
         return PlannedPath(path)
 
+    def _path_clearance(self, path: np.ndarray, reach_m: float) -> guard.Clearance:
+        """Distances to what is mapped near `path` and to the bounds' faces."""
+        lo, hi = path.min(axis=0) - reach_m, path.max(axis=0) + reach_m
+        centres = self.map.occupied_centres_near((lo + hi) / 2, float((hi - lo).max()) / 2)
+        return guard.Clearance(centres, self.map.resolution_m, self.config.bounds_min, self.config.bounds_max)
+
+    def _pushed_clear(self, path: np.ndarray, keep_points: int, now: float) -> np.ndarray:
+        """The path (after its first `keep_points`, a turn back's run-out) pushed out to the
+        robot radius plus the measured tracking margin plus `PUSH_EXTRA_M` from what is
+        mapped, where there is room (`companion.clearance_push`)."""
+        c = self.config
+        want = c.robot_radius_m + self._measured_margin_m(now) + PUSH_EXTRA_M
+        head, rest = path[:keep_points], path[keep_points:]
+        if len(rest) < 3:
+            return path
+        pushed = push_clear(rest, self._path_clearance(rest, want + 0.5), want)
+        return np.vstack([head, pushed]) if len(head) else pushed
+
+    def _near_obstacle_speed_cap(self, path: np.ndarray, now: float):
+        """Per point of a path, the speed at which the vehicle's measured tracking error
+        still fits in the clearance there: the cruise speed times (clearance beyond the
+        robot radius, less 0.05 m) over the error's p95, from `NEAR_OBSTACLE_SPEED_SHARE`
+        to 1. None while the error is unmeasured, or with `slow_near_obstacles` off.
+
+        Why: a vehicle that lags its setpoint cuts the inside of a turn, and the error grows
+        with speed. Round the end of a thin wall (a switchback's turn, a door frame) the
+        turn is tight and its inside is the wall: Trilha's SITL with PX4's response (error
+        p95 0.5-0.7 m) hit the wall end there in 2 of 2 generated switchbacks at 1 m/s.
+        A vehicle that tracks within centimetres is hardly slowed."""
+        c = self.config
+        error = self.tracking.percentile_m(now)
+        if not c.slow_near_obstacles or error is None or len(path) < 2:
+            return None
+        error = max(error, 0.1)
+        clearance = self._path_clearance(path, c.robot_radius_m + error + 1.0)
+        speed, radius = c.speed_m_s, c.robot_radius_m
+
+        def cap(points: np.ndarray) -> np.ndarray:
+            share = (clearance(points) - radius - 0.05) / error
+            return speed * np.clip(share, NEAR_OBSTACLE_SPEED_SHARE, 1.0)
+
+        return cap
+
     def _unseen_climb_cost(self, apex: np.ndarray) -> np.ndarray | None:
         """The planning cost of climbing blind from `apex` (`unseen_climb_cost`): per metre,
         the extra time of flying at `unseen_speed_share` of the cruise speed. The camera's
@@ -524,7 +576,7 @@ class Flight:
                                                               self.tracker.snapshot(now), heading, runout)
                             break
                         except PlanningError as exc:
-                            if i == len(tries) - 1 or exc.status.value == "invalid_goal":
+                            if i == len(tries) - 1:  # (a goal near the floor may fit a smaller margin)
                                 raise
                             self.log.events.append(f"t={now:.1f}s: no path with a {tried:.2f} m tracking "
                                                    f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
@@ -549,9 +601,12 @@ class Flight:
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
             # Already held at the splice point: no stopping distance to fly.
             path = planned.path[planned.turn_back_points:] if late else planned.path
+            if moving is None and self.config.push_clear:  # (a detour keeps off a mover's sweep, which this cannot see)
+                path = await asyncio.to_thread(self._pushed_clear, path, 0 if late else planned.turn_back_points, now)
+            cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now)
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
-                                    start_speed_m_s=0.0 if late else speed)
+                                    start_speed_m_s=0.0 if late else speed, speed_cap=cap)
             self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
             if not self.log.first_path_m:
                 self.log.first_path_m = np.round(path, 3).tolist()
@@ -813,6 +868,9 @@ class Flight:
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
         centres = self.map.occupied_centres_near(position, reach)
+        walls = guard.bounds_centres(position, reach, c.bounds_min, c.bounds_max, self.map.resolution_m)
+        if len(walls):  # the floor and the area's other faces are obstacles the camera may never see
+            centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls])
         # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
         # 34 trips in one PX4 flight planned with 0.2 m), and hold out at that margin.
         trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
@@ -1013,7 +1071,7 @@ class Flight:
         start, goal = lo + size * [0.15, 0.5, 0.5], lo + size * [0.9, 0.5, 0.5]
         for name in dict.fromkeys(n for n in (c.planner, c.replanner, c.fallback_planner) if n):
             problem = problem_from_grid(grid, start, goal, min(self._planning_radius_m(), 0.2), c.risk_zone_m,
-                                        seed=0, time_limit_s=0.5)
+                                        seed=0, time_limit_s=0.5, walls=False)  # (a scratch area: room to go round)
             try:
                 path = create(name).plan(problem).path
             except PlanningError:

@@ -45,11 +45,78 @@ def box_distances(points: np.ndarray, centres: np.ndarray, half_m: float) -> tup
     return d[rows, best], outside[rows, best]
 
 
+def bounds_centres(position_m, reach_m: float, bounds_min, bounds_max, resolution_m: float) -> np.ndarray:
+    """Voxel centres just outside the operating area's faces (floor, ceiling, sides) within
+    `reach_m` of `position_m`, laid so that their boxes end at the faces: the walls of the
+    area as the guard sees any obstacle. (M, 3); none for faces out of reach."""
+    p = np.asarray(position_m, dtype=float)
+    lo, hi = np.asarray(bounds_min, dtype=float), np.asarray(bounds_max, dtype=float)
+    res, half = float(resolution_m), float(resolution_m) / 2
+    patches = []
+    for axis in range(3):
+        others = [a for a in range(3) if a != axis]
+        for face, outward in ((lo[axis], -1.0), (hi[axis], 1.0)):
+            if abs(p[axis] - face) > reach_m:
+                continue
+            spans = []
+            for a in others:  # the face's cells within reach, on the map's lattice
+                first = lo[a] + half + res * np.floor((max(p[a] - reach_m, lo[a]) - lo[a]) / res)
+                spans.append(np.arange(first, min(p[a] + reach_m, hi[a]) + 1e-9, res))
+            if not all(len(v) for v in spans):
+                continue
+            u, v = np.meshgrid(*spans, indexing="ij")
+            patch = np.empty((u.size, 3))
+            patch[:, others[0]], patch[:, others[1]] = u.ravel(), v.ravel()
+            patch[:, axis] = face + outward * half
+            patches.append(patch)
+    return np.vstack(patches) if patches else np.zeros((0, 3))
+
+
+class Clearance:
+    """Distances from points to the nearest of `centres`' voxel boxes and of the bounds' faces
+    (a tree built once, for a whole path's worth of queries)."""
+
+    def __init__(self, centres: np.ndarray, resolution_m: float, bounds_min, bounds_max):
+        self.centres = np.asarray(centres, dtype=float).reshape(-1, 3)
+        self.tree = cKDTree(self.centres) if len(self.centres) else None
+        self.half = resolution_m / 2
+        self.lo, self.hi = np.asarray(bounds_min, dtype=float), np.asarray(bounds_max, dtype=float)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        return self.with_directions(points)[0]
+
+    def with_directions(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distances, and per point the unit vector away from what is nearest (zero
+        where a point is inside a box)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        n = len(pts)
+        gaps = np.concatenate([pts - self.lo, self.hi - pts], axis=1)  # to the low faces, then the high
+        face = np.argmin(gaps, axis=1)
+        dist = gaps[np.arange(n), face]
+        away = np.zeros((n, 3))
+        away[np.arange(n), face % 3] = np.where(face < 3, 1.0, -1.0)
+        if self.tree is not None:
+            k = min(8, len(self.centres))
+            _, idx = self.tree.query(pts, k=k)
+            offset = pts[:, None, :] - self.centres[np.asarray(idx).reshape(n, k)]
+            outside = np.sign(offset) * np.maximum(np.abs(offset) - self.half, 0.0)
+            d = np.linalg.norm(outside, axis=2)
+            best = np.argmin(d, axis=1)
+            d_box, out_box = d[np.arange(n), best], outside[np.arange(n), best]
+            nearer = d_box < dist
+            dist = np.where(nearer, d_box, dist)
+            away[nearer] = out_box[nearer] / np.maximum(d_box[nearer], 1e-9)[:, None]
+            away[nearer & (d_box <= 1e-9)] = 0.0
+        return dist, away
+
+
 def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, radius_m: float,
-          trip_margin_m: float, hold_margin_m: float, lookahead_s: float) -> GuardVerdict:
+          trip_margin_m: float, hold_margin_m: float, lookahead_s: float, brake_m_s2: float = 1.5) -> GuardVerdict:
     """Trip when the course over `lookahead_s` comes within `radius_m + trip_margin_m` of a
     voxel (`centres`, boxes of `resolution_m`); the escape point is the vehicle's position
-    pushed out to `radius_m + hold_margin_m` from what is near (at most 1 m)."""
+    pushed out to `radius_m + hold_margin_m` from what is near, and on by the distance it
+    needs to stop (at `brake_m_s2`) from its speed toward it, at most 1 m in all: a hold
+    point where it is would be overshot into what it was heading for."""
     if not len(centres):
         return GuardVerdict(np.inf, None)
     half = resolution_m / 2
@@ -66,6 +133,12 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
         away = out[0] / d[0] if d[0] > 1e-6 else np.array([0.0, 0.0, 1.0])
         point = point + away * (want - d[0] + 0.02)
     shift = point - np.asarray(position_m, dtype=float)
+    d, out = box_distances(point[None, :], centres, half)
+    if d[0] > 1e-6:
+        away = out[0] / d[0]
+        closing = max(0.0, -float(np.asarray(velocity_m_s, dtype=float) @ away))
+        point = point + away * closing ** 2 / (2 * brake_m_s2)
+        shift = point - np.asarray(position_m, dtype=float)
     if np.linalg.norm(shift) > 1.0:
         point = np.asarray(position_m, dtype=float) + shift / np.linalg.norm(shift)
     return GuardVerdict(clearance, point)

@@ -50,6 +50,49 @@ class Mission:
     extra: dict = field(default_factory=dict)
 
 
+# Beyond the robot radius, a waypoint nearer a face of the area than this cannot be flown:
+# the least tracking margin (0.1 m) and one map cell, which inflation counts whole.
+LEAST_CLEARANCE_M = 0.2
+_FACES = (("west side", "east side"), ("south side", "north side"), ("floor", "ceiling"))
+
+
+def bounds_problems(mission: Mission, bounds_min, bounds_max, indices=None) -> list[tuple[str, str]]:
+    """Every waypoint that the flight could not reach inside the operating area: outside
+    it, or nearer a face (the floor, the ceiling, a side) than the robot radius plus
+    `LEAST_CLEARANCE_M`, which are obstacles to the planner. Positions as written;
+    `indices`: each waypoint's index in the file, where some did not parse."""
+    lo, hi = np.asarray(bounds_min, dtype=float), np.asarray(bounds_max, dtype=float)
+    need = mission.robot_radius_m + LEAST_CLEARANCE_M
+    origin = np.asarray(mission.origin_enu, dtype=float)
+    problems = []
+    for i, wp in zip(range(len(mission.waypoints)) if indices is None else indices, mission.waypoints):
+        written = _rounded(wp + origin)
+        if np.any(wp < lo) or np.any(wp > hi):
+            area = f"{_rounded(lo + origin)}..{_rounded(hi + origin)}"
+            problems.append((f"waypoints[{i}]", f"{written} is outside the operating area {area}"))
+            continue
+        for axis in range(3):
+            for face, gap, value in ((0, wp[axis] - lo[axis], lo[axis]), (1, hi[axis] - wp[axis], hi[axis])):
+                if gap < need:
+                    problems.append((f"waypoints[{i}]", f"{written} is {gap:.2f} m from the operating area's "
+                                     f"{_FACES[axis][face]} ({'xyz'[axis]} = {value + origin[axis]:g}); it must be "
+                                     f"at least {need:.2f} m inside (robot radius {mission.robot_radius_m:g} m "
+                                     f"+ {LEAST_CLEARANCE_M:g} m)"))
+    return problems
+
+
+def _rounded(point) -> list[float]:
+    """A point as a user wrote it, to the millimetre (Python's round: 1e308 stays 1e308)."""
+    return [round(float(v), 3) for v in point]
+
+
+def check_in_bounds(mission: Mission, bounds_min, bounds_max, source: str = "mission") -> None:
+    """`bounds_problems` as one `MissionError`, for a mission flown in given (default) bounds."""
+    problems = bounds_problems(mission, bounds_min, bounds_max)
+    if problems:
+        raise MissionError(problems, source)
+
+
 def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float, home: tuple[float, float, float]) -> np.ndarray:
     """Local tangent-plane approximation around `home` (lat, lon, alt AMSL): fine over a flight's few km."""
     lat0, lon0, alt0 = home
@@ -143,10 +186,6 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
                     problems.append(("bounds", "min must be below max on every axis"))
                 else:
                     bounds_min, bounds_max = tuple(lo), tuple(hi)
-                    for i, wp in waypoints:
-                        if np.any(wp < lo) or np.any(wp > hi):
-                            written = np.round(wp + origin, 3).tolist()
-                            problems.append((f"waypoints[{i}]", f"{written} is outside bounds"))
     values = {}
     for key, kind in (("speed_m_s", "positive"), ("robot_radius_m", "positive"), ("horizon_m", "positive"),
                       ("risk_zone_m", "non_negative"), ("takeoff_altitude_m", "positive")):
@@ -169,6 +208,11 @@ def parse_mission(data, source: str = "mission", home: tuple[float, float, float
         problems.append(("on_unreachable", f"must be one of {', '.join(UNREACHABLE_ACTIONS)}, got {on_unreachable!r}"))
     if "name" in data and not isinstance(data["name"], str):
         problems.append(("name", "must be a string"))
+    if bounds_min is not None:
+        radius = values.get("robot_radius_m") or Mission.robot_radius_m  # (None when it was wrong)
+        problems += bounds_problems(Mission(waypoints=tuple(wp for _, wp in waypoints), robot_radius_m=radius,
+                                            origin_enu=tuple(origin)), bounds_min, bounds_max,
+                                    [i for i, _ in waypoints])
     if problems:
         raise MissionError(problems, source)
     return Mission(

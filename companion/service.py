@@ -88,7 +88,7 @@ class CompanionService:
     async def post_mission(self, request):
         from aiohttp import web
 
-        from companion.mission import MissionError, parse_mission, parse_qgc_plan
+        from companion.mission import MissionError, check_in_bounds, parse_mission, parse_qgc_plan
         from planners import available
 
         if not self._authorised(request):
@@ -103,6 +103,8 @@ class CompanionService:
                 mission = parse_qgc_plan(data, "mission", home)
             else:
                 mission = parse_mission(data, "mission", home, available())
+            if mission.bounds_min is None:  # flown in the service's bounds
+                check_in_bounds(mission, self.bounds[:3], self.bounds[3:])
         except MissionError as exc:
             return web.json_response({"errors": [{"field": f, "problem": p} for f, p in exc.problems]}, status=400)
         if self.flight_task is not None and not self.flight_task.done():

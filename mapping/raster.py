@@ -139,9 +139,12 @@ def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weig
     return cost
 
 
-def inflate(grid: OccupancyGrid, robot_radius_m: float) -> OccupancyGrid:
-    """Configuration-space grid: True where the robot's centre may not be."""
+def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True) -> OccupancyGrid:
+    """Configuration-space grid: True where the robot's centre may not be (within the
+    robot radius of an occupied cell or, with `walls`, of the grid's faces)."""
     clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=robot_radius_m + 1e-6)
+    if walls:
+        clearance = with_walls(clearance, grid.resolution_m)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
@@ -150,14 +153,18 @@ def risk_cost(
     robot_radius_m: float,
     risk_zone_m: float,
     weight: float = DEFAULT_RISK_WEIGHT,
+    walls: bool = True,
 ) -> np.ndarray:
-    """Extra cost per metre for cells within `risk_zone_m` beyond the robot radius (Sec. 5.6).
+    """Extra cost per metre for cells within `risk_zone_m` beyond the robot radius (Sec. 5.6),
+    of an occupied cell or (`walls`) of the grid's faces.
 
     The cost is `weight` at the inflated boundary falling to `weight / 2` at the zone's edge,
     so a path crosses the zone only when going around costs more than ~`weight/2` times the
     distance inside it. Zero outside the zone, float32, same shape as the grid.
     """
     clearance = clearance_lower_bound(grid.occupied, grid.resolution_m)
+    if walls:
+        clearance = with_walls(clearance, grid.resolution_m)
     return _risk(clearance, robot_radius_m, risk_zone_m, weight)
 
 
@@ -169,15 +176,40 @@ class PlanningLayers:
     risk_cost: np.ndarray
 
 
+def bounds_clearance(shape: tuple[int, ...], resolution_m: float) -> np.ndarray:
+    """Per cell, the distance from any point of the cell to the faces of the grid, as
+    `clearance_lower_bound` measures it to an occupied cell just outside them.
+
+    Why: the grid is the operating area (a world's or a mission's bounds). Its faces, the
+    floor above all, are obstacles a camera may never see (it looks level, not down), and
+    the vehicle must stay inside them; as walls they are inflated like anything mapped."""
+    return with_walls(np.full(shape, np.inf), resolution_m)
+
+
+def with_walls(clearance: np.ndarray, resolution_m: float) -> np.ndarray:
+    """`clearance` (changed in place and returned) no more than the distance to the grid's faces."""
+    for axis, n in enumerate(clearance.shape):
+        index = np.arange(n)
+        gap = np.minimum(index, n - 1 - index) * resolution_m
+        view = [None] * clearance.ndim
+        view[axis] = slice(None)
+        np.minimum(clearance, gap[tuple(view)], out=clearance)
+    return clearance
+
+
 def planning_layers(
     grid: OccupancyGrid,
     robot_radius_m: float,
     risk_zone_m: float = 0.0,
     risk_weight: float = DEFAULT_RISK_WEIGHT,
+    walls: bool = True,
 ) -> PlanningLayers:
-    """Inflate an occupancy grid and build its risk layer from one clearance computation."""
+    """Inflate an occupancy grid and build its risk layer from one clearance computation.
+    `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`)."""
     clearance = clearance_lower_bound(grid.occupied, grid.resolution_m,
                                       max_m=robot_radius_m + max(risk_zone_m, 0.0) + 1e-6)
+    if walls:
+        clearance = with_walls(clearance, grid.resolution_m)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
     cost = _risk(clearance, robot_radius_m, risk_zone_m, risk_weight)
     return PlanningLayers(OccupancyGrid(blocked, grid.origin_m, grid.resolution_m), cost)

@@ -87,7 +87,14 @@ class Planner(ABC):
         else:
             raw, iterations = self._search_with_risk(problem, deadline)
         raw = np.asarray(raw, dtype=float)
-        raw[0], raw[-1] = problem.start, problem.goal
+        snapped = raw.copy()
+        snapped[0], snapped[-1] = problem.start, problem.goal
+        if problem.path_free(snapped) or len(raw) < 2:
+            raw = snapped
+        else:
+            # Grid planners end at cell centres; the line from the one before the last to the
+            # goal itself may cross a cell that the line to the goal's centre does not.
+            raw = np.vstack([problem.start, raw, problem.goal])
         if not problem.path_free(raw):
             # counted apart from "found nothing": the dissertation's collision-prevention column
             raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle; rejected",

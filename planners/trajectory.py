@@ -10,6 +10,7 @@ point of the dissertation's real flights (Sec. 6, Tables 6.12-6.13).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,11 +113,13 @@ def time_parametrise(
     accel_m_s2: float = DEFAULT_ACCEL_M_S2,
     lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
     start_speed_m_s: float = 0.0,
+    speed_cap: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Trajectory:
     """A trajectory along `path_m` within the speed and acceleration limits, ending at rest.
 
     It starts at rest, or at `start_speed_m_s` (capped by the limits) when it continues a
-    motion, as a replan spliced into a flight does.
+    motion, as a replan spliced into a flight does. `speed_cap`: a further limit per point
+    (points (N, 3) in, speeds (N,) out), such as a slower speed near obstacles.
     """
     if speed_m_s <= 0 or accel_m_s2 <= 0 or lateral_accel_m_s2 <= 0:
         raise ValueError("speed and acceleration limits must be positive")
@@ -130,6 +133,8 @@ def time_parametrise(
     ds = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     kappa = _curvature(pts)
     v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))
+    if speed_cap is not None:
+        v_max = np.minimum(v_max, np.maximum(np.asarray(speed_cap(pts), dtype=float), 1e-3))
     # A point where the path turns back (by more than 90 degrees) is a stop: the curvature
     # of three nearly collinear points that reverse is ~0, which would pass it at speed.
     steps = np.diff(pts, axis=0) / ds[:, None]

@@ -10,6 +10,12 @@ from mapping.world import Sphere, World
 from sitl.autopilot import Autopilot
 
 
+# The bounds are the operating area, which the vehicle must stay inside, the floor first;
+# taking off from and landing on the ground are the only times it may come near that.
+BOUNDS_EXEMPT_MODES = ("AUTO.READY", "AUTO.TAKEOFF", "AUTO.LAND", "AUTO.RTL")
+FACE_NAMES = ("west side", "east side", "south side", "north side", "floor", "ceiling")
+
+
 class Referee:
     """Watches the true vehicle: collisions, clearance, path length, airborne time, modes."""
 
@@ -51,12 +57,18 @@ class Referee:
         if s.on_ground and not self.ap.armed:
             return  # parked: its clearance is not a flight's
         static = float(self.world.clearance(p)[0]) if self.world.obstacles else math.inf
+        face = None
+        if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
+            wall, which = self.world.bounds_clearance(p[: self.world.dims])
+            if wall[0] < static:
+                static, face = float(wall[0]), FACE_NAMES[int(which[0])]
         dynamic, who = self._dynamic_clearance(p, t)
         radius = self.world.robot_radius_m
         clearance = min(static, dynamic) - radius
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         if clearance <= 0 and not self.ap.crashed:
-            kind = "moving obstacle " + str(who) if dynamic < static else "obstacle"
+            kind = "moving obstacle " + str(who) if dynamic < static else \
+                ("obstacle" if face is None else f"the {face} of the bounds")
             self.collisions.append({"t_s": round(t, 3), "position": np.round(p, 3).tolist(), "with": kind})
             self.ap.crash(f"COLLISION with {kind} at {np.round(p, 2).tolist()}")
 

@@ -12,7 +12,7 @@ from companion.mission import MissionError, geodetic_to_enu, load_mission, parse
 HOME = (47.397742, 8.545594, 488.0)
 GOOD = {"format": "trilha-mission/1", "name": "two legs",
         "waypoints": [[10.0, 5.0, 1.5], {"lat": 47.397742 + 9 / 111320.0, "lon": 8.545594, "alt": 490.0}],
-        "bounds": {"min": [0, 0, 0], "max": [20, 10, 5]}, "planner": "rrtconnect", "replanner": "astar",
+        "bounds": {"min": [-5, 0, 0], "max": [20, 10, 5]}, "planner": "rrtconnect", "replanner": "astar",
         "speed_m_s": 1.5, "risk_zone_m": 0.5, "end": "return"}
 
 
@@ -32,6 +32,29 @@ def test_every_problem_is_listed_by_field():
                      "waypoints[2].lat"):
         assert expected in fields, (expected, info.value.problems)
     assert str(info.value).startswith("m.json: ")
+
+
+def test_waypoints_keep_clear_of_the_floor_ceiling_and_sides():
+    """The faces of the operating area are obstacles: a waypoint nearer one than the robot
+    radius plus 0.1 m is refused, naming the face; a far-off one names the area."""
+    near = dict(GOOD, waypoints=[[10.0, 5.0, 0.2], [19.8, 5.0, 2.0], [10.0, 5.0, 4.55], [1e308, 0, 1]])
+    with pytest.raises(MissionError) as info:
+        parse_mission(near, home=HOME)
+    text = str(info.value)
+    for expected in ("waypoints[0]: [10.0, 5.0, 0.2] is 0.20 m from the operating area's floor (z = 0)",
+                     "waypoints[1]: [19.8, 5.0, 2.0] is 0.20 m from the operating area's east side (x = 20)",
+                     "waypoints[2]: [10.0, 5.0, 4.55] is 0.45 m from the operating area's ceiling (z = 5)",
+                     "waypoints[3]: [1e+308, 0.0, 1.0] is outside the operating area"):
+        assert expected in text, text
+    assert parse_mission(dict(GOOD, waypoints=[[10.0, 5.0, 0.5]]), home=HOME).waypoints[0][2] == 0.5
+    from companion.mission import check_in_bounds
+
+    m = parse_mission(dict(GOOD, waypoints=[[10.0, 5.0, 0.35]], robot_radius_m=0.1), home=HOME)
+    check_in_bounds(m, (-25, -25, 0), (25, 25, 8))  # a smaller robot may fly lower
+    with pytest.raises(MissionError, match="floor"):
+        check_in_bounds(dict_mission := parse_mission({"format": "trilha-mission/1", "waypoints": [[0, 0, 0.2]]}),
+                        (-25, -25, 0), (25, 25, 8))
+    assert dict_mission.bounds_min is None
 
 
 def test_global_waypoints_need_a_home():
@@ -68,12 +91,12 @@ def test_unreadable_files(tmp_path):
 
 
 def test_origin_shifts_local_waypoints_and_bounds_into_the_autopilots_frame(tmp_path):
-    bounds = {"min": [0, 0, 0], "max": [20, 20, 5]}
+    bounds = {"min": [-5, 0, 0], "max": [20, 20, 5]}
     m = parse_mission(dict(GOOD, origin=[2.0, 4.0, 0.0], bounds=bounds), home=HOME)
     np.testing.assert_allclose(m.waypoints[0], [8.0, 1.0, 1.5])  # written in the world's frame
     np.testing.assert_allclose(m.waypoints[1], [0.0, 9.0, 2.0], atol=0.05)  # global: already the autopilot's
-    assert m.bounds_min == (-2.0, -4.0, 0.0) and m.bounds_max == (18.0, 16.0, 5.0)
-    with pytest.raises(MissionError, match=r"waypoints\[1\]: \[2.0, 13.0, 2.0\] is outside bounds"):
+    assert m.bounds_min == (-7.0, -4.0, 0.0) and m.bounds_max == (18.0, 16.0, 5.0)
+    with pytest.raises(MissionError, match=r"waypoints\[1\]: \[2.0, 13.0, 2.0\] is outside the operating area"):
         parse_mission(dict(GOOD, origin=[2.0, 4.0, 0.0]), home=HOME)  # y 9 from home is y 13 in the world
     assert m.origin_enu == (2.0, 4.0, 0.0)
     with pytest.raises(MissionError) as info:

@@ -56,9 +56,31 @@ def test_inflation_grows_by_the_radius():
     grid = rasterise(w)
     blocked = inflate(grid, 0.5).occupied
     row = blocked[:, 50]  # y = 5.05
-    xs = grid.origin_m[0] + (np.nonzero(row)[0] + 0.5) * grid.resolution_m
+    xs = grid.origin_m[0] + (np.nonzero(row[10:90])[0] + 10 + 0.5) * grid.resolution_m
     # The box spans x 4..6; cells whose any point is within 0.5 m are blocked: x in (3.5, 6.5)
     assert xs.min() == pytest.approx(3.45) and xs.max() == pytest.approx(6.55)
+
+
+def test_the_bounds_are_walls_inflated_like_obstacles():
+    """The floor, ceiling and sides of the operating area block the robot's centre within
+    its radius, as an occupied cell just outside them would: an empty 3D room included."""
+    w = parse_world({
+        "format": "trilha-world/1", "dims": 3, "bounds": {"min": [0, 0, 0], "max": [4, 3, 2]},
+        "resolution": 0.1, "robot_radius": 0.3, "start": [1, 1, 1], "goal": [3, 2, 1], "obstacles": [],
+    })
+    grid = rasterise(w)
+    blocked = inflate(grid, 0.3).occupied
+    column = blocked[20, 15, :]  # x, y = 2.05, 1.55: a column from floor to ceiling
+    zs = grid.origin_m[2] + (np.nonzero(~column)[0] + 0.5) * grid.resolution_m
+    # free where every point of the cell is more than 0.3 m from the floor and the ceiling
+    assert zs.min() == pytest.approx(0.45) and zs.max() == pytest.approx(1.55)
+    row = blocked[:, 15, 10]
+    xs = grid.origin_m[0] + (np.nonzero(~row)[0] + 0.5) * grid.resolution_m
+    assert xs.min() == pytest.approx(0.45) and xs.max() == pytest.approx(3.55)
+    assert not inflate(grid, 0.3, walls=False).occupied.any()
+    layers = planning_layers(grid, 0.3, risk_zone_m=0.5)
+    np.testing.assert_array_equal(layers.blocked.occupied, blocked)
+    assert layers.risk_cost[20, 15, 5] > 0 and layers.risk_cost[20, 15, 10] == 0  # z 0.55 costs, z 1.05 not
 
 
 def test_risk_zone_costs_more_near_obstacles_and_nothing_far():

@@ -72,7 +72,7 @@ def _two_routes_world():
     """A short route through a gap between two blocks, and a longer one in the open."""
     return parse_world({
         "format": "trilha-world/1", "name": "two-routes", "dims": 2,
-        "bounds": {"min": [0, 0], "max": [30, 20]}, "resolution": 0.25, "robot_radius": 0.3,
+        "bounds": {"min": [0, 0], "max": [30, 22]}, "resolution": 0.25, "robot_radius": 0.3,
         "start": [2, 10], "goal": [28, 10],
         "obstacles": [
             {"type": "box", "min": [14, 0], "max": [16, 9.0]},
@@ -95,7 +95,7 @@ def test_risk_zone_keeps_paths_away_when_there_is_room():
 def test_risk_zone_is_entered_when_nothing_else_works():
     w = _two_routes_world()
     sealed = parse_world({**_raw(w), "obstacles": _raw(w)["obstacles"] + [
-        {"type": "box", "min": [14, 17], "max": [16, 20]}]}, "sealed-top")
+        {"type": "box", "min": [14, 17], "max": [16, 22]}]}, "sealed-top")
     result = create("astar").plan(problem_from_world(sealed, risk_zone_m=1.0))
     assert result.length_m < 28  # had to use the gap
 
@@ -116,6 +116,6 @@ def test_planners_blind_to_costs_avoid_the_zone_when_they_can(planner):
     result = create(planner).plan(problem_from_world(w, risk_zone_m=1.0))
     assert w.clearance(result.path).min() > 1.2  # never through the gap's zone
     sealed = parse_world({**_raw(w), "obstacles": _raw(w)["obstacles"] + [
-        {"type": "box", "min": [14, 17], "max": [16, 20]}]}, "sealed-top")
+        {"type": "box", "min": [14, 17], "max": [16, 22]}]}, "sealed-top")
     forced = create(planner).plan(problem_from_world(sealed, risk_zone_m=1.0, time_limit_s=4.0))
     assert sealed.clearance(forced.path).min() > sealed.robot_radius_m

@@ -172,6 +172,39 @@ def test_referee_catches_a_deliberate_collision():
     assert any("COLLISION" in e.text for e in ap.events)
 
 
+@pytest.mark.parametrize("target, face", [((5.0, 5.0, 0.1), "floor"), ((5.0, 5.0, 4.9), "ceiling"),
+                                          ((5.0, 9.9, 1.5), "north side")])
+def test_referee_counts_the_bounds_as_walls_but_not_taking_off_or_landing(target, face):
+    """Flown into the floor, the ceiling or a side of the operating area, the vehicle
+    collides with it; taking off from and landing on the ground are not collisions."""
+    world = wall_world()
+    ap = Autopilot(np.array([5.0, 5.0, 1.5]))
+    ref = Referee(world, ap)
+    ap.arm(True)
+    ap.takeoff()
+    sp = Setpoint(position_m=np.array(target))
+    for i in range(int(12 / DT)):
+        if i % 10 == 0:
+            ap.offboard_setpoint(sp)
+            if ap.mode != OFFBOARD and not ap.crashed and ap.state.position_m[2] > 1.3:
+                ap.set_mode(OFFBOARD)
+        ap.update(DT)
+        ref.check(ap.time_s)
+    report = ref.report()
+    assert len(report["collisions"]) == 1 and report["collisions"][0]["with"] == f"the {face} of the bounds"
+
+    ap = Autopilot(np.array([5.0, 5.0, 1.5]))
+    ref = Referee(world, ap)
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 8)
+    ap.land()
+    for _ in range(int(15 / DT)):
+        ap.update(DT)
+        ref.check(ap.time_s)
+    assert ap.state.on_ground and not ref.report()["collisions"]
+
+
 def test_sensor_wire_roundtrip_and_errors():
     depth = np.array([[0.0, 1.234], [7.9, np.nan]], dtype=np.float32)
     frame = DepthFrame(12.5, depth, (100.0, 101.0, 0.5, 0.5), np.eye(4), 0.3, 8.0)

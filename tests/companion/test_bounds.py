@@ -1,0 +1,65 @@
+"""The ground and the operating area are known obstacles from take-off: plans and the guard
+keep the robot radius plus the margin from the floor, the ceiling and the sides, though the
+camera never saw them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion import guard
+from tests.companion.test_failsafes import make_flight
+
+
+def _under_a_hanging_wall(f):
+    """A wall across the room at x = 5 from z = 1.3 to the ceiling (3 m), seen: the way on
+    is beneath it, along a floor that nothing has seen."""
+    y, z = np.meshgrid(np.arange(0.05, 5.0, 0.1), np.arange(1.35, 3.0, 0.1), indexing="ij")
+    wall = np.column_stack([np.full(y.size, 5.05), y.ravel(), z.ravel()])
+    f.map.add_prior(wall)
+
+
+def test_plans_keep_clear_of_an_unseen_floor():
+    f, _ = make_flight()
+    _under_a_hanging_wall(f)
+    assert not f.map.known_grid()[:, :, :3].any(), "the floor was never seen"
+    planned = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar")
+    need = f.config.robot_radius_m + f._margin_m
+    assert planned.path[:, 2].min() >= need - 1e-6, "a plan ran within the robot radius plus margin of the floor"
+    under = planned.path[np.abs(planned.path[:, 0] - 5.05) < 0.3]
+    assert len(under) and under[:, 2].max() <= 1.3 - need + 1e-6  # and it did go beneath the wall
+    assert planned.path[:, 1].min() >= need - 1e-6  # the south side too
+
+
+def test_a_goal_near_the_floor_is_reached_with_a_smaller_margin_not_refused():
+    f, _ = make_flight()
+    f.goal = np.array([9.0, 2.5, 0.55])  # as near the floor as a mission may ask: the least margin (0.1 m) fits
+    f._margin_m = 0.1
+    planned = f._plan_sync(np.array([1.0, 2.5, 1.0]), "astar")
+    np.testing.assert_allclose(planned.path[-1], f.goal)
+    assert planned.path[:, 2].min() >= 0.4 - 1e-6
+
+
+def test_the_guard_sees_the_floor_and_the_walls_of_the_area():
+    lo, hi = np.zeros(3), np.array([10.0, 5.0, 3.0])
+    centres = guard.bounds_centres((4.0, 2.5, 0.5), 1.2, lo, hi, 0.1)
+    assert len(centres) and np.allclose(centres[:, 2], -0.05)  # only the floor is within reach
+    verdict = guard.check((4.0, 2.5, 0.5), (0.0, 0.0, -0.6), centres, 0.1, 0.3, 0.25, 0.4, 0.5)
+    assert verdict.escape_point_m is not None and verdict.escape_point_m[2] >= 0.7 - 1e-6
+    assert guard.check((4.0, 2.5, 1.5), (0.0, 0.0, 0.0), guard.bounds_centres((4.0, 2.5, 1.5), 1.2, lo, hi, 0.1),
+                       0.1, 0.3, 0.25, 0.4, 0.5).escape_point_m is None
+    corner = guard.bounds_centres((9.8, 4.8, 2.8), 0.5, lo, hi, 0.1)
+    assert {round(v, 2) for v in corner[:, 0]} >= {10.05} and {round(v, 2) for v in corner[:, 1]} >= {5.05}
+    assert np.isclose(corner[:, 2], 3.05).any()
+    d, _ = guard.box_distances(np.array([[9.8, 4.8, 2.8]]), corner, 0.05)
+    assert abs(d[0] - 0.2) < 1e-6  # to the nearest face, exactly
+
+
+def test_the_flight_guard_trips_on_the_floor(monkeypatch):
+    f, link = make_flight()
+    f.log.cruise_start_s = 0.0
+    link.position_m = np.array([4.0, 2.5, 0.45])
+    link.velocity_m_s = np.array([0.0, 0.0, -0.5])
+    f._guard(1.0)
+    # held above where it is: it needs its stopping distance to turn round
+    assert f.log.guard_trips == 1 and f.hold_point[2] > 0.45
+    assert "guard" in f.log.failsafes[-1]
