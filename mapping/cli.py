@@ -16,6 +16,18 @@ def register(sub) -> None:
     draw.add_argument("world", help="file or built-in name")
     draw.add_argument("--png", required=True, metavar="FILE")
     draw.set_defaults(handler=_draw)
+    from mapping.generate import FAMILIES
+
+    gen = wsub.add_parser("generate", help="write a seeded world of a family (checked: free start and goal, and "
+                                           "whether a route exists)",
+                          description="families: " + "; ".join(f"{k}: {v.summary}" for k, v in FAMILIES.items()))
+    gen.add_argument("family", choices=list(FAMILIES), metavar="FAMILY", help=", ".join(FAMILIES))
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--size", metavar="X,Y,Z", help="the area in metres (default: the family's)")
+    gen.add_argument("--density", type=float, help="the family's density (see the list above; default: its own)")
+    gen.add_argument("-o", "--out", required=True, metavar="FILE", help="the world file to write")
+    gen.add_argument("--png", metavar="FILE", help="also draw it")
+    gen.set_defaults(handler=_generate)
 
 
 def _resolve(spec):
@@ -54,4 +66,43 @@ def _draw(args) -> int:
     w = _resolve(args.world)
     plot_world(w, {}, args.png, title=w.name)
     print(f"picture: {args.png}")
+    return 0
+
+
+def _generate(args) -> int:
+    import json
+    from pathlib import Path
+
+    from mapping.generate import FAMILIES, GenerateError, generate
+    from mapping.world import parse_world
+
+    size = None
+    if args.size is not None:
+        try:
+            size = [float(v) for v in args.size.split(",")]
+        except ValueError:
+            size = []
+        if len(size) != 3:
+            print(f"trilha world generate: --size expects X,Y,Z in metres, got {args.size!r}", file=sys.stderr)
+            return 2
+    try:
+        data = generate(args.family, args.seed, size, args.density)
+    except GenerateError as exc:
+        print(f"trilha world generate: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    except OSError as exc:
+        print(f"trilha world generate: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    route = "a route exists" if FAMILIES[args.family].reachable else "no route (sealed)"
+    print(f"{out}: {data['name']}, {len(data['obstacles'])} obstacles"
+          f"{', %d moving' % len(data['dynamic_obstacles']) if data.get('dynamic_obstacles') else ''}; {route}")
+    if args.png:
+        from mapping.plot import plot_world
+
+        plot_world(parse_world(data, str(out)), {}, args.png, title=data["name"])
+        print(f"picture: {args.png}")
     return 0

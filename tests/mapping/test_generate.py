@@ -43,3 +43,46 @@ def test_generated_worlds_have_a_way_through(tmp_path, make):
                           "--json"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["status"] == "ok"
+
+
+@pytest.mark.parametrize("family", sorted(__import__("mapping.generate", fromlist=["FAMILIES"]).FAMILIES))
+def test_every_family_keeps_its_promise_by_its_own_check_and_by_a_planner(family):
+    """Seeded, valid, start and goal free; reachable families have a route A* finds,
+    sealed ones have none that A* finds either."""
+    import dataclasses
+
+    from companion.planning import problem_from_world
+    from mapping.generate import FAMILIES, generate, route_exists
+    from mapping.raster import inflate, rasterise
+    from mapping.world import parse_world
+    from planners import PlanningError, create
+
+    for seed in (0, 1, 2):
+        data = generate(family, seed)
+        assert data == generate(family, seed) and data["name"] == f"{family}-{seed}"
+        world = parse_world(data)
+        assert route_exists(world) == (True, True, FAMILIES[family].reachable)
+        # planned as a flight's least margin plans: the robot radius + 0.1 m
+        grid = inflate(rasterise(world), world.robot_radius_m + 0.1)
+        problem = dataclasses.replace(problem_from_world(world, time_limit_s=20.0), occupied=grid.occupied)
+        if FAMILIES[family].reachable:
+            path = create("astar").plan(problem).path
+            assert (world.clearance(path) > world.robot_radius_m).all()
+        else:
+            with pytest.raises(PlanningError):
+                create("astar").plan(problem)
+
+
+def test_the_generate_command_writes_a_checked_world_and_refuses_bad_options(tmp_path):
+    out = tmp_path / "w.json"
+    run = subprocess.run([sys.executable, "-m", "companion", "world", "generate", "sealed", "--seed", "3",
+                          "--size", "16,8,4", "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "no route" in run.stdout
+    world = load_world(str(out))
+    assert world.bounds_max.tolist() == [16.0, 8.0, 4.0] and "no route" in world.source
+    for argv, says in ((["forest", "--size", "3,3"], "X,Y,Z"), (["forest", "--density", "-1"], "non-negative"),
+                       (["maze", "--size", "2,2,2"], "too small"), (["teleport"], "invalid choice")):
+        bad = subprocess.run([sys.executable, "-m", "companion", "world", "generate", *argv, "-o", str(out)],
+                             capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2 and says in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
