@@ -210,6 +210,7 @@ def run(args) -> int:
           f"landed {report['landed']}, collisions {len(report['collisions'])}, flown {report['flown_length_m']:.1f} m "
           f"in {report['flight_time_s']:.1f} s, {report['replans']} replans, median plan "
           f"{report['median_plan_time_s'] * 1000:.0f} ms")
+    print(f"{world.name}: {report['outcome']}")
     if error:
         print(f"trilha demo: {error}", file=sys.stderr)
     print(f"report: {out}" + (f", picture: {args.png}" if args.png and log is not None else ""))
@@ -304,6 +305,34 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
     return out
 
 
+def replans_per_window(times_s, window_s: float = 60.0) -> int:
+    """The most replans in any `window_s` of the flight."""
+    times = np.sort(np.asarray(times_s, dtype=float))
+    if not len(times):
+        return 0
+    return int((np.searchsorted(times, times + window_s, side="left") - np.arange(len(times))).max())
+
+
+def outcome(log, collisions: list, referee: dict, error: str | None) -> str:
+    """How the flight ended, in one sentence for the user."""
+    parts = []
+    if collisions:
+        first = collisions[0]
+        parts.append(f"collided with {first.get('with', 'an obstacle')} at {first.get('position')} "
+                     f"(t = {first.get('t_s')} s)" + ("; the vehicle crashed" if referee.get("crashed") else ""))
+    if log is not None:
+        if log.reached_goal:
+            parts.append("reached the goal" + (" and landed" if log.landed else ""))
+        elif log.unreachable:
+            why = [f for f in log.failsafes if "unreachable" in f]
+            parts.append(f"gave the goal up ({log.unreachable_reason}): {why[-1] if why else ''}".rstrip(": "))
+        if log.ended:
+            parts.append(log.ended)
+    if error:
+        parts.append(f"failed: {error}")
+    return "; ".join(parts) or "ended without reaching the goal"
+
+
 def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: dict | None = None,
             speed_m_s: float = 1.0) -> dict:
     collisions = referee.get("collisions", [])
@@ -327,6 +356,12 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "plan_time_std_s": round(float(np.std(plan_times)), 4) if plan_times else None,
         "median_plan_time_s": float(np.median(plan_times)) if plan_times else 0.0,
         "replans": log.replans if log else 0,
+        "replan_times_s": log.replan_times_s if log else [],
+        "replans_per_minute_max": replans_per_window(log.replan_times_s if log else []),
+        "unreachable": bool(log and log.unreachable),
+        "unreachable_reason": log.unreachable_reason if log else None,
+        "crashed": bool(referee.get("crashed")),
+        "outcome": outcome(log, collisions, referee, error),
         "battery_used_pct": round(100 * (1 - referee.get("battery_remaining", 1.0)), 2),
         "sitl_real_time_factor": referee.get("real_time_factor"),
         "wall_time_s": round(wall_s, 1),

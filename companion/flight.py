@@ -38,7 +38,7 @@ from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import SetpointCorrector, TrackingMonitor
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
-from mapping import UNKNOWN, Intrinsics, VoxelMap, look_at
+from mapping import UNKNOWN, Intrinsics, VoxelMap, inflate, look_at
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.postprocess import blend_start
@@ -66,6 +66,9 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
 SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
+# After plans kept failing or the vehicle made no progress though a route exists: a metre
+# through unexplored space costs this much more than one through space seen free.
+UNKNOWN_COST_PER_M = 1.0
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
@@ -131,7 +134,9 @@ class FlightConfig:
     takeoff_altitude_m: float | None = None
     plan_time_limit_s: float = 2.0
     goal_tolerance_m: float = 0.3
-    max_plan_failures: int = 20  # in a row, 0.5 s apart: then the goal counts as unreachable
+    # In a row, 0.5 s apart: then the known map is asked whether a route exists (also after
+    # the first and third); none: the goal is unreachable; one: plan on, preferring known-free space.
+    max_plan_failures: int = 20
     unreachable_action: str = "land"  # or "return"
     mission_timeout_s: float = 300.0  # vehicle time
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
@@ -180,6 +185,9 @@ class FlightLog:
     waited_s: float = 0.0
     detours: int = 0  # side-steps and replans around moving obstacles
     unreachable: bool = False
+    unreachable_reason: str | None = None  # "sealed" (the known map shows no route) or "time_limit"
+    ended: str | None = None  # how a mission ended that could not end as asked (a crash, a refused landing)
+    replan_times_s: list[float] = field(default_factory=list)  # vehicle time of each replan's new trajectory
     failsafes: list[str] = field(default_factory=list)  # which fired, and why
     # For the benchmarks: when each setpoint went out (wall and vehicle clocks), how long
     # each replan took from the arrival of the frame that revealed the blockage to the
@@ -242,6 +250,7 @@ class Flight:
         self._progress_at: tuple[float, np.ndarray] | None = None  # (vehicle time, where) of the last progress
         self._stuck_replans = 0  # in a row, without progress between them
         self._plan_failures_in_a_row = 0
+        self._prefer_known = False  # plans cost unexplored space more (`_unknown_cost`), after failing ones
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -409,6 +418,9 @@ class Flight:
         # tracked movers are handled in time, not as walls where they were seen
         grid = self._without_movers(self.map.occupied_grid(), movers)
         blind_cost = self._unseen_climb_cost(start)
+        if self._prefer_known:  # plans through unexplored space kept failing: cost it more
+            unknown = (~self.map.known_grid()).astype(np.float32) * np.float32(UNKNOWN_COST_PER_M)
+            blind_cost = unknown if blind_cost is None else blind_cost + unknown
 
         def make(g, at):
             return problem_from_grid(g, at, self.goal, self._planning_radius_m(), c.risk_zone_m,
@@ -588,10 +600,16 @@ class Flight:
                 self._detour_pending = False
                 failures_in_a_row += 1
                 self._plan_failures_in_a_row = failures_in_a_row
-                if failures_in_a_row >= self.config.max_plan_failures:
-                    self._give_up_unreachable(now, f"held while {failures_in_a_row} plans failed "
-                                                   f"(last: {exc.status.value})")
+                sealed = self._sealed_off(start) if failures_in_a_row in (1, 3) or \
+                    failures_in_a_row % self.config.max_plan_failures == 0 else None
+                if sealed is not None:
+                    self._give_up_unreachable(now, f"{sealed} ({failures_in_a_row} plans failed, last: "
+                                                   f"{exc.status.value})", reason="sealed")
                     return
+                if failures_in_a_row % self.config.max_plan_failures == 0:
+                    self.log.events.append(f"t={now:.1f}s: {failures_in_a_row} plans failed in a row, but the known "
+                                           f"map shows a route: planning on, preferring known-free space")
+                    self._prefer_known = True
                 await self.clock.sleep(0.5)
                 self._need_plan.set()
                 continue
@@ -612,6 +630,7 @@ class Flight:
                 self.log.first_path_m = np.round(path, 3).tolist()
             if not first:
                 self.log.replans += 1
+                self.log.replan_times_s.append(round(self.clock.now(), 3))
             first = False
             # Splice: the new trajectory starts where the old one is `lead_s` after the plan
             # began, and the old one is followed until then; a late plan found the vehicle
@@ -925,9 +944,7 @@ class Flight:
                         self._done.set()
                 if not self._done.is_set():
                     self._watch_progress(now, pos)
-                if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > self.config.mission_timeout_s:
-                    self.log.failsafes.append(f"t={now:.1f}s: mission timeout: landing")
-                    self._done.set()
+                self._watch_time_limit(now)
                 if time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s:
                     # Stop: no more setpoints (the autopilot's own offboard-loss failsafe takes over),
                     # report, and do not resume on reconnect: a new mission or command is needed.
@@ -948,6 +965,15 @@ class Flight:
                 await self.clock.sleep(self._stream.period_s)
         finally:
             self._stream.stop()
+
+    def _watch_time_limit(self, now: float) -> None:
+        """The mission's time limit (`mission_timeout_s` after take-off, vehicle time): the
+        one reason besides a sealed goal to give a goal up."""
+        c = self.config
+        if self.log.takeoff_time_s is not None and now - self.log.takeoff_time_s > c.mission_timeout_s \
+                and not self._done.is_set():
+            self._give_up_unreachable(now, f"the mission's time limit ({c.mission_timeout_s:.0f} s) ran out",
+                                      reason="time_limit")
 
     def _watch_disarmed(self, now: float) -> bool:
         """The autopilot disarmed mid-mission for 1 s (a crash, a failsafe of its own): end the
@@ -996,17 +1022,57 @@ class Flight:
         self.log.events.append(f"t={now:.1f}s: no progress for {now - since:.0f} s ({self._hold_state(now)}): "
                                f"replanning from where it is")
         if self._stuck_replans > c.max_stuck_replans:
-            self._give_up_unreachable(now, f"no progress after {c.max_stuck_replans} replans")
-            return
+            sealed = self._sealed_off(position)
+            if sealed is not None:
+                self._give_up_unreachable(now, f"no progress after {c.max_stuck_replans} replans, and {sealed}",
+                                          reason="sealed")
+                return
+            # A route exists in the known map: not a reason to give up (the mission's time
+            # limit is); try again, preferring what has been seen free.
+            self._stuck_replans = 0
+            self._prefer_known = True
+            self.log.events.append(f"t={now:.1f}s: no progress after {c.max_stuck_replans} replans, but the known map "
+                                   f"shows a route: planning on, preferring known-free space")
         self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
         self._rate_smoothed = 1.0
         self._replan_from_here()
 
-    def _give_up_unreachable(self, now: float, why: str) -> None:
-        """The goal-unreachable failsafe: report why, end the mission with `unreachable_action`."""
+    def _sealed_off(self, start: np.ndarray) -> str | None:
+        """Why the known map shows no route from `start` to the goal, or None when it shows
+        one: the goal sealed off from everything reachable through known-free and unexplored
+        space, for the robot with the least margin (the goal, or the start, inside what is
+        mapped counts too). Connectivity over all 26 neighbours, so "no route" holds for any
+        planner on the grid. Tracked movers are not walls here."""
+        from scipy import ndimage
+
+        c = self.config
+        grid = self._without_movers(self.map.occupied_grid(), self.tracker.snapshot(self.clock.now()))
+        free = ~inflate(grid, c.robot_radius_m + c.tracking_margin_m).occupied
+        if not free.any():
+            return "the known map leaves no room for the vehicle anywhere"
+        cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
+        if not free[cells[1]]:
+            return "the goal is inside what the map shows, or within the robot radius of it"
+        labels, _ = ndimage.label(free, structure=np.ones((3, 3, 3), dtype=bool))
+        start_label = labels[cells[0]]
+        if start_label == 0:  # the vehicle's own cell is inflated over: its nearest free region
+            near = np.argwhere(free[tuple(slice(max(i - 10, 0), i + 11) for i in cells[0])])
+            if not len(near):
+                return "the vehicle is boxed in by what the map shows"
+            lo = np.maximum(np.array(cells[0]) - 10, 0)
+            nearest = near[np.argmin(np.linalg.norm(near + lo - np.array(cells[0]), axis=1))] + lo
+            start_label = labels[tuple(nearest)]
+        if start_label != labels[cells[1]]:
+            return "the known map shows no route: the goal is sealed off from all the space the vehicle can reach"
+        return None
+
+    def _give_up_unreachable(self, now: float, why: str, reason: str = "sealed") -> None:
+        """The goal-unreachable failsafe: report why, end the mission with `unreachable_action`.
+        `reason`: "sealed" (the known map shows no route) or "time_limit" (the mission's)."""
         action = self.config.unreachable_action
         self.log.failsafes.append(f"t={now:.1f}s: goal {np.round(self.goal, 2).tolist()} unreachable: {why}; {action}")
         self.log.unreachable = True
+        self.log.unreachable_reason = reason
         self.end = action
         self._done.set()
 
@@ -1079,6 +1145,26 @@ class Flight:
             time_parametrise(path, speed_m_s=c.speed_m_s, accel_m_s2=c.accel_m_s2,
                              lateral_accel_m_s2=c.lateral_accel_m_s2)
 
+    async def _finish(self) -> None:
+        """Land, return or hold as the mission ends; an autopilot that refuses (a crashed
+        vehicle, a mode it will not leave) is reported in the log, not raised."""
+        what = "return" if self.end == "return" else ("hold" if self.end == "hold" and self.log.reached_goal
+                                                      else "land")
+        try:
+            if what == "return":
+                await self.link.return_home(timeout_s=180)
+            elif what == "hold":
+                await self.link.hold()
+            else:  # "land", and every failsafe that ended the mission early
+                await self.link.land(timeout_s=120)
+        except (ConnectionError, asyncio.TimeoutError):
+            raise
+        except Exception as exc:  # MAVSDK's ActionError and the like: the autopilot said no
+            self.log.ended = f"the autopilot refused to {what}: {exc}"
+            self.log.failsafes.append(f"t={self.clock.now():.1f}s: {self.log.ended}")
+            return
+        self.log.landed = what != "hold"
+
     async def fly(self) -> FlightLog:
         # Worker threads (map, plans) hand the GIL back to the setpoint thread every 1 ms
         # instead of Python's default 5 ms: a late setpoint is worse than a slower plan.
@@ -1123,17 +1209,11 @@ class Flight:
                     raise job.exception()
             if self.link_lost:
                 raise ConnectionError("autopilot link lost during the mission")
-            if self.disarmed_in_flight:
-                raise RuntimeError("the autopilot disarmed during the mission (a crash or its own failsafe); "
-                                   "nothing more was commanded")
-            if self.end == "return":
-                await self.link.return_home(timeout_s=180)
-                self.log.landed = True
-            elif self.end == "hold" and self.log.reached_goal:
-                await self.link.hold()
-            else:  # "land", and every failsafe that ended the mission early
-                await self.link.land(timeout_s=120)
-                self.log.landed = True
+            if self.disarmed_in_flight:  # reported, not raised: there is nothing left to command
+                self.log.ended = ("the autopilot disarmed during the mission (a crash or its own failsafe); "
+                                  "nothing more was commanded")
+                return self.log
+            await self._finish()
         finally:
             self._done.set()
             if self._stream is not None:

@@ -136,6 +136,8 @@ class CompanionService:
                 "plans": len(f.log.plan_times_s), "replans": f.log.replans,
                 "map_occupied_voxels": int(f.map.occupied_grid().occupied.sum()),
                 "failsafes": f.log.failsafes, "events": f.log.events[-10:],
+                "unreachable": f.log.unreachable, "unreachable_reason": f.log.unreachable_reason,
+                "ended": f.log.ended,
                 "reached_goal": f.log.reached_goal, "landed": f.log.landed,
             })
         return web.json_response(body)

@@ -238,19 +238,20 @@ def _movers(seed, rng, size, density):
 
 
 def _sealed(seed, rng, size, density):
-    """No route: the goal in a closed room (walls, a roof, the floor), or behind a wall
-    across the whole area, by the seed."""
+    """No route: the goal in a closed room (walls from the floor to the area's ceiling),
+    or behind a wall across the whole area, by the seed."""
     sx, sy, sz = size
     start = (1.5, sy / 2, 1.2)
     if seed % 2 == 0:
         cx, cy = float(rng.uniform(0.6, 0.8) * sx), float(rng.uniform(0.3, 0.7) * sy)
-        half, roof, t = float(rng.uniform(1.2, 2.0)), float(min(sz - 0.5, rng.uniform(2.5, 3.5))), 0.2
+        # Walls up to the area's ceiling: a roof below it could only be seen from above by
+        # a camera that looks level (see the closing note of issue 18).
+        half, t = float(rng.uniform(1.2, 2.0)), 0.2
         lo, hi = (cx - half, cy - half), (cx + half, cy + half)
-        obstacles = [_box((lo[0] - t, lo[1] - t, 0), (hi[0] + t, lo[1], roof + t), "room wall"),
-                     _box((lo[0] - t, hi[1], 0), (hi[0] + t, hi[1] + t, roof + t), "room wall"),
-                     _box((lo[0] - t, lo[1], 0), (lo[0], hi[1], roof + t), "room wall"),
-                     _box((hi[0], lo[1], 0), (hi[0] + t, hi[1], roof + t), "room wall"),
-                     _box((lo[0], lo[1], roof), (hi[0], hi[1], roof + t), "room roof")]
+        obstacles = [_box((lo[0] - t, lo[1] - t, 0), (hi[0] + t, lo[1], sz), "room wall"),
+                     _box((lo[0] - t, hi[1], 0), (hi[0] + t, hi[1] + t, sz), "room wall"),
+                     _box((lo[0] - t, lo[1], 0), (lo[0], hi[1], sz), "room wall"),
+                     _box((hi[0], lo[1], 0), (hi[0] + t, hi[1], sz), "room wall")]
         goal = (cx, cy, 1.2)
         what = f"the goal inside a closed {2 * half:.1f} m room"
     else:

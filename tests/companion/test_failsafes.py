@@ -255,26 +255,68 @@ def test_a_step_back_out_of_the_inflation_from_rest_is_flown_in_seconds():
     assert traj.duration_s < 1.5 * length / c.speed_m_s + 2.0
 
 
+def _wall_in_the_goal(f, half_m: float = 0.8):
+    """Mapped walls all round the goal (9, 1, 1) (and the floor and ceiling close it)."""
+    g = f.goal
+    axes = [np.arange(g[i] - half_m, g[i] + half_m + 1e-9, 0.05) for i in range(3)]
+    points = []
+    for i in range(3):
+        for side in (-half_m, half_m):
+            grids = np.meshgrid(*[axes[j] if j != i else np.array([g[i] + side]) for j in range(3)], indexing="ij")
+            points.append(np.column_stack([a.ravel() for a in grids]))
+    f.map.add_prior(np.vstack(points))
+
+
 @pytest.mark.parametrize("action", ["land", "return"])
-def test_unreachable_goal_holds_reports_then_acts_as_configured(monkeypatch, action):
+def test_a_sealed_goal_is_given_up_at_once_with_the_reason_and_acts_as_configured(monkeypatch, action):
     f, link = make_flight(max_plan_failures=3, unreachable_action=action)
+    f.goal = np.array([8.0, 2.5, 1.5])
+    _wall_in_the_goal(f)
     f.trajectory = None  # hovering, about to plan
-
-    class Sealed:
-        def plan(self, problem):
-            raise PlanningError(PlanStatus.NO_PATH, "the goal is walled in")
-
-    monkeypatch.setattr(flight_module, "create", lambda name, **kw: Sealed())
 
     async def run():
         f._need_plan.set()
         await asyncio.wait_for(f._planning_job(), 5)
 
     asyncio.run(run())
-    assert f._done.is_set() and f.log.unreachable and f.end == action
+    assert f._done.is_set() and f.log.unreachable and f.end == action and f.log.unreachable_reason == "sealed"
     assert f.trajectory is None and f.hold_point is not None  # it held meanwhile
-    assert any("unreachable" in text and text.endswith(action) for text in f.log.failsafes)
-    assert f.log.plan_failures == 3
+    assert any("sealed off" in text and text.endswith(action) for text in f.log.failsafes), f.log.failsafes
+    assert f.log.plan_failures == 1  # the real planners failed once; the known map then showed why
+
+
+def test_failing_plans_are_no_reason_to_give_up_while_the_known_map_shows_a_route(monkeypatch):
+    f, link = make_flight(max_plan_failures=3)
+    f.trajectory = None
+
+    class Failing:
+        def plan(self, problem):
+            raise PlanningError(PlanStatus.TIMEOUT, "out of time")
+
+    monkeypatch.setattr(flight_module, "create", lambda name, **kw: Failing())
+
+    async def run():
+        f._need_plan.set()
+        task = asyncio.ensure_future(f._planning_job())
+        while f.log.plan_failures < 7:
+            await asyncio.sleep(0)
+        f._done.set()
+        f._need_plan.set()
+        await asyncio.wait_for(task, 5)
+
+    asyncio.run(run())
+    assert not f.log.unreachable and f.log.unreachable_reason is None
+    assert any("shows a route: planning on" in e for e in f.log.events) and f._prefer_known
+
+
+def test_the_mission_time_limit_is_the_other_reason_to_give_up():
+    f, link = make_flight(mission_timeout_s=30.0)
+    f.log.takeoff_time_s = 0.0
+    f._watch_time_limit(29.0)
+    assert not f._done.is_set()
+    f._watch_time_limit(31.0)
+    assert f._done.is_set() and f.log.unreachable and f.log.unreachable_reason == "time_limit"
+    assert any("time limit (30 s) ran out" in text for text in f.log.failsafes)
 
 
 def test_mission_on_unreachable_reaches_the_flight_config():
@@ -340,13 +382,21 @@ def test_holds_on_purpose_are_not_taken_for_being_stuck_and_progress_resets_the_
     assert f._stuck_replans == 0
 
 
-def test_a_vehicle_that_stays_stuck_after_replans_ends_the_mission_as_unreachable():
+def test_a_vehicle_that_stays_stuck_gives_up_only_when_the_known_map_shows_no_route():
     f, link = make_flight(max_stuck_replans=2, unreachable_action="return")
     f.log.cruise_start_s = 0.0
     _watch(f, link, 0.0, 10.0 * 3 + 1.0)
-    assert sum("no progress" in e for e in f.log.events) == 3
-    assert f._done.is_set() and f.end == "return" and f.log.unreachable
-    assert any("unreachable: no progress" in e for e in f.log.failsafes)
+    assert sum("no progress for" in e for e in f.log.events) == 3
+    assert not f._done.is_set() and not f.log.unreachable and f._prefer_known  # a route exists: on it goes
+    assert any("shows a route: planning on, preferring known-free space" in e for e in f.log.events)
+
+    f, link = make_flight(max_stuck_replans=2, unreachable_action="return")
+    f.goal = np.array([8.0, 2.5, 1.5])
+    _wall_in_the_goal(f)
+    f.log.cruise_start_s = 0.0
+    _watch(f, link, 0.0, 10.0 * 3 + 1.0)
+    assert f._done.is_set() and f.end == "return" and f.log.unreachable and f.log.unreachable_reason == "sealed"
+    assert any("unreachable: no progress" in e and "sealed off" in e for e in f.log.failsafes)
 
 
 def test_a_vehicle_disarmed_mid_mission_ends_it_without_more_commands():
