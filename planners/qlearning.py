@@ -133,16 +133,39 @@ class QLearning(Planner):
         self.optimism = optimism  # initial Q: untried moves look promising, so they get tried
         self.last_info: dict = {}
 
-    def _search(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
+    def _training_grid(self, problem: Problem) -> tuple[int, Problem]:
+        """The coarsest grid of at most `max_cells` cells (8 times that at most, to keep a
+        passage open) on which the start still reaches the goal.
+
+        Why: a coarse cell is blocked when any of its cells is, so pooling closes passages
+        narrower than a few coarse cells: a 1.2 m window left Q-learning with no way through
+        in 4 of 4 seeds, while A* went through it. Finer grids are tried until the start's
+        free region holds the goal (face neighbours: a route the agent can walk)."""
+        from scipy import ndimage
+
         factor = factor_for(problem, self.max_cells)
-        coarse = None
-        while coarse is None and factor >= 1:
+        endpoints_blocked = False
+        while factor >= 1:
             coarse = coarsen(problem, factor)  # None when an endpoint's coarse cell is blocked
+            if coarse is not None and np.prod(coarse.shape) > 8 * self.max_cells:
+                break
             if coarse is None:
-                factor //= 2
-        if coarse is None or np.prod(coarse.shape) > 8 * self.max_cells:
+                endpoints_blocked = True
+            else:
+                labels, _ = ndimage.label(~coarse.occupied, structure=ndimage.generate_binary_structure(
+                    coarse.occupied.ndim, 1))
+                if labels[coarse.cell_index(problem.start)] == labels[coarse.cell_index(problem.goal)]:
+                    return factor, coarse
+            factor //= 2
+        if endpoints_blocked and factor < 1:
             raise PlanningError(PlanStatus.NO_PATH, "qlearning: start or goal too close to obstacles for a "
                                                     "coarse enough grid")
+        raise PlanningError(PlanStatus.NO_PATH, "qlearning: no grid coarse enough to train on keeps a way from the "
+                                                f"start to the goal open (finest tried: {factor * 2} cells to one, "
+                                                f"{problem.resolution_m * factor * 2:g} m)")
+
+    def _search(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
+        factor, coarse = self._training_grid(problem)
         grid = coarse.grid3
         start = np.array(coarse.cell_index(problem.start) + ((0,) if coarse.dims == 2 else ()), dtype=np.int64)
         goal = np.array(coarse.cell_index(problem.goal) + ((0,) if coarse.dims == 2 else ()), dtype=np.int64)

@@ -62,3 +62,23 @@ def test_qlearning_says_when_it_trained_on_a_coarser_grid():
     assert result.info["grid_factor"] > 1 and result.info["cell_m"] == pytest.approx(0.1 * result.info["grid_factor"])
     two_d = create("qlearning").plan(problem("small-unstructured-2d"))
     assert two_d.info["grid_factor"] == 1 and two_d.info["episodes"] >= 1
+
+
+def test_qlearning_keeps_a_window_open_that_its_coarse_grid_would_close():
+    """The only way through is a 1.2 m window: the default coarse grid (0.8 m cells here)
+    closes it, so training moves to a finer grid that keeps it open, as A* does."""
+    from companion.planning import problem_from_world
+    from mapping import parse_world
+
+    w = parse_world({
+        "format": "trilha-world/1", "name": "window-room", "dims": 3, "bounds": {"min": [0, 0, 0], "max": [20, 10, 5]},
+        "resolution": 0.1, "robot_radius": 0.3, "start": [2, 5, 1.5], "goal": [18, 5, 1.5],
+        "obstacles": [{"type": "box", "min": [10, 0, 0], "max": [10.3, 4.4, 5]},
+                      {"type": "box", "min": [10, 5.6, 0], "max": [10.3, 10, 5]},
+                      {"type": "box", "min": [10, 4.4, 0], "max": [10.3, 5.6, 1.2]},
+                      {"type": "box", "min": [10, 4.4, 2.4], "max": [10.3, 5.6, 5]}]})
+    for seed in (0, 1):
+        planner = create("qlearning")
+        result = planner.plan(problem_from_world(w, seed=seed, time_limit_s=30.0))
+        assert (w.clearance(result.path) > w.robot_radius_m).all()
+        assert planner.last_info["cell_m"] < 0.8  # finer than the default for this room
