@@ -137,6 +137,8 @@ class FlightConfig:
     # In a row, 0.5 s apart: then the known map is asked whether a route exists (also after
     # the first and third); none: the goal is unreachable; one: plan on, preferring known-free space.
     max_plan_failures: int = 20
+    # Replans in any 60 s, at most: the bound holds the vehicle until the minute has passed.
+    max_replans_per_minute: int = 20
     unreachable_action: str = "land"  # or "return"
     mission_timeout_s: float = 300.0  # vehicle time
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
@@ -188,6 +190,7 @@ class FlightLog:
     unreachable_reason: str | None = None  # "sealed" (the known map shows no route) or "time_limit"
     ended: str | None = None  # how a mission ended that could not end as asked (a crash, a refused landing)
     replan_times_s: list[float] = field(default_factory=list)  # vehicle time of each replan's new trajectory
+    rate_bound_holds: int = 0  # times the replan rate bound held the vehicle
     failsafes: list[str] = field(default_factory=list)  # which fired, and why
     # For the benchmarks: when each setpoint went out (wall and vehicle clocks), how long
     # each replan took from the arrival of the frame that revealed the blockage to the
@@ -250,7 +253,8 @@ class Flight:
         self._progress_at: tuple[float, np.ndarray] | None = None  # (vehicle time, where) of the last progress
         self._stuck_replans = 0  # in a row, without progress between them
         self._plan_failures_in_a_row = 0
-        self._prefer_known = False  # plans cost unexplored space more (`_unknown_cost`), after failing ones
+        self._prefer_known = False  # plans cost unexplored space more, after failing ones or a storm of them
+        self._rate_bound_until: float | None = None  # the replan rate bound holds the vehicle until then
         self._replan_asked: tuple[float, float] | None = None  # (vehicle time, wall arrival of the frame)
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
@@ -538,6 +542,10 @@ class Flight:
         while not self._done.is_set():
             await self._need_plan.wait()
             self._need_plan.clear()
+            if not first:
+                await self._bound_replan_rate()
+                if self._done.is_set():
+                    return
             # Plan from where the vehicle will be when the plan is ready; a held trajectory
             # (waiting, detouring, paused) stays where it is, so plan from there, at rest.
             held = self._detour_pending or self._waiting_since is not None or self.paused \
@@ -652,6 +660,32 @@ class Flight:
             for frame in list(self._recent_frames):
                 self._mark_seen(frame)
             self._publish()
+
+    async def _bound_replan_rate(self) -> None:
+        """At most `max_replans_per_minute` replans in any 60 s: when the bound bites, hold
+        where the vehicle is until the oldest of them is a minute old, with an event. From
+        half the bound on, plans cost unexplored space more (`_prefer_known`): a storm of
+        replans is the camera refuting routes through space it had not seen."""
+        c = self.config
+        now = self.clock.now()
+        recent = [t for t in self.log.replan_times_s if now - t < 60.0]
+        if len(recent) >= c.max_replans_per_minute // 2 and not self._prefer_known:
+            self._prefer_known = True
+            self.log.events.append(f"t={now:.1f}s: {len(recent)} replans in the last minute: preferring "
+                                   f"known-free space")
+        if len(recent) < c.max_replans_per_minute:
+            return
+        until = recent[-c.max_replans_per_minute] + 60.0
+        self.log.events.append(f"t={now:.1f}s: replan rate bound: {len(recent)} replans in the last minute; "
+                               f"holding {until - now:.1f} s before the next")
+        self.log.rate_bound_holds += 1
+        self._hold_here()
+        self._rate_bound_until = until
+        try:
+            while self.clock.now() < until and not self._done.is_set():
+                await self.clock.sleep(0.1)
+        finally:
+            self._rate_bound_until = None
 
     def _hold_here(self) -> None:
         """Hold where the vehicle is (or at the guard's hold point while that stands)."""
@@ -1010,7 +1044,7 @@ class Flight:
         if moved:
             self._stuck_replans = 0
         on_purpose = self.paused or self._sensor_lost or self._map_lagging or self._waiting_since is not None \
-            or self._plan_failures_in_a_row > 0
+            or self._plan_failures_in_a_row > 0 or self._rate_bound_until is not None
         if self._progress_at is None or moved or on_purpose:
             self._progress_at = (now, np.array(position, dtype=float))
             return

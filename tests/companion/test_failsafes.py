@@ -412,3 +412,17 @@ def test_a_vehicle_disarmed_mid_mission_ends_it_without_more_commands():
     assert f._done.is_set() and f.disarmed_in_flight
     assert any("disarmed during the mission" in text for text in f.log.failsafes)
     assert f.clock.t >= 1.0  # not on one stale message: it waited a second
+
+
+def test_the_replan_rate_bound_holds_the_vehicle_until_the_minute_has_passed():
+    f, link = make_flight(max_replans_per_minute=4)
+    f.clock.t = 100.0
+    f.log.replan_times_s = [30.0, 70.0, 80.0]
+    asyncio.run(f._bound_replan_rate())  # 2 in the last minute: on it goes, preferring known-free space
+    assert f.clock.t == 100.0 and f._prefer_known and f.log.rate_bound_holds == 0
+    f.log.replan_times_s += [90.0, 95.0]  # 4 in the last minute: the bound bites
+    asyncio.run(f._bound_replan_rate())
+    assert f.log.rate_bound_holds == 1 and f.trajectory is None and f.hold_point is not None
+    assert f.clock.t == pytest.approx(130.0, abs=0.11)  # until the oldest of the four (70 s) is a minute old
+    assert any("replan rate bound: 4 replans in the last minute; holding 30.0 s" in e for e in f.log.events)
+    assert f._rate_bound_until is None
