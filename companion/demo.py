@@ -103,6 +103,10 @@ async def _fly(world, args, mav_url: str, sensor_port: int, mission=None, settin
         try:
             return await flight.fly(), flight, None
         except Exception as exc:  # the flight failed: keep what it logged for the report
+            import traceback
+
+            flight.log.events.append("internal error, for a bug report: "
+                                     + " | ".join(traceback.format_exception(exc)[-4:]).replace("\n", " "))
             return flight.log, flight, f"{type(exc).__name__}: {exc}"
     finally:
         await link.close()

@@ -527,12 +527,15 @@ class Flight:
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
         """The configured planner, then the fallback one; PlanningError if both find nothing."""
+        planner = create(planner_name)
         try:
-            return create(planner_name).plan(problem).path
+            return planner.plan(problem).path
         except PlanningError as first:
             fallback = self.config.fallback_planner
             if not fallback or fallback == planner_name or first.status.value in ("invalid_start", "invalid_goal"):
                 raise
+            if first.exhaustive:
+                raise  # an exhaustive search found none: a random one would spend its whole budget for nothing
             self.log.failsafes.append(f"planner {planner_name} failed ({first.status.value}); tried {fallback}")
             return create(fallback).plan(problem).path
 

@@ -6,9 +6,10 @@ overhangs to pass under or over, clutter that moves, dense forests, and goals th
 route reaches. Each family here returns a world dict (the file format), so it can be
 saved, loaded through the usual validation and flown by `trilha demo --world FILE`.
 
-`generate(family, seed, ...)` draws until its own check holds: start and goal free for
-the robot with the flight's least margin, and a route between them exactly when the
-family promises one (`route_exists`: connected free space in the inflated known map).
+`generate(family, seed, ...)` draws until its own check holds: start and goal free, a
+route between them with `ROUTE_MARGIN_M` beyond the robot radius when the family promises
+one, and none even with the flight's least margin when it promises none (`route_exists`:
+connected free space in the inflated known map).
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ import numpy as np
 ROBOT_RADIUS_M = 0.3
 
 
-LEAST_MARGIN_M = 0.1  # beyond the robot radius: the flight's least tracking margin, kept by the route check
+# Beyond the robot radius. A promised route keeps ROUTE_MARGIN_M: a vehicle that tracks like
+# PX4 (error p95 0.3-0.5 m) cannot thread a gap that only the flight's least margin (0.1 m)
+# fits. A sealed goal has no route even with the least margin.
+ROUTE_MARGIN_M = 0.3
+LEAST_MARGIN_M = 0.1
 
 
 def _world(name: str, description: str, size, start, goal, obstacles, dynamic=()) -> dict:
@@ -155,11 +160,11 @@ def _maze(seed, rng, size, density):
 
 
 def _window(seed, rng, size, density):
-    """A wall across the room whose only opening is a window of 1.2-1.6 m at a random place
+    """A wall across the room whose only opening is a window of 1.4-1.8 m at a random place
     and height; start and goal on either side at random heights."""
     sx, sy, sz = size
     x0 = float(rng.uniform(0.4, 0.6) * sx)
-    wide, high = float(rng.uniform(1.2, 1.6)), float(rng.uniform(1.2, 1.6))
+    wide, high = float(rng.uniform(1.4, 1.8)), float(rng.uniform(1.4, 1.8))
     y0 = float(rng.uniform(0.5, sy - wide - 0.5))
     z0 = float(rng.uniform(0.4, max(0.5, sz - high - 0.4)))
     t = 0.3
@@ -173,17 +178,17 @@ def _window(seed, rng, size, density):
 
 
 def _rooms(seed, rng, size, density):
-    """Rooms in a row under a ceiling, each wall between them with a door (1.2-1.6 m wide,
-    2.1 m high) at a random place; start in the first room, goal in the last."""
+    """Rooms in a row under a ceiling, each wall between them with a door (1.4-1.8 m wide,
+    2.2 m high) at a random place; start in the first room, goal in the last."""
     sx, sy, sz = size
     rooms = int(np.clip(round(density), 2, 6)) if density else 3
     t = 0.2
     obstacles = [_slab(size)]
     walls_x = np.linspace(0.0, sx, rooms + 1)[1:-1] + rng.uniform(-0.5, 0.5, rooms - 1)
     for x in walls_x:
-        wide = float(rng.uniform(1.2, 1.6))
+        wide = float(rng.uniform(1.4, 1.8))
         y0 = float(rng.uniform(0.4, sy - wide - 0.4))
-        door_top = min(2.1, sz - 0.6)
+        door_top = min(2.2, sz - 0.6)
         obstacles += [_box((x, 0, 0), (x + t, y0, sz), "wall"), _box((x, y0 + wide, 0), (x + t, sy, sz), "wall"),
                       _box((x, y0, door_top), (x + t, y0 + wide, sz), "lintel")]
     start = (1.2, float(rng.uniform(1.0, sy - 1.0)), 1.2)
@@ -200,10 +205,10 @@ def _overhang(seed, rng, size, density):
     while x < sx - 3.5:
         depth = float(rng.uniform(0.4, 1.2))
         if hanging:
-            bottom = float(rng.uniform(1.2, 1.8))
+            bottom = float(rng.uniform(1.6, 2.2))
             obstacles.append(_box((x, 0, bottom), (x + depth, sy, sz), "pass-under"))
         else:
-            top = float(rng.uniform(1.2, sz - 1.7))
+            top = float(rng.uniform(1.2, sz - 1.8))
             obstacles.append(_box((x, 0, 0), (x + depth, sy, top), "pass-over"))
         x += depth + float(rng.uniform(3.0, 4.5))
         hanging = not hanging
@@ -335,7 +340,7 @@ def generate(family: str, seed: int = 0, size=None, density: float | None = None
         try:
             data = spec.make(draw, np.random.default_rng(draw), size, density)
             world = parse_world(data, f"{family}-{seed}")
-            start_free, goal_free, route = route_exists(world)
+            start_free, goal_free, route = route_exists(world, ROUTE_MARGIN_M if spec.reachable else LEAST_MARGIN_M)
         except (GenerateError, ValueError) as exc:
             last = str(exc)
             continue
@@ -343,7 +348,8 @@ def generate(family: str, seed: int = 0, size=None, density: float | None = None
             data["name"] = f"{family}-{seed}"
             data["source"] = (f"trilha world generate {family} --seed {seed} --size {','.join(f'{v:g}' for v in size)}"
                               f" --density {density:g}; checked: start and goal free, "
-                              f"{'a route exists' if route else 'no route'} (robot radius + {LEAST_MARGIN_M:g} m)")
+                              + (f"a route exists (robot radius + {ROUTE_MARGIN_M:g} m)" if route
+                                 else f"no route (robot radius + {LEAST_MARGIN_M:g} m)"))
             return data
         last = f"start free {start_free}, goal free {goal_free}, route {route}"
     raise GenerateError(f"{family} --seed {seed}: no valid world in {tries} draws ({last})")

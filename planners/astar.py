@@ -51,7 +51,8 @@ class AStar(Planner):
             if status == kernels.SEARCH_FOUND:
                 break
             if status == kernels.SEARCH_EXHAUSTED:
-                raise PlanningError(PlanStatus.NO_PATH, f"astar: goal unreachable ({total} cells explored)")
+                raise PlanningError(PlanStatus.NO_PATH, f"astar: goal unreachable ({total} cells explored)",
+                                    exhaustive=True)
             if deadline.expired():
                 raise PlanningError(PlanStatus.TIMEOUT, f"astar: no path within {deadline.seconds} s ({total} cells explored)")
         flat = kernels.trace_moves(parent, deltas, goal)

@@ -27,9 +27,10 @@ class PlanStatus(str, enum.Enum):
 class PlanningError(RuntimeError):
     """Planning did not produce a path; `status` says why."""
 
-    def __init__(self, status: PlanStatus, message: str, raw_collided: bool = False):
+    def __init__(self, status: PlanStatus, message: str, raw_collided: bool = False, exhaustive: bool = False):
         self.status = PlanStatus(status)
         self.raw_collided = raw_collided  # the planner's own answer crossed an obstacle and was rejected
+        self.exhaustive = exhaustive  # the search covered everything reachable: the grid has no path
         super().__init__(message)
 
 

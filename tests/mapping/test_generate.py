@@ -52,7 +52,7 @@ def test_every_family_keeps_its_promise_by_its_own_check_and_by_a_planner(family
     import dataclasses
 
     from companion.planning import problem_from_world
-    from mapping.generate import FAMILIES, generate, route_exists
+    from mapping.generate import FAMILIES, LEAST_MARGIN_M, ROUTE_MARGIN_M, generate, route_exists
     from mapping.raster import inflate, rasterise
     from mapping.world import parse_world
     from planners import PlanningError, create
@@ -61,9 +61,10 @@ def test_every_family_keeps_its_promise_by_its_own_check_and_by_a_planner(family
         data = generate(family, seed)
         assert data == generate(family, seed) and data["name"] == f"{family}-{seed}"
         world = parse_world(data)
-        assert route_exists(world) == (True, True, FAMILIES[family].reachable)
-        # planned as a flight's least margin plans: the robot radius + 0.1 m
-        grid = inflate(rasterise(world), world.robot_radius_m + 0.1)
+        margin = ROUTE_MARGIN_M if FAMILIES[family].reachable else LEAST_MARGIN_M
+        assert route_exists(world, margin) == (True, True, FAMILIES[family].reachable)
+        # planned with the margin promised (sealed: with the least, and still no way)
+        grid = inflate(rasterise(world), world.robot_radius_m + margin)
         problem = dataclasses.replace(problem_from_world(world, time_limit_s=20.0), occupied=grid.occupied)
         if FAMILIES[family].reachable:
             path = create("astar").plan(problem).path
