@@ -32,7 +32,8 @@ from scipy.spatial import cKDTree
 from companion import guard
 from companion.clearance_push import push_clear
 from companion.outlier_process import OutlierFilterProcess
-from companion.planning import nearest_free, problem_from_grid, unseen_climb_cost, with_moving_obstacles
+from companion.planning import (MOVER_HALF_HEIGHT_M, nearest_free, problem_from_grid, unseen_climb_cost,
+                                with_moving_obstacles)
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
@@ -923,7 +924,7 @@ class Flight:
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
-        centres = self.map.occupied_centres_near(position, reach)
+        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach), now)
         walls = guard.bounds_centres(position, reach, c.bounds_min, c.bounds_max, self.map.resolution_m)
         if len(walls):  # the floor and the area's other faces are obstacles the camera may never see
             centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls])
@@ -946,6 +947,31 @@ class Flight:
         self.hold_point = verdict.escape_point_m
         self._publish()
         self._need_plan.set()
+
+    def _without_mover_centres(self, centres: np.ndarray, now: float) -> np.ndarray:
+        """`centres` without the voxels that tracked movers left where they are and along
+        their trails (those not hit since), as the planning grid leaves them out
+        (`with_moving_obstacles`): a mover's trail tripped the guard 46 times in one
+        flight and held the vehicle at it for four minutes. Movers themselves are met in
+        time (waiting, side-stepping), not by the guard."""
+        movers = self.tracker.snapshot(now)
+        if not len(centres) or movers is None or not (movers.now or movers.trail):
+            return centres
+        res = self.map.resolution_m
+        keep = np.ones(len(centres), dtype=bool)
+        last_hit = None
+        for centre, radius, *frame in [*[(c, r) for c, r in movers.now], *movers.trail]:
+            c = np.asarray(centre, dtype=float).ravel()
+            near = (np.hypot(centres[:, 0] - c[0], centres[:, 1] - c[1]) <= radius + 2 * res) \
+                & (np.abs(centres[:, 2] - (c[2] if len(c) > 2 else centres[:, 2])) <= MOVER_HALF_HEIGHT_M)
+            if frame and near.any():  # a trail: only what has had no return since
+                if last_hit is None:
+                    cells = np.floor((centres - self.map.origin_m) / res).astype(np.int64)
+                    cells = np.clip(cells, 0, np.array(self.map.shape) - 1)
+                    last_hit = self.map.last_hit_frames()[cells[:, 0], cells[:, 1], cells[:, 2]]
+                near &= (last_hit >= 1) & (last_hit <= frame[0])
+            keep &= ~near
+        return centres[keep]
 
     def _start_stream(self) -> None:
         if self._stream is None:

@@ -63,3 +63,23 @@ def test_the_flight_guard_trips_on_the_floor(monkeypatch):
     # held above where it is: it needs its stopping distance to turn round
     assert f.log.guard_trips == 1 and f.hold_point[2] > 0.45
     assert "guard" in f.log.failsafes[-1]
+
+
+def test_the_guard_leaves_out_what_tracked_movers_left_in_the_map():
+    """A mover's voxels where it is and along its trail are the give-way logic's: the
+    guard tripped on a trail 46 times in one flight and held the vehicle there."""
+    from companion.tracking import Movers
+
+    f, link = make_flight()
+    f.log.cruise_start_s = 0.0
+    y, z = np.meshgrid(np.arange(2.0, 3.0, 0.1), np.arange(0.8, 1.6, 0.1), indexing="ij")
+    blob = np.column_stack([np.full(y.size, 5.05), y.ravel(), z.ravel()])  # where a mover was seen
+    f.map.add_prior(blob)
+    link.position_m = np.array([4.6, 2.5, 1.2])
+    link.velocity_m_s = np.array([0.5, 0.0, 0.0])
+    f._guard(1.0)
+    assert f.log.guard_trips == 1  # as a wall, it trips the guard
+    f._guard_hold = None
+    f.tracker.snapshot = lambda now: Movers(now=[(np.array([5.05, 2.5, 1.2]), 0.5)], trail=[])
+    f._guard(1.1)
+    assert f.log.guard_trips == 1  # as the mover where it is, it does not
