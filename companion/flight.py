@@ -21,6 +21,7 @@ import dataclasses
 import gc
 import math
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -241,6 +242,7 @@ class Flight:
         self._rate_smoothed = 1.0
         self._seen_for: Trajectory | None = None  # the trajectory whose points `_seen` marks
         self._seen = np.zeros(0, dtype=bool)
+        self._seen_lock = threading.Lock()
         # The last seconds of frames: a new trajectory is checked against all of them, so a
         # climb seen from afar counts as seen when a replan leads up it.
         self._recent_frames: deque[DepthFrame] = deque(maxlen=SEEN_FRAMES_KEPT)
@@ -328,12 +330,20 @@ class Flight:
         """Mark the trajectory's points that `frame` saw clear: in view, within range, and
         the pixel's return (if any) behind them. The map learns free space only from rays
         that hit something, so open space beyond the camera's range (no return) stays
-        unknown there; for the camera, though, no return means nothing within its range."""
-        traj = self.trajectory
-        if traj is None:
-            return
-        if self._seen_for is not traj:
-            self._seen_for, self._seen = traj, np.zeros(len(traj.times_s), dtype=bool)
+        unknown there; for the camera, though, no return means nothing within its range.
+        Runs on the mapping worker and on the event loop (a new trajectory's recent frames):
+        the lock keeps the marks and their trajectory together."""
+        with self._seen_lock:
+            traj = self.trajectory
+            if traj is None:
+                return
+            if self._seen_for is not traj:
+                self._seen_for, self._seen = traj, np.zeros(len(traj.times_s), dtype=bool)
+            self._seen |= self._seen_in(frame, traj)
+
+    @staticmethod
+    def _seen_in(frame: DepthFrame, traj: Trajectory) -> np.ndarray:
+        """Per point of `traj`, whether `frame` saw it clear (see `_mark_seen`)."""
         T = np.asarray(frame.T_world_camera, dtype=float)
         cam = (traj.positions_m - T[:3, 3]) @ T[:3, :3]
         fx, fy, cx, cy = (float(v) for v in frame.intrinsics)
@@ -347,7 +357,7 @@ class Flight:
         inside = ahead & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         depth = np.zeros(len(z))
         depth[inside] = np.nan_to_num(frame.depth_m[v[inside], u[inside]], nan=0.0)
-        self._seen |= inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
+        return inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
 
     def _ahead_blocked(self, movers: Movers | None = None) -> bool:
         """True when an occupied voxel comes within the planning radius of the next
@@ -389,6 +399,19 @@ class Flight:
         """The robot radius plus the margin of the plan being flown: checks of the trajectory
         ahead use the margin it was planned with, or they would flag it as blocked."""
         return self.config.robot_radius_m + self._margin_m
+
+    def _least_margin_m(self, now: float) -> float:
+        """The least margin a plan may keep: half the vehicle's measured tracking error (p95,
+        in 0.05 m steps), at least `tracking_margin_m`. A tighter plan than that is not a
+        route for this vehicle: with an error p95 of 0.35 m, a plan through a slot kept at
+        0.1 m (over a wall whose top was unseen) hit the wall. Goals sealed off at this margin
+        count as unreachable (`_sealed_off`)."""
+        c = self.config
+        measured = self.tracking.percentile_m(now)
+        if measured is None:
+            return c.tracking_margin_m
+        half = math.ceil(measured / 2 / 0.05 - 1e-9) * 0.05
+        return float(min(max(half, c.tracking_margin_m), self._measured_margin_m(now)))
 
     def _measured_margin_m(self, now: float) -> float:
         """The margin for the next plan: the vehicle's p95 distance from its setpoints, in
@@ -589,7 +612,7 @@ class Flight:
             margin = self._measured_margin_m(now)
             try:
                 async with self._map_lock:
-                    least = self.config.tracking_margin_m
+                    least = self._least_margin_m(now)
                     # Too tight for the margin the vehicle's tracking asks for: halfway down, then
                     # the least margin, rather than not at all (the guard still watches).
                     tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
@@ -862,8 +885,10 @@ class Flight:
         # from the edge of it (a path leaving its hover upwards is not flown blind there).
         seen = np.linalg.norm(pts - self.link.position_m, axis=1) <= c.robot_radius_m
         seen[0] = True
-        if self._seen_for is traj:
-            seen[1:] |= self._seen[i0:]
+        with self._seen_lock:
+            marks = self._seen if self._seen_for is traj else None
+        if marks is not None:
+            seen[1:] |= marks[i0:]
         unknown = np.flatnonzero(~seen[within] & (self.map.state(pts[within]) == UNKNOWN))
         target = 1.0
         if len(unknown):
@@ -1110,7 +1135,7 @@ class Flight:
 
         c = self.config
         grid = self._without_movers(self.map.occupied_grid(), self.tracker.snapshot(self.clock.now()))
-        free = ~inflate(grid, c.robot_radius_m + c.tracking_margin_m).occupied
+        free = ~inflate(grid, c.robot_radius_m + self._least_margin_m(self.clock.now())).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
