@@ -954,10 +954,12 @@ class Flight:
         if len(walls):  # the floor and the area's other faces are obstacles the camera may never see
             centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls])
         # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
-        # 34 trips in one PX4 flight planned with 0.2 m), and hold out at that margin.
+        # 34 trips in one PX4 flight planned with 0.2 m), and hold out beyond that margin, as
+        # far as paths are pushed (a vehicle held at the margin's edge sat 0.26 m nearer the
+        # wall than its hold point, where its velocity estimate's bias left it: 0.04 m clear).
         trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
-                              trip_m, max(self._margin_m, trip_m + 0.05), c.guard_lookahead_s)
+                              trip_m, max(self._margin_m, trip_m + 0.05) + PUSH_EXTRA_M, c.guard_lookahead_s)
         if verdict.escape_point_m is None:
             return
         self.log.guard_trips += 1
