@@ -149,21 +149,25 @@ def test_unknown_renderer_is_refused():
         DepthCamera(wall_world(), renderer="gpu")
 
 
-def test_referee_catches_a_deliberate_collision():
-    world = wall_world()
-    ap = Autopilot(np.array([8.0, 5.0, 1.5]))
+def _take_off_and_fly_to(world, start, target, seconds: float):
+    """Take off at `start`, switch to offboard once up and fly at `target`, refereed: (autopilot, report)."""
+    ap = Autopilot(np.array(start, dtype=float))
     ref = Referee(world, ap)
     ap.arm(True)
     ap.takeoff()
-    sp = Setpoint(position_m=np.array([12.0, 5.0, 1.5]))  # straight through the wall
-    for i in range(int(15 / DT)):
+    sp = Setpoint(position_m=np.array(target, dtype=float))
+    for i in range(int(seconds / DT)):
         if i % 10 == 0:
             ap.offboard_setpoint(sp)
             if ap.mode != OFFBOARD and not ap.crashed and ap.state.position_m[2] > 1.3:
                 ap.set_mode(OFFBOARD)
         ap.update(DT)
         ref.check(ap.time_s)
-    report = ref.report()
+    return ap, ref.report()
+
+
+def test_referee_catches_a_deliberate_collision():
+    ap, report = _take_off_and_fly_to(wall_world(), (8.0, 5.0, 1.5), (12.0, 5.0, 1.5), 15)  # through the wall
     assert report["crashed"] and len(report["collisions"]) == 1
     hit = report["collisions"][0]
     assert 9.6 < hit["position"][0] < 10.0 and hit["with"] == "obstacle"
@@ -178,19 +182,7 @@ def test_referee_counts_the_bounds_as_walls_but_not_taking_off_or_landing(target
     """Flown into the floor, the ceiling or a side of the operating area, the vehicle
     collides with it; taking off from and landing on the ground are not collisions."""
     world = wall_world()
-    ap = Autopilot(np.array([5.0, 5.0, 1.5]))
-    ref = Referee(world, ap)
-    ap.arm(True)
-    ap.takeoff()
-    sp = Setpoint(position_m=np.array(target))
-    for i in range(int(12 / DT)):
-        if i % 10 == 0:
-            ap.offboard_setpoint(sp)
-            if ap.mode != OFFBOARD and not ap.crashed and ap.state.position_m[2] > 1.3:
-                ap.set_mode(OFFBOARD)
-        ap.update(DT)
-        ref.check(ap.time_s)
-    report = ref.report()
+    _, report = _take_off_and_fly_to(world, (5.0, 5.0, 1.5), target, 12)
     assert len(report["collisions"]) == 1 and report["collisions"][0]["with"] == f"the {face} of the bounds"
 
     ap = Autopilot(np.array([5.0, 5.0, 1.5]))
