@@ -404,8 +404,9 @@ class Flight:
         """The least margin a plan may keep: half the vehicle's measured tracking error (p95,
         in 0.05 m steps), at least `tracking_margin_m`. A tighter plan than that is not a
         route for this vehicle: with an error p95 of 0.35 m, a plan through a slot kept at
-        0.1 m (over a wall whose top was unseen) hit the wall. Goals sealed off at this margin
-        count as unreachable (`_sealed_off`)."""
+        0.1 m (over a wall whose top was unseen) hit the wall. A goal that no plan reaches at
+        this margin is held for, not given up, unless the known map is sealed at the least
+        configured margin (`_sealed_off`)."""
         c = self.config
         measured = self.tracking.percentile_m(now)
         if measured is None:
@@ -1137,7 +1138,10 @@ class Flight:
 
         c = self.config
         grid = self._without_movers(self.map.occupied_grid(), self.tracker.snapshot(self.clock.now()))
-        free = ~inflate(grid, c.robot_radius_m + self._least_margin_m(self.clock.now())).occupied
+        # The configured least margin, not the one the vehicle's tracking now allows: a brief
+        # spike of the tracking error (braking from 1.2 m/s: p95 0.72 m) closed a 1.6 m window
+        # at the allowed least and gave a reachable goal up. Holding on, the error settles.
+        free = ~inflate(grid, c.robot_radius_m + c.tracking_margin_m).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
