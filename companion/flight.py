@@ -977,18 +977,19 @@ class Flight:
         self._need_plan.set()
 
     def _without_mover_centres(self, centres: np.ndarray, now: float) -> np.ndarray:
-        """`centres` without the voxels that tracked movers left where they are and along
-        their trails (those not hit since), as the planning grid leaves them out
-        (`with_moving_obstacles`): a mover's trail tripped the guard 46 times in one
-        flight and held the vehicle at it for four minutes. Movers themselves are met in
-        time (waiting, side-stepping), not by the guard."""
+        """`centres` without the voxels that tracked movers left along their trails (those
+        not hit since), as the planning grid leaves them out (`with_moving_obstacles`): a
+        mover's trail tripped the guard 46 times in one flight and held the vehicle at it
+        for four minutes. Where a mover is now stays in: the guard is the last defence when
+        one comes from the side, out of the camera's view until late (2 collisions in 10
+        flights among movers crossing at up to 0.9 m/s without it)."""
         movers = self.tracker.snapshot(now)
-        if not len(centres) or movers is None or not (movers.now or movers.trail):
+        if not len(centres) or movers is None or not movers.trail:
             return centres
         res = self.map.resolution_m
         keep = np.ones(len(centres), dtype=bool)
         last_hit = None
-        for centre, radius, *frame in [*[(c, r) for c, r in movers.now], *movers.trail]:
+        for centre, radius, *frame in movers.trail:
             c = np.asarray(centre, dtype=float).ravel()
             near = (np.hypot(centres[:, 0] - c[0], centres[:, 1] - c[1]) <= radius + 2 * res) \
                 & (np.abs(centres[:, 2] - (c[2] if len(c) > 2 else centres[:, 2])) <= MOVER_HALF_HEIGHT_M)

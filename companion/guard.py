@@ -124,21 +124,26 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     clearance = float(dist.min())
     if clearance >= radius_m + trip_margin_m:
         return GuardVerdict(clearance, None)
-    point = np.asarray(position_m, dtype=float).copy()
+    here = np.asarray(position_m, dtype=float)
+    point = here.copy()
     want = radius_m + hold_margin_m
+    candidates = [here.copy()]
     for _ in range(6):  # push away from the nearest box, then from whatever is nearest after that
         d, out = box_distances(point[None, :], centres, half)
         if d[0] >= want:
             break
         away = out[0] / d[0] if d[0] > 1e-6 else np.array([0.0, 0.0, 1.0])
         point = point + away * (want - d[0] + 0.02)
-    shift = point - np.asarray(position_m, dtype=float)
+        candidates.append(point.copy())
     d, out = box_distances(point[None, :], centres, half)
     if d[0] > 1e-6:
         away = out[0] / d[0]
         closing = max(0.0, -float(np.asarray(velocity_m_s, dtype=float) @ away))
-        point = point + away * closing ** 2 / (2 * brake_m_s2)
-        shift = point - np.asarray(position_m, dtype=float)
-    if np.linalg.norm(shift) > 1.0:
-        point = np.asarray(position_m, dtype=float) + shift / np.linalg.norm(shift)
-    return GuardVerdict(clearance, point)
+        candidates.append(point + away * closing ** 2 / (2 * brake_m_s2))
+    candidates = [here + (c - here) / max(1.0, float(np.linalg.norm(c - here))) for c in candidates]  # 1 m at most
+    # The one with the most room, up to what is wanted (later ones, pushed further, win ties):
+    # a push away from one wall must not end at another (measured: a hold 0.29 m from a side
+    # of the area, pushed there from an obstacle across a narrow gap).
+    room = np.minimum(box_distances(np.array(candidates), centres, half)[0], want)
+    best = int(len(room) - 1 - np.argmax(room[::-1]))
+    return GuardVerdict(clearance, candidates[best])

@@ -65,9 +65,10 @@ def test_the_flight_guard_trips_on_the_floor(monkeypatch):
     assert "guard" in f.log.failsafes[-1]
 
 
-def test_the_guard_leaves_out_what_tracked_movers_left_in_the_map():
-    """A mover's voxels where it is and along its trail are the give-way logic's: the
-    guard tripped on a trail 46 times in one flight and held the vehicle there."""
+def test_the_guard_leaves_out_the_trails_of_tracked_movers_but_not_where_they_are():
+    """A mover's trail (voxels with no return since it was there) is left out of the guard's
+    view, as out of the planning grid: a trail tripped the guard 46 times in one flight.
+    Where the mover is now stays in."""
     from companion.tracking import Movers
 
     f, link = make_flight()
@@ -82,4 +83,25 @@ def test_the_guard_leaves_out_what_tracked_movers_left_in_the_map():
     f._guard_hold = None
     f.tracker.snapshot = lambda now: Movers(now=[(np.array([5.05, 2.5, 1.2]), 0.5)], trail=[])
     f._guard(1.1)
-    assert f.log.guard_trips == 1  # as the mover where it is, it does not
+    assert f.log.guard_trips == 2  # as the mover where it is now, it still does: the last defence
+    f._guard_hold = None
+    frame = f.map.frames_integrated + 1  # (a prior map has no returns: mark them as returns of frame 1)
+    f.map._last_hit.reshape(f.map.shape)[f.map.occupied_grid().occupied] = 1
+    f.tracker.snapshot = lambda now: Movers(now=[], trail=[(np.array([5.05, 2.5, 1.2]), 0.5, frame)])
+    f._guard(1.2)
+    assert f.log.guard_trips == 2  # as where the mover has been, with no return since, it does not
+
+
+def test_the_guard_never_holds_nearer_another_wall_than_where_the_vehicle_is():
+    """In a gap between an obstacle and a side of the area, a push away from the one must
+    not end at the other (measured: a hold 0.29 m from a side, inside the robot radius)."""
+    lo, hi = np.zeros(3), np.array([10.0, 5.0, 3.0])
+    x, z = np.meshgrid(np.arange(3.05, 5.0, 0.1), np.arange(0.05, 3.0, 0.1), indexing="ij")
+    wall = np.column_stack([x.ravel(), np.full(x.size, 3.95), z.ravel()])  # a wall face at y = 4.0
+    here = np.array([4.0, 4.45, 1.5])  # 0.45 m from the wall, 0.55 m from the north side
+    centres = np.vstack([wall, guard.bounds_centres(here, 1.5, lo, hi, 0.1)])
+    verdict = guard.check(here, (0.0, -0.5, 0.0), centres, 0.1, 0.3, 0.25, 0.6, 0.5)
+    assert verdict.escape_point_m is not None
+    room = guard.Clearance(wall, 0.1, lo, hi)
+    assert room(verdict.escape_point_m[None, :])[0] >= room(here[None, :])[0] - 1e-9
+    assert hi[1] - verdict.escape_point_m[1] > 0.3  # not pushed into the north side
