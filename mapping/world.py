@@ -159,16 +159,6 @@ class World:
         the local origin of an autopilot that booted there."""
         return np.array([float(self.start[0]), float(self.start[1]), 0.0])
 
-    def bounds_clearance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distance from each point to the nearest face of the bounds (negative outside) and
-        which face it is: 2 * axis + (0 for the low face, 1 for the high one), so 4 is the
-        floor and 5 the ceiling in 3D."""
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        gaps = np.concatenate([pts - self.bounds_min, self.bounds_max - pts], axis=1)  # low faces, then high
-        order = np.concatenate([np.arange(self.dims) * 2, np.arange(self.dims) * 2 + 1])
-        nearest = np.argmin(gaps, axis=1)
-        return gaps[np.arange(len(pts)), nearest], order[nearest]
-
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance from each point to the nearest static obstacle surface (negative inside).
 

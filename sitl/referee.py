@@ -31,6 +31,7 @@ class Referee:
         self._last_t = 0.0
         self._last_mode = None
         self._start_mah = autopilot.battery.used_mah
+        self._risen = False  # above the ground by more than the robot radius since it left it
 
     def _dynamic_clearance(self, p: np.ndarray, t: float) -> tuple[float, object]:
         best, who = math.inf, None
@@ -58,10 +59,18 @@ class Referee:
             return  # parked: its clearance is not a flight's
         static = float(self.world.clearance(p)[0]) if self.world.obstacles else math.inf
         face = None
+        if s.on_ground:
+            self._risen = False
+        elif float(p[-1] - self.world.bounds_min[-1]) > self.world.robot_radius_m + 0.1:
+            self._risen = True  # up and clear of the ground since it left it
         if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
-            wall, which = self.world.bounds_clearance(p[: self.world.dims])
-            if wall[0] < static:
-                static, face = float(wall[0]), FACE_NAMES[int(which[0])]
+            gaps = np.concatenate([p[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - p[: self.world.dims]])
+            if not self._risen:  # still rising from the ground (a take-off in any mode): not the floor yet
+                gaps[self.world.dims - 1] = np.inf
+            which = int(np.argmin(gaps))
+            if gaps[which] < static:
+                static = float(gaps[which])
+                face = FACE_NAMES[2 * (which % self.world.dims) + which // self.world.dims]
         dynamic, who = self._dynamic_clearance(p, t)
         radius = self.world.robot_radius_m
         clearance = min(static, dynamic) - radius
