@@ -33,7 +33,11 @@ def course(position_m, velocity_m_s, lookahead_s: float, samples: int = 8) -> np
 def box_distances(points: np.ndarray, centres: np.ndarray, half_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Per point, the distance to the nearest voxel box and the vector from that box's
     nearest point to the point (the way out)."""
-    tree = cKDTree(centres)
+    return _nearest_boxes(cKDTree(centres), centres, points, half_m)
+
+
+def _nearest_boxes(tree, centres: np.ndarray, points: np.ndarray, half_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """`box_distances` with the centres' tree already built."""
     k = min(8, len(centres))
     _, idx = tree.query(points, k=k)
     idx = np.asarray(idx).reshape(len(points), k)
@@ -96,13 +100,7 @@ class Clearance:
         away = np.zeros((n, 3))
         away[np.arange(n), face % 3] = np.where(face < 3, 1.0, -1.0)
         if self.tree is not None:
-            k = min(8, len(self.centres))
-            _, idx = self.tree.query(pts, k=k)
-            offset = pts[:, None, :] - self.centres[np.asarray(idx).reshape(n, k)]
-            outside = np.sign(offset) * np.maximum(np.abs(offset) - self.half, 0.0)
-            d = np.linalg.norm(outside, axis=2)
-            best = np.argmin(d, axis=1)
-            d_box, out_box = d[np.arange(n), best], outside[np.arange(n), best]
+            d_box, out_box = _nearest_boxes(self.tree, self.centres, pts, self.half)
             nearer = d_box < dist
             dist = np.where(nearer, d_box, dist)
             away[nearer] = out_box[nearer] / np.maximum(d_box[nearer], 1e-9)[:, None]
