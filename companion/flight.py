@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion import guard
+from companion import guard, landing
 from companion.clearance_push import push_clear
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import (MOVER_HALF_HEIGHT_M, nearest_free, problem_from_grid, unseen_climb_cost,
@@ -38,7 +38,7 @@ from companion.planning import (MOVER_HALF_HEIGHT_M, nearest_free, problem_from_
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
-from companion.tracking_error import SetpointCorrector, TrackingMonitor
+from companion.tracking_error import SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, VoxelMap, inflate, look_at
 from mapping.sensor_wire import DepthFrame
@@ -74,6 +74,9 @@ UNKNOWN_COST_PER_M = 1.0
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
+LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
+LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
+LANDING_REACHED_M = 0.3  # ... this of its end
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -101,6 +104,9 @@ class FlightConfig:
     # The outer loop on the vehicle's error (`SetpointCorrector`): 0 and 0 send the trajectory as it is.
     tracking_correction_gain: float = 1.5
     tracking_correction_integral_gain: float = 0.6  # 1/s, bounded at 0.3 m (`SetpointCorrector`)
+    # Take the drift of the autopilot's position estimate beyond its velocity estimate off
+    # the velocity feed-forward (`VelocityBiasEstimator`; PX4 SIH: 0.2 m/s std, slow).
+    velocity_bias_feed_forward: bool = True
     # The guard (`companion.guard`): where the vehicle is and will be `guard_lookahead_s` on
     # at its velocity comes within the robot radius plus this of a mapped obstacle (less
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
@@ -142,6 +148,15 @@ class FlightConfig:
     # Replans in any 60 s, at most: the bound holds the vehicle until the minute has passed.
     max_replans_per_minute: int = 20
     unreachable_action: str = "land"  # or "return"
+    # Before the autopilot's own landing: fly to a spot nearby whose column down to the
+    # ground is clear by the robot radius plus the vehicle's measured tracking error (at
+    # least `landing_least_margin_m`, at most `landing_max_margin_m`), and down to
+    # `landing_handover_m` above the floor under the companion's setpoints (`companion.landing`).
+    controlled_descent: bool = True
+    landing_least_margin_m: float = 0.3
+    landing_max_margin_m: float = 1.0
+    landing_search_m: float = 3.0
+    landing_handover_m: float = 0.8
     mission_timeout_s: float = 300.0  # vehicle time
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
     sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
@@ -204,6 +219,8 @@ class FlightLog:
     stalled_s: float = 0.0  # vehicle time the trajectory was held for a late plan or a lagging map
     lead_holds: int = 0  # times the trajectory waited for a vehicle that fell behind it
     guard_trips: int = 0  # times the guard held the vehicle away from a mapped obstacle
+    landing_spot_m: list | None = None  # where the controlled descent went down, and ...
+    landing_clearance_m: float | None = None  # ... its column's clearance from the robot's centre
     margins_m: list[float] = field(default_factory=list)  # the tracking margin each plan was made with
     slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
     helper_cpu_s: float | None = None  # the outlier filter's helper process, as it reported when closed
@@ -268,6 +285,7 @@ class Flight:
         self.paused = False  # an operator's hold (the service's POST /command)
         self.tracking = TrackingMonitor()
         self._corrector = SetpointCorrector(config.tracking_correction_gain, config.tracking_correction_integral_gain)
+        self._velocity_bias = VelocityBiasEstimator()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
         self.link_lost = False
@@ -936,7 +954,11 @@ class Flight:
 
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
-        position_m = self._corrector(self.clock.now(), position_m, self.link.position_m)
+        now, position, velocity = self.clock.now(), self.link.position_m, self.link.velocity_m_s
+        position_m = self._corrector(now, position_m, position)
+        if self.config.velocity_bias_feed_forward:
+            self._velocity_bias.add(now, position, velocity)
+            velocity_m_s = np.asarray(velocity_m_s, dtype=float) - self._velocity_bias.bias_m_s(now)
         self.link.send_setpoint_blocking(position_m, velocity_m_s, yaw_deg, acceleration_m_s2)
 
     def _guard(self, now: float) -> None:
@@ -1205,6 +1227,56 @@ class Flight:
         self.log.events.append(f"t={self.clock.now():.1f}s: {why}")
         self._done.set()
 
+    async def _descend_to_land(self) -> None:
+        """Fly to a landing spot whose column is clear (`companion.landing`) and down to the
+        hand-over height, under the companion's own setpoints and their outer loop, before
+        the autopilot lands: its own landing drifts where it is (PX4 SIH: 0.73 m, into a
+        block 1 m from the goal). Skipped when off, when the vehicle is already low, or with
+        no stream to send on (the autopilot link lost)."""
+        c = self.config
+        here = self.link.position_m.copy()
+        floor = float(np.asarray(c.bounds_min, dtype=float)[2])
+        if not c.controlled_descent or self.link_lost or self._stream is None or not np.all(np.isfinite(here)) \
+                or here[2] < floor + c.landing_handover_m + 0.2:
+            return
+        now = self.clock.now()
+        error = self.tracking.percentile_m(now, 99.0)
+        margin = float(np.clip(error if error is not None else c.landing_least_margin_m,
+                               c.landing_least_margin_m, c.landing_max_margin_m))
+        reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
+        centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
+        spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
+                                       margin, c.bounds_min, c.bounds_max, c.landing_handover_m, c.landing_search_m)
+        self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
+        self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
+            if math.isfinite(spot.clearance_m) else None
+        above = np.array([spot.point_m[0], spot.point_m[1], here[2]])
+        path = np.array([here, above, spot.point_m]) if spot.moved_m > 0.05 else np.array([here, spot.point_m])
+        traj = time_parametrise(path, speed_m_s=min(c.speed_m_s, LANDING_SPEED_M_S), accel_m_s2=c.accel_m_s2,
+                                lateral_accel_m_s2=c.lateral_accel_m_s2)
+        self.log.events.append(f"t={now:.1f}s: landing: down at {np.round(spot.point_m[:2], 2).tolist()} "
+                               f"({spot.moved_m:.2f} m across), its column {self.log.landing_clearance_m} m clear "
+                               f"beyond the robot (wanted {margin:.2f} m)")
+        for _ in range(40):  # the decision loop's last tick stops the stream: start it again after that
+            if not self._stream.running:
+                break
+            await asyncio.sleep(0.01)
+        self.trajectory, self.trajectory_t0, self.hold_point = None, now, spot.point_m.copy()
+        self._stream.publish(Reference(traj, now, yaw_deg=self._yaw))
+        self._stream.start()
+        try:
+            deadline = now + traj.duration_s + LANDING_SETTLE_S
+            while self.clock.now() < deadline:
+                self._stream.publish(Reference(traj, now, yaw_deg=self._yaw))
+                if self.clock.now() - now >= traj.duration_s \
+                        and np.linalg.norm(self.link.position_m - spot.point_m) < LANDING_REACHED_M:
+                    break
+                if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s or not self.link.armed:
+                    break
+                await self.clock.sleep(self._stream.period_s)
+        finally:
+            self._stream.stop()
+
     # --- the whole flight ------------------------------------------------------------
 
     def _warm_up_sync(self) -> None:
@@ -1251,6 +1323,7 @@ class Flight:
             elif what == "hold":
                 await self.link.hold()
             else:  # "land", and every failsafe that ended the mission early
+                await self._descend_to_land()
                 await self.link.land(timeout_s=120)
         except (ConnectionError, asyncio.TimeoutError):
             raise
@@ -1284,6 +1357,7 @@ class Flight:
             await self.link.take_off(altitude, timeout_s=120)
             self._yaw = yaw_towards_deg(self.goal - self.link.position_m)
             self.hold_point = self.link.position_m.copy()
+            self.hold_point[2] = altitude  # where it was sent, not where its estimate wanders (PX4: +-0.5 m)
             # A full garbage collection holds the GIL for 60-80 ms here (numba, Open3D and
             # MAVSDK leave many objects behind): do one now, while the autopilot holds the
             # vehicle itself, and freeze what survives so later ones scan only new objects.

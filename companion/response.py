@@ -175,18 +175,19 @@ PX4_MAIN_OFFBOARD = 6  # PX4's main mode (custom_mode >> 16)
 
 
 def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, correction_gain: float = 0.0,
-                   integral_gain: float = 0.0) -> dict:
+                   integral_gain: float = 0.0, bias_feed_forward: bool = False) -> dict:
     """Fly `sequence` through the autopilot at `url` (pymavlink, e.g. udpin:127.0.0.1:14540):
     stream the first setpoint, switch to OFFBOARD, arm, then run the sequence on the
     autopilot's clock, land. Returns the recorded t, position (ENU, relative to where it
     started) and the analysis."""
     from pymavlink import mavutil
 
-    from companion.tracking_error import SetpointCorrector
+    from companion.tracking_error import SetpointCorrector, VelocityBiasEstimator
     from mapping.frames import enu_to_ned, ned_to_enu
 
     mavlink = mavutil.mavlink
     corrector = SetpointCorrector(correction_gain, integral_gain)  # the companion's outer loop, as it flies
+    velocity_bias = VelocityBiasEstimator()  # ... and its velocity feed-forward, with `bias_feed_forward`
 
     master = mavutil.mavlink_connection(url, source_system=245, source_component=191)
     deadline = time.monotonic() + timeout_s
@@ -202,7 +203,10 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         msg = master.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2)
         if msg is None:
             raise ConnectionError("the autopilot sends no LOCAL_POSITION_NED")
-        return msg.time_boot_ms / 1000.0, ned_to_enu([msg.x, msg.y, msg.z])
+        t = msg.time_boot_ms / 1000.0
+        p = ned_to_enu([msg.x, msg.y, msg.z])
+        velocity_bias.add(t, p, ned_to_enu([msg.vx, msg.vy, msg.vz]))
+        return t, p
 
     for _ in range(25):  # let the estimate settle a little at rest; the sequence is relative to it
         _, origin = position()
@@ -275,7 +279,8 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         if t >= next_send:
             i = sequence.at(tau)
             target_p = corrector(tau, sequence.position_m[i], p - origin)
-            send(target_p, sequence.velocity_m_s[i], sequence.acceleration_m_s2[i],
+            target_v = sequence.velocity_m_s[i] - (velocity_bias.bias_m_s(t) if bias_feed_forward else 0.0)
+            send(target_p, target_v, sequence.acceleration_m_s2[i],
                  bool(sequence.feed_forward[i]), int(t * 1000))
             next_send = t + SETPOINT_PERIOD_S
     mav.command_long_send(*target, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -292,11 +297,16 @@ def register_into(bsub) -> None:
     r.add_argument("--autopilots", default="px4,sitl", help="comma-separated: px4, sitl (px4 response), sitl-ideal")
     r.add_argument("--runs", type=int, default=2, help="runs per autopilot (seeds 0..N-1 for the SITL)")
     r.add_argument("--gain", type=float, default=0.0, help="the companion's outer-loop gain (0: setpoints as they are)")
+    r.add_argument("--integral-gain", type=float, default=0.0, help="the outer loop's integral gain, 1/s")
+    r.add_argument("--bias-feed-forward", action="store_true",
+                   help="take the drift of the position estimate beyond the velocity estimate off the velocity "
+                        "sent, as the companion does")
     r.add_argument("--out", default="out/bench-response", metavar="DIR")
     r.set_defaults(handler=run_bench)
 
 
-def fly_with(autopilot: str, seed: int = 0, gain: float = 0.0, sitl_speed: float = 1.0) -> dict:
+def fly_with(autopilot: str, seed: int = 0, gain: float = 0.0, sitl_speed: float = 1.0, integral_gain: float = 0.0,
+             bias_feed_forward: bool = False) -> dict:
     """Boot the autopilot ("px4", "sitl" or "sitl-ideal"), fly `manoeuvres()` through it, stop it:
     the analysis."""
     import socket
@@ -309,7 +319,8 @@ def fly_with(autopilot: str, seed: int = 0, gain: float = 0.0, sitl_speed: float
     if autopilot == "px4":
         px4 = px4_sitl.start()
         try:
-            return fly_manoeuvres("udpin:127.0.0.1:14540", sequence, correction_gain=gain)["analysis"]
+            return fly_manoeuvres("udpin:127.0.0.1:14540", sequence, correction_gain=gain, integral_gain=integral_gain,
+                                  bias_feed_forward=bias_feed_forward)["analysis"]
         finally:
             px4.stop()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -321,7 +332,8 @@ def fly_with(autopilot: str, seed: int = 0, gain: float = 0.0, sitl_speed: float
                              "--seed", str(seed), "--response", response, "--speed", f"{sitl_speed:g}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        return fly_manoeuvres(f"udpin:127.0.0.1:{port}", sequence, correction_gain=gain)["analysis"]
+        return fly_manoeuvres(f"udpin:127.0.0.1:{port}", sequence, correction_gain=gain, integral_gain=integral_gain,
+                              bias_feed_forward=bias_feed_forward)["analysis"]
     finally:
         sitl.terminate()
         sitl.wait(timeout=10)
@@ -369,14 +381,16 @@ def run_bench(args) -> int:
     for i, (autopilot, seed) in enumerate(jobs):
         _progress(i, len(jobs), f"{autopilot} run {seed}")
         try:
-            results.setdefault(autopilot, []).append(fly_with(autopilot, seed, args.gain))
+            results.setdefault(autopilot, []).append(fly_with(autopilot, seed, args.gain, integral_gain=args.integral_gain,
+                                                              bias_feed_forward=args.bias_feed_forward))
         except Exception as exc:  # one failed run is reported, the others still count
             print(f"\n{autopilot} run {seed} failed: {exc}")
     _progress(len(jobs), len(jobs), "done")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs.json").write_text(json.dumps(results, indent=1))
-    summary = (f"`trilha bench response --runs {args.runs} --gain {args.gain:g}`: mean (min-max) over runs\n\n"
+    flags = f" --integral-gain {args.integral_gain:g}" + (" --bias-feed-forward" if args.bias_feed_forward else "")
+    summary = (f"`trilha bench response --runs {args.runs} --gain {args.gain:g}{flags}`: mean (min-max) over runs\n\n"
                + summarise(results))
     (out / "summary.md").write_text(summary + "\n")
     print(summary)

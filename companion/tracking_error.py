@@ -132,3 +132,53 @@ class SetpointCorrector:
         if norm > self.max_m:
             push *= self.max_m / norm
         return setpoint + push
+
+
+class VelocityBiasEstimator:
+    """How fast the autopilot's position estimate moves beyond its own velocity estimate,
+    over the last `window_s`: the feed-forward to take off the velocity sent.
+
+    Why: PX4's velocity loop holds its *velocity* estimate at the setpoint, while GPS
+    corrections move its *position* estimate on their own. Read from a PX4 SIH ULog of a
+    whole flight (indoor-unstructured-3d, default parameters), d/dt(position) - velocity of
+    `vehicle_local_position` had a std of 0.19-0.23 m/s, p95 0.37-0.42 m/s per horizontal
+    axis, and an autocorrelation of 0.8-0.9 at 1 s: a slow drift that PX4's position loop
+    (MPC_XY_P 0.95 /s) leaves as 0.4 m of error and more, and that telemetry shows (the
+    position and the velocity are both in LOCAL_POSITION_NED). Sending the velocity
+    feed-forward less this drift makes the estimate move as asked. Samples are taken at
+    the companion's clock; unchanged positions (no new telemetry) are skipped.
+    """
+
+    def __init__(self, window_s: float = 1.0, max_m_s: float = 0.6, max_samples: int = 400):
+        from collections import deque
+
+        self.window_s, self.max_m_s = window_s, max_m_s
+        self._samples: "deque[tuple[float, np.ndarray, np.ndarray]]" = deque(maxlen=max_samples)
+
+    def add(self, t_s: float, position_m, velocity_m_s) -> None:
+        p, v = np.asarray(position_m, dtype=float), np.asarray(velocity_m_s, dtype=float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return
+        if self._samples:
+            last_t, last_p, _ = self._samples[-1]
+            if t_s <= last_t or np.array_equal(p, last_p):
+                return
+        self._samples.append((float(t_s), p.copy(), v.copy()))
+
+    def bias_m_s(self, now_s: float) -> np.ndarray:
+        """d/dt(position) - velocity over the window, at most `max_m_s`; zero until the
+        window is half full, or when telemetry has stopped."""
+        recent = [s for s in list(self._samples) if now_s - s[0] <= self.window_s]
+        if len(recent) < 4 or recent[-1][0] - recent[0][0] < 0.5 * self.window_s:
+            return np.zeros(3)
+        t = np.array([s[0] for s in recent])
+        p = np.array([s[1] for s in recent])
+        v = np.array([s[2] for s in recent])
+        span = t[-1] - t[0]
+        moved = (p[-1] - p[0]) / span
+        flown = np.trapezoid(v, t, axis=0) / span
+        bias = moved - flown
+        norm = float(np.linalg.norm(bias))
+        if not np.isfinite(norm):
+            return np.zeros(3)
+        return bias * (self.max_m_s / norm) if norm > self.max_m_s else bias

@@ -39,6 +39,10 @@ class VehicleRefused(RuntimeError):
     """The autopilot refused a command; the message carries what it said about it."""
 
 
+TAKEOFF_REACHED_M = 0.15  # a take-off is done within this of its altitude ...
+TAKEOFF_ENDED_NEAR_M = 0.5  # ... or within this once the autopilot has ended its take-off ...
+TAKEOFF_SETTLE_S = 5.0  # ... or this long after it did
+
 # PX4's LAND and RTL forbid arming ("Arming denied: Resolve system health failures first"
 # after a landing): switch to hold before arming again.
 _NO_ARMING_MODES = (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH)
@@ -146,10 +150,26 @@ class VehicleLink:
             await _retry(self.action.takeoff)
         except Exception as exc:
             raise await self._refused("take-off", exc, asked) from None
-        deadline = asyncio.get_running_loop().time() + timeout_s
-        while abs(self.position_m[2] - altitude_m) > 0.15:
-            if asyncio.get_running_loop().time() > deadline:
+        # Done when the vehicle is at the altitude, or once the autopilot has ended its own
+        # take-off (PX4: TAKEOFF, then HOLD) near enough to it: PX4 SIH's height estimate
+        # wanders +-0.5 m, and waiting for it to come within 0.15 m once took 83 s of
+        # hovering in HOLD, where its wander met the floor. The companion's own setpoints
+        # (and their outer loop) hold the altitude better than that.
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        seen_takeoff, ended_at = False, None
+        while abs(self.position_m[2] - altitude_m) > TAKEOFF_REACHED_M:
+            now = loop.time()
+            if now > deadline:
                 raise TimeoutError(f"take-off to {altitude_m} m did not finish in {timeout_s} s")
+            if ended_at is None:
+                mode = await self.mode()
+                seen_takeoff |= mode == FlightMode.TAKEOFF
+                if seen_takeoff and mode != FlightMode.TAKEOFF:
+                    ended_at = now
+            if ended_at is not None and (abs(self.position_m[2] - altitude_m) <= TAKEOFF_ENDED_NEAR_M
+                                         or now - ended_at > TAKEOFF_SETTLE_S):
+                return
             await asyncio.sleep(0.05)
 
     async def start_offboard(self) -> None:

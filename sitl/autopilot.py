@@ -329,6 +329,14 @@ class Autopilot:
 
     # --- helpers ---------------------------------------------------------------------
 
+    @property
+    def reported_velocity_m_s(self) -> np.ndarray:
+        """The velocity as the autopilot reports it (LOCAL_POSITION_NED): like PX4's, the one
+        its controller holds, which the position it reports moves beyond by the estimate's
+        bias (`VehicleParams.estimate_bias_*`). A companion can see that drift on the wire,
+        as it can on PX4 (`companion.tracking_error.VelocityBiasEstimator`)."""
+        return self.state.velocity_m_s + self._estimate_bias
+
     def _estimated_state(self, dt: float) -> VehicleState:
         """The state as the controller sees it: the velocity with the estimate's bias (airborne)."""
         p = self.params

@@ -386,11 +386,11 @@ class MavlinkEndpoint:
         if name == "ATTITUDE":
             return self._pack(m.attitude_encode(t_ms, s.roll_rad, -s.pitch_rad, yaw_enu_to_ned(s.yaw_rad), 0, 0, 0))
         if name == "LOCAL_POSITION_NED":
-            pn, vn = enu_to_ned(self._reported_position()), enu_to_ned(s.velocity_m_s)
+            pn, vn = enu_to_ned(self._reported_position()), enu_to_ned(ap.reported_velocity_m_s)
             return self._pack(m.local_position_ned_encode(t_ms, *pn, *vn))
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._global()
-            vn = enu_to_ned(s.velocity_m_s) * 100
+            vn = enu_to_ned(ap.reported_velocity_m_s) * 100
             hdg = int(math.degrees(yaw_enu_to_ned(s.yaw_rad)) % 360 * 100)
             return self._pack(m.global_position_int_encode(t_ms, lat, lon, alt, int(s.position_m[2] * 1000),
                                                            int(vn[0]), int(vn[1]), int(vn[2]), hdg))

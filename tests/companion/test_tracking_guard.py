@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion import guard
 from companion.response import analyse, manoeuvres
@@ -91,3 +92,22 @@ def test_corrector_integral_removes_a_standing_error_and_resets_on_a_jump():
     assert abs(out[0] - 1.3) < 1e-9  # the integral grew to its bound
     out = c(5.05, [5.0, 0, 0], [0.8, 0, 0])  # a new hold point far away: start again
     assert np.allclose(out, [5.0, 0, 0])
+
+
+def test_velocity_bias_is_the_drift_of_the_position_beyond_the_velocity():
+    from companion.tracking_error import VelocityBiasEstimator
+
+    est = VelocityBiasEstimator(window_s=1.0, max_m_s=0.6)
+    assert np.allclose(est.bias_m_s(0.0), 0.0)  # nothing heard yet
+    # The velocity says 1 m/s east; the position moves 1.2 m/s east and 0.1 m/s north.
+    for i in range(40):
+        t = i * 0.03
+        est.add(t, [1.2 * t, 0.1 * t, 2.0], [1.0, 0.0, 0.0])
+        est.add(t + 0.01, [1.2 * t, 0.1 * t, 2.0], [1.0, 0.0, 0.0])  # no new telemetry: skipped
+    assert np.allclose(est.bias_m_s(1.17), [0.2, 0.1, 0.0], atol=1e-6)
+    # A jump of the position estimate is bounded, and stale telemetry gives no bias at all.
+    est.add(1.2, [10.0, 0.0, 2.0], [1.0, 0.0, 0.0])
+    assert np.linalg.norm(est.bias_m_s(1.2)) == pytest.approx(0.6)
+    assert np.allclose(est.bias_m_s(5.0), 0.0)
+    est.add(5.1, [np.nan, 0, 0], [0, 0, 0])  # a broken sample is ignored
+    assert np.allclose(est.bias_m_s(5.1), 0.0)

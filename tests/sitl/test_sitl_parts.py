@@ -364,3 +364,31 @@ def test_physics_options_are_refused_when_following(capsys):
     assert "--speed, --wind have no effect with --follow" in capsys.readouterr().err
     assert main(["demo", "--follow", "udpin:127.0.0.1:14550", "--speed", "4"]) == 2
     assert "--speed: Trilha's own SITL only" in capsys.readouterr().err
+
+
+def test_px4_like_vehicle_reports_the_velocity_its_controller_holds():
+    """With the PX4 response, the velocity reported is the biased estimate the controller
+    holds, and the reported position moves beyond it by that bias, as PX4 SIH's estimate
+    does (what `companion.tracking_error.VelocityBiasEstimator` measures on the wire)."""
+    from companion.tracking_error import VelocityBiasEstimator
+    from sitl.vehicle import PX4_SIH
+
+    ap = Autopilot(np.array([0.0, 0.0, 2.0]), params=PX4_SIH, rng=np.random.default_rng(3))
+    ap.arm(True)
+    ap.takeoff()
+    sp = Setpoint(position_m=np.array([0.0, 0.0, 2.0]))
+    est = VelocityBiasEstimator(window_s=0.5)
+    gaps = []
+    for i in range(int(30.0 / DT)):
+        if i % 10 == 0:
+            ap.offboard_setpoint(sp)
+            if ap.mode != OFFBOARD and ap.state.position_m[2] > 1.5:
+                ap.set_mode(OFFBOARD)
+        ap.update(DT)
+        est.add(ap.time_s, ap.state.position_m, ap.reported_velocity_m_s)
+        if ap.time_s > 10.0 and i % 20 == 0:
+            truth = ap.reported_velocity_m_s - ap.state.velocity_m_s  # the bias the controller sees
+            gaps.append((np.linalg.norm(truth[:2]), np.linalg.norm(est.bias_m_s(ap.time_s)[:2] + truth[:2])))
+    gaps = np.array(gaps)
+    assert gaps[:, 0].mean() > 0.1  # there is a bias to see ...
+    assert np.median(gaps[:, 1]) < 0.4 * gaps[:, 0].mean()  # ... and the wire shows it (with the opposite sign)

@@ -1,0 +1,79 @@
+"""Where to land: a spot near the vehicle whose column down to the ground is clear.
+
+An autopilot's own landing (PX4's AUTO.LAND) descends where it is, and a vehicle that
+tracks loosely drifts on the way down: PX4 SIH drifted 0.73 m during one landing at
+indoor-unstructured-3d's goal, 1 m from a 2.2 m block, into the block. So before handing
+the landing over, the companion picks a spot whose column, from where the vehicle flies
+down to the ground, keeps the robot radius plus a landing margin from everything mapped
+(and from the sides of the operating area), reachable straight across at the current
+altitude, and descends there itself, under its own setpoints, to a hand-over height.
+Pure: positions and voxel centres in, a spot out.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from companion import guard
+
+SEARCH_STEP_M = 0.25  # the spacing of the candidate spots
+
+
+class LandingSpot(NamedTuple):
+    point_m: np.ndarray  # above the spot, at the hand-over height
+    clearance_m: float  # the column's least distance from the robot's centre to what is mapped
+    moved_m: float  # how far across from where the vehicle is
+
+
+def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
+                bounds_min, bounds_max, handover_m: float, search_m: float = 3.0) -> LandingSpot:
+    """The nearest spot within `search_m` (horizontally) of `position_m` whose column, from
+    the vehicle's altitude to the ground, clears the robot radius plus `margin_m`, and
+    whose way across at the current altitude clears the robot radius; where none does, the
+    one with the most room. Returns it at `handover_m` above the floor.
+
+    Voxels on the floor itself (the ground the camera saw) do not count: that is where it
+    lands. Space under the vehicle that the camera never saw counts as free: a level
+    camera does not see the ground under it.
+    """
+    p = np.asarray(position_m, dtype=float)
+    lo, hi = np.asarray(bounds_min, dtype=float), np.asarray(bounds_max, dtype=float)
+    floor = float(lo[2])
+    pts = np.asarray(centres, dtype=float).reshape(-1, 3)
+    pts = pts[pts[:, 2] > floor + resolution_m]
+    # The sides of the area count; the floor (where it lands) and the ceiling (above where
+    # it already is) lie far away here.
+    clearance = guard.Clearance(pts, resolution_m, [lo[0], lo[1], floor - 1e6], [hi[0], hi[1], hi[2] + 1e6])
+    top, bottom = max(float(p[2]), floor + handover_m), floor
+    heights = np.arange(bottom, top + 1e-9, resolution_m)
+    steps = np.arange(-search_m, search_m + 1e-9, SEARCH_STEP_M)
+    dx, dy = np.meshgrid(steps, steps, indexing="ij")
+    offsets = np.column_stack([dx.ravel(), dy.ravel()])
+    offsets = offsets[np.hypot(offsets[:, 0], offsets[:, 1]) <= search_m + 1e-9]
+    offsets = offsets[np.argsort(np.hypot(offsets[:, 0], offsets[:, 1]), kind="stable")]
+    xy = p[:2] + offsets
+    inside = np.all((xy >= lo[:2] + robot_radius_m) & (xy <= hi[:2] - robot_radius_m), axis=1)
+    xy, offsets = xy[inside], offsets[inside]
+    if not len(xy):
+        return LandingSpot(np.array([p[0], p[1], floor + handover_m]), float("nan"), 0.0)
+    columns = np.column_stack([np.repeat(xy, len(heights), axis=0), np.tile(heights, len(xy))])
+    column_room = clearance(columns).reshape(len(xy), len(heights)).min(axis=1)
+    across_room = np.array([_segment_room(clearance, p, np.array([x, y, p[2]]), resolution_m) for x, y in xy])
+    reachable = across_room >= robot_radius_m
+    want = robot_radius_m + margin_m
+    good = np.flatnonzero(reachable & (column_room >= want))
+    if len(good):
+        best = int(good[0])  # the nearest (the candidates are sorted by distance)
+    else:
+        room = np.where(reachable, column_room, -np.inf)
+        best = int(np.argmax(room)) if np.isfinite(room).any() else 0
+    x, y = xy[best]
+    return LandingSpot(np.array([x, y, floor + handover_m]), float(column_room[best]),
+                       float(np.hypot(*offsets[best])))
+
+
+def _segment_room(clearance: guard.Clearance, a: np.ndarray, b: np.ndarray, step_m: float) -> float:
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step_m)) + 1)
+    return float(clearance(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)).min())

@@ -1,0 +1,46 @@
+"""The landing spot: a column clear down to the ground, near where the vehicle is."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.landing import choose_spot
+
+RES = 0.1
+
+
+def _block(lo, hi):
+    """Voxel centres filling the box lo..hi."""
+    axes = [np.arange(a + RES / 2, b, RES) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def test_open_ground_lands_where_it_is():
+    spot = choose_spot([5.0, 5.0, 2.0], np.zeros((0, 3)), RES, 0.3, 0.5, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert np.allclose(spot.point_m, [5.0, 5.0, 0.8]) and spot.moved_m == 0.0
+
+
+def test_a_block_beside_the_goal_moves_the_spot_away_from_it():
+    """The goal hovers 0.9 m beside a 2.2 m block: landing there would keep only 0.6 m of
+    room from the block's face; the spot moves across until the column clears 0.3 + 0.8."""
+    block = _block([6.0, 3.0, 0.0], [7.0, 7.0, 2.2])
+    spot = choose_spot([7.9, 5.0, 3.0], block, RES, 0.3, 0.8, [0, 0, 0], [20, 10, 4], handover_m=0.8)
+    assert spot.clearance_m >= 0.3 + 0.8 - 1e-9
+    assert spot.point_m[0] >= 7.0 + 1.1 - 1e-9 and spot.moved_m <= 1.0
+    assert spot.point_m[2] == 0.8
+
+
+def test_the_floor_seen_by_the_camera_is_not_an_obstacle_but_a_side_of_the_area_is():
+    floor_returns = _block([0.0, 0.0, 0.0], [10.0, 10.0, 0.1])
+    spot = choose_spot([9.6, 5.0, 2.0], floor_returns, RES, 0.3, 0.5, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert spot.point_m[0] <= 10.0 - 0.8 + 1e-9  # the east side pushes it in
+    assert spot.clearance_m >= 0.8 - 1e-9
+
+
+def test_a_spot_behind_a_wall_is_not_chosen_and_none_clear_gives_the_roomiest():
+    """A narrow slot: a wall 0.5 m to the west, another 0.6 m to the east, floor to ceiling:
+    no spot keeps 1.0 m, so the roomiest reachable one, between the walls, is taken."""
+    walls = np.vstack([_block([4.0, 0.0, 0.0], [4.5, 10.0, 4.0]), _block([5.6, 0.0, 0.0], [6.1, 10.0, 4.0])])
+    spot = choose_spot([5.0, 5.0, 2.0], walls, RES, 0.3, 1.0, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert 4.5 < spot.point_m[0] < 5.6  # not on the far side of a wall
+    assert abs(spot.point_m[0] - 5.05) <= 0.15 and spot.clearance_m < 1.3
