@@ -59,6 +59,7 @@ class FollowedVehicle:
         self.autopilot_id: tuple[int, int] | None = None  # (system, component) of the autopilot
         self.poses = 0
         self._landed_state: int | None = None
+        self._parked_at: np.ndarray | None = None  # where the autopilot said it is on the ground
 
     @property
     def has_pose(self) -> bool:
@@ -89,8 +90,9 @@ class FollowedVehicle:
             return False  # telemetry of some other system
         if kind == "LOCAL_POSITION_NED":
             self._clock(msg.time_boot_ms)
-            self.state.position_m = self.origin_enu + ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-            self.state.velocity_m_s = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+            if self._parked_at is None:
+                self.state.position_m = self.origin_enu + ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+                self.state.velocity_m_s = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
             self.poses += 1
             self._update_on_ground()
             return True
@@ -118,8 +120,18 @@ class FollowedVehicle:
         self.time_s = max(self.time_s, t)  # messages of one instant may come slightly out of order
 
     def _update_on_ground(self) -> None:
+        """On the ground by the autopilot's landed state (else: low and disarmed). A vehicle
+        the autopilot says is on the ground stays where it was when it said so: PX4 SIH's
+        position estimate wanders there by up to a metre (GPS), and that is not motion
+        (one such drift, 0.8 m in the seconds before the disarm, took a landed vehicle into
+        a block beside it)."""
         if self._landed_state is not None and self._landed_state != mavlink.MAV_LANDED_STATE_UNDEFINED:
             self.state.on_ground = self._landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            if self.state.on_ground and self._parked_at is None and self.poses:
+                self._parked_at = self.state.position_m.copy()
+                self.state.velocity_m_s = np.zeros(3)
+            elif not self.state.on_ground:
+                self._parked_at = None
         else:  # no landed state: low, slow and disarmed is on the ground
             self.state.on_ground = not self.armed and self.state.position_m[2] - self.origin_enu[2] < 0.1
 

@@ -392,3 +392,30 @@ def test_px4_like_vehicle_reports_the_velocity_its_controller_holds():
     gaps = np.array(gaps)
     assert gaps[:, 0].mean() > 0.1  # there is a bias to see ...
     assert np.median(gaps[:, 1]) < 0.4 * gaps[:, 0].mean()  # ... and the wire shows it (with the opposite sign)
+
+
+def test_followed_vehicle_on_the_ground_stays_where_it_landed():
+    """PX4's estimate wanders on the ground; a vehicle its autopilot says is landed does not move."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.follower import FollowedVehicle
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def feed(message):
+        v.on_message(mavlink.MAVLink(None).parse_char(message.pack(mav)))
+
+    v = FollowedVehicle([0.0, 0.0, 0.0])
+    feed(mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 4 << 16, 4))
+    feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+    feed(mav.local_position_ned_encode(1_000, 1.0, 2.0, -0.5, 0.0, 0.0, 0.3))
+    np.testing.assert_allclose(v.state.position_m, [2.0, 1.0, 0.5])  # in the air: where the estimate says
+    feed(mav.local_position_ned_encode(1_100, 1.0, 2.0, -0.02, 0.0, 0.0, 0.0))
+    feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_ON_GROUND))
+    feed(mav.local_position_ned_encode(1_200, 1.8, 2.4, 0.2, 0.3, 0.0, 0.0))  # the estimate wanders on
+    assert v.state.on_ground
+    np.testing.assert_allclose(v.state.position_m, [2.0, 1.0, 0.02])  # ... the vehicle does not
+    feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_TAKEOFF))
+    feed(mav.local_position_ned_encode(1_300, 1.8, 2.4, -0.3, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(v.state.position_m, [2.4, 1.8, 0.3])  # taking off: the estimate again
