@@ -25,17 +25,11 @@ def px4(tmp_path):
     vehicle.stop()
 
 
-# indoor-unstructured-3d on PX4 SIH still grazes an obstacle in about 1 flight in 3 (the PX4
-# benchmark at 4440340: 4 of 6 clean, grazes of -0.04 and -0.10 m; docs/results/flights-px4).
-# It runs every time and its outcome is reported (XPASS, or XFAIL with the referee's figures);
-# it is not yet a gate. forest-3d is.
-KNOWN_TO_COLLIDE_SOMETIMES = pytest.mark.xfail(
-    reason="PX4 SIH's estimate wanders 0.5-0.7 m (p95) from its setpoint; in the unstructured room's "
-           "narrow gaps about 1 flight in 3 still grazes an obstacle", strict=False)
-
-
-@pytest.mark.parametrize("world", [pytest.param("indoor-unstructured-3d", marks=KNOWN_TO_COLLIDE_SOMETIMES),
-                                   "forest-3d"])
+# Both are gates. indoor-unstructured-3d was an expected failure until 642e0fc (about 1 flight
+# in 3 grazed); since then 15 of 16 flights on PX4 were clean, and the one collision was
+# PX4's estimate sliding on the ground after the landing, which the follower no longer
+# counts as motion (docs/results/flights-px4).
+@pytest.mark.parametrize("world", ["indoor-unstructured-3d", "forest-3d"])
 def test_companion_flies_px4_without_collision(tmp_path, px4, world):
     report = tmp_path / "report.json"
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--follow", px4_sitl.GCS_URL,
