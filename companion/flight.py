@@ -73,6 +73,9 @@ SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 UNKNOWN_COST_PER_M = 1.0
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
+GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
+GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
+GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
 LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
@@ -983,7 +986,7 @@ class Flight:
         trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
                               trip_m, max(self._margin_m, trip_m + 0.05) + PUSH_EXTRA_M, c.guard_lookahead_s)
-        if verdict.escape_point_m is None:
+        if verdict.escape_point_m is None or self._hold_is_useless(position, centres, verdict):
             return
         self.log.guard_trips += 1
         self.log.failsafes.append(f"t={now:.1f}s: guard: the vehicle at {np.round(position, 2).tolist()} "
@@ -997,6 +1000,20 @@ class Flight:
         self.hold_point = verdict.escape_point_m
         self._publish()
         self._need_plan.set()
+
+    def _hold_is_useless(self, position, centres, verdict: guard.GuardVerdict) -> bool:
+        """A trip whose hold would be where the vehicle already is, while it is not closing on
+        what is near and still keeps `GUARD_STEADY_M` beyond its radius: nowhere has more room,
+        and a stop there only makes PX4 overshoot and replan. Measured: under indoor-simple-3d's
+        pass-under wall (1.8 m over the floor) the vehicle's ordinary 0.1 m of error tripped
+        the guard 10 times in one PX4 flight, each held at its own position (cruise ratio 1.68)."""
+        if float(np.linalg.norm(verdict.escape_point_m - position)) > GUARD_SAME_POINT_M:
+            return False
+        d, _ = guard.box_distances(np.asarray(position, dtype=float)[None, :], centres, self.map.resolution_m / 2)
+        if d[0] < self.config.robot_radius_m + GUARD_STEADY_M:
+            return False
+        # Closing: its course over the look-ahead comes nearer anything than it is now.
+        return float(d[0]) - verdict.clearance_m < GUARD_CLOSING_M
 
     def _without_mover_centres(self, centres: np.ndarray, now: float) -> np.ndarray:
         """`centres` without the voxels that tracked movers left along their trails (those

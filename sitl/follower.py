@@ -25,6 +25,9 @@ from sitl.mavlink_endpoint import ned_to_enu, yaw_ned_to_enu
 from sitl.vehicle import VehicleState
 
 
+TOUCHDOWN_HEIGHT_M = 0.05  # landing, an estimate this near the ground (or below it) is a touch-down
+
+
 @dataclass
 class FollowedBattery:
     used_mah: float = 0.0
@@ -126,7 +129,12 @@ class FollowedVehicle:
         (one such drift, 0.8 m in the seconds before the disarm, took a landed vehicle into
         a block beside it)."""
         if self._landed_state is not None and self._landed_state != mavlink.MAV_LANDED_STATE_UNDEFINED:
-            self.state.on_ground = self._landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            # Landing, with its estimate at the ground or below it, it is on the ground: PX4's
+            # land detector says so seconds later, while its estimate slides on (0.9 m, into a
+            # block beside the landing spot, with the estimate 0.28 m below the floor).
+            touched = self._landed_state == mavlink.MAV_LANDED_STATE_LANDING \
+                and self.state.position_m[2] - self.origin_enu[2] <= TOUCHDOWN_HEIGHT_M
+            self.state.on_ground = self._landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND or touched
             if self.state.on_ground and self._parked_at is None and self.poses:
                 self._parked_at = self.state.position_m.copy()
                 self.state.velocity_m_s = np.zeros(3)

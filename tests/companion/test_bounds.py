@@ -105,3 +105,27 @@ def test_the_guard_never_holds_nearer_another_wall_than_where_the_vehicle_is():
     room = guard.Clearance(wall, 0.1, lo, hi)
     assert room(verdict.escape_point_m[None, :])[0] >= room(here[None, :])[0] - 1e-9
     assert hi[1] - verdict.escape_point_m[1] > 0.3  # not pushed into the north side
+
+
+def test_the_guard_does_not_stop_a_steady_vehicle_where_nowhere_has_more_room():
+    """Under a hanging wall, in a low window over the floor, a vehicle about 0.25 m beyond its
+    radius from the wall's bottom and from the floor at once, flying along the window: a hold
+    would be where it is (nowhere has more room), so the guard lets it fly on. Closing on the
+    floor, or nearer than 0.15 m beyond its radius, it still holds."""
+    f, link = make_flight()
+    f.log.cruise_start_s = 0.0
+    y, x = np.meshgrid(np.arange(0.05, 5.0, 0.1), np.arange(4.05, 6.0, 0.1), indexing="ij")
+    f.map.add_prior(np.column_stack([x.ravel(), y.ravel(), np.full(x.size, 1.15)]))  # the wall's bottom at 1.1 m
+    f._margin_m = 0.35  # the window's margin: the guard trips within 0.3 + 0.25 m
+    link.position_m = np.array([5.0, 2.5, 0.53])  # 0.53 m from the floor, 0.57 m from the wall's bottom
+    link.velocity_m_s = np.array([0.6, 0.0, 0.0])
+    f._guard(1.0)
+    assert f.log.guard_trips == 0
+    link.velocity_m_s = np.array([0.3, 0.0, -0.3])  # sinking to the floor
+    f._guard(1.1)
+    assert f.log.guard_trips == 1
+    f._guard_hold = None
+    link.position_m = np.array([5.0, 2.5, 0.42])  # steady, but only 0.12 m beyond its radius from the floor
+    link.velocity_m_s = np.array([0.6, 0.0, 0.0])
+    f._guard(1.2)
+    assert f.log.guard_trips == 2

@@ -419,3 +419,11 @@ def test_followed_vehicle_on_the_ground_stays_where_it_landed():
     feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_TAKEOFF))
     feed(mav.local_position_ned_encode(1_300, 1.8, 2.4, -0.3, 0.0, 0.0, 0.0))
     np.testing.assert_allclose(v.state.position_m, [2.4, 1.8, 0.3])  # taking off: the estimate again
+    # Landing: once its estimate reaches the ground it is down, before the land detector says so.
+    feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_LANDING))
+    feed(mav.local_position_ned_encode(1_400, 1.8, 2.4, -0.2, 0.0, 0.0, 0.3))
+    assert not v.state.on_ground
+    feed(mav.local_position_ned_encode(1_500, 1.8, 2.4, 0.01, 0.0, 0.0, 0.3))
+    feed(mav.local_position_ned_encode(1_600, 2.7, 2.4, 0.25, 0.0, 0.0, 0.0))
+    assert v.state.on_ground
+    np.testing.assert_allclose(v.state.position_m, [2.4, 1.8, -0.01])
