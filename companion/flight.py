@@ -986,7 +986,7 @@ class Flight:
         trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
                               trip_m, max(self._margin_m, trip_m + 0.05) + PUSH_EXTRA_M, c.guard_lookahead_s)
-        if verdict.escape_point_m is None or self._hold_is_useless(position, centres, verdict):
+        if verdict.escape_point_m is None or self._hold_is_useless(position, verdict):
             return
         self.log.guard_trips += 1
         self.log.failsafes.append(f"t={now:.1f}s: guard: the vehicle at {np.round(position, 2).tolist()} "
@@ -1001,7 +1001,7 @@ class Flight:
         self._publish()
         self._need_plan.set()
 
-    def _hold_is_useless(self, position, centres, verdict: guard.GuardVerdict) -> bool:
+    def _hold_is_useless(self, position, verdict: guard.GuardVerdict) -> bool:
         """A trip whose hold would be where the vehicle already is, while it is not closing on
         what is near and still keeps `GUARD_STEADY_M` beyond its radius: nowhere has more room,
         and a stop there only makes PX4 overshoot and replan. Measured: under indoor-simple-3d's
@@ -1009,11 +1009,10 @@ class Flight:
         the guard 10 times in one PX4 flight, each held at its own position (cruise ratio 1.68)."""
         if float(np.linalg.norm(verdict.escape_point_m - position)) > GUARD_SAME_POINT_M:
             return False
-        d, _ = guard.box_distances(np.asarray(position, dtype=float)[None, :], centres, self.map.resolution_m / 2)
-        if d[0] < self.config.robot_radius_m + GUARD_STEADY_M:
+        if verdict.clearance_here_m < self.config.robot_radius_m + GUARD_STEADY_M:
             return False
         # Closing: its course over the look-ahead comes nearer anything than it is now.
-        return float(d[0]) - verdict.clearance_m < GUARD_CLOSING_M
+        return verdict.clearance_here_m - verdict.clearance_m < GUARD_CLOSING_M
 
     def _without_mover_centres(self, centres: np.ndarray, now: float) -> np.ndarray:
         """`centres` without the voxels that tracked movers left along their trails (those

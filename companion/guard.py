@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 class GuardVerdict:
     clearance_m: float  # from the robot's centre to the nearest voxel's box, over the course checked
     escape_point_m: np.ndarray | None  # where to hold, when the guard trips; None when clear
+    clearance_here_m: float = np.inf  # ... from where the vehicle is now, the course's first point
 
 
 def course(position_m, velocity_m_s, lookahead_s: float, samples: int = 8) -> np.ndarray:
@@ -119,9 +120,9 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
         return GuardVerdict(np.inf, None)
     half = resolution_m / 2
     dist, _ = box_distances(course(position_m, velocity_m_s, lookahead_s), centres, half)
-    clearance = float(dist.min())
+    clearance, here_m = float(dist.min()), float(dist[0])
     if clearance >= radius_m + trip_margin_m:
-        return GuardVerdict(clearance, None)
+        return GuardVerdict(clearance, None, here_m)
     here = np.asarray(position_m, dtype=float)
     point = here.copy()
     want = radius_m + hold_margin_m
@@ -144,4 +145,4 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     # of the area, pushed there from an obstacle across a narrow gap).
     room = np.minimum(box_distances(np.array(candidates), centres, half)[0], want)
     best = int(len(room) - 1 - np.argmax(room[::-1]))
-    return GuardVerdict(clearance, candidates[best])
+    return GuardVerdict(clearance, candidates[best], here_m)
