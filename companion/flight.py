@@ -41,6 +41,8 @@ from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, VoxelMap, inflate, look_at
+from mapping.connectivity import joined, nearest_free_cell
+from mapping.raster import free_at_radii
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.postprocess import blend_start
@@ -71,6 +73,7 @@ SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 # After plans kept failing or the vehicle made no progress though a route exists: a metre
 # through unexplored space costs this much more than one through space seen free.
 UNKNOWN_COST_PER_M = 1.0
+SNAP_START_CELLS = 10  # a start whose own cell inflation covers may step this many cells to a free one
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
 GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
@@ -407,12 +410,13 @@ class Flight:
                     return True
         return False
 
-    def _without_movers(self, grid, movers: Movers | None):
-        """`grid` without the voxels tracked movers left, where they are and along their trails."""
+    def _without_movers(self, grid, movers: Movers | None, view=None):
+        """`grid` without the voxels tracked movers left, where they are and along their trails
+        (`view`: the map or a `MapSnapshot` of it that `grid` came from)."""
         if movers is None or not (movers.now or movers.trail):
             return grid
         return with_moving_obstacles(grid, clear=movers.now, trail=movers.trail,
-                                     last_hit=self.map.last_hit_frames())
+                                     last_hit=(view or self.map).last_hit_frames())
 
     # --- planning --------------------------------------------------------------------
 
@@ -447,7 +451,8 @@ class Flight:
         return float(np.clip(stepped, c.tracking_margin_m, max(c.max_tracking_margin_m, c.tracking_margin_m)))
 
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
-                   heading: np.ndarray | None = None, runout: np.ndarray | None = None) -> "PlannedPath":
+                   heading: np.ndarray | None = None, runout: np.ndarray | None = None,
+                   view=None, margin_m: float | None = None) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -463,17 +468,22 @@ class Flight:
         points out of a moving obstacle's way; the path goes to the first one that is free
         (and off the sweep) before heading for the goal. `movers`: tracked obstacles where
         they are now and have been, whose voxels are taken out of the map (time handles them).
+        `view`: what to read the map from (a `MapSnapshot`, so that frames integrate meanwhile).
+        `margin_m`: the tracking margin to plan with (default: the flown trajectory's).
         """
         c = self.config
+        view = view or self.map
         # tracked movers are handled in time, not as walls where they were seen
-        grid = self._without_movers(self.map.occupied_grid(), movers)
-        blind_cost = self._unseen_climb_cost(start)
+        grid = self._without_movers(view.occupied_grid(), movers, view)
+        blind_cost = self._unseen_climb_cost(start, view)
         if self._prefer_known:  # plans through unexplored space kept failing: cost it more
-            unknown = (~self.map.known_grid()).astype(np.float32) * np.float32(UNKNOWN_COST_PER_M)
+            unknown = (~view.known_grid()).astype(np.float32) * np.float32(UNKNOWN_COST_PER_M)
             blind_cost = unknown if blind_cost is None else blind_cost + unknown
 
+        radius = self._planning_radius_m() if margin_m is None else c.robot_radius_m + margin_m
+
         def make(g, at):
-            return problem_from_grid(g, at, self.goal, self._planning_radius_m(), c.risk_zone_m,
+            return problem_from_grid(g, at, self.goal, radius, c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
                                      extra_cost=blind_cost)
 
@@ -547,7 +557,7 @@ class Flight:
 
         return cap
 
-    def _unseen_climb_cost(self, apex: np.ndarray) -> np.ndarray | None:
+    def _unseen_climb_cost(self, apex: np.ndarray, view=None) -> np.ndarray | None:
         """The planning cost of climbing blind from `apex` (`unseen_climb_cost`): per metre,
         the extra time of flying at `unseen_speed_share` of the cruise speed. The camera's
         vertical half-field comes from the last depth frame; None before the first one."""
@@ -558,7 +568,8 @@ class Flight:
         _, fy, _, cy = (float(v) for v in frame.intrinsics)
         rows = frame.depth_m.shape[0]
         half_field_deg = math.degrees(math.atan(min(cy, rows - cy) / fy))
-        return unseen_climb_cost(self.map.known_grid(), self.map.origin_m, self.map.resolution_m, apex,
+        view = view or self.map
+        return unseen_climb_cost(view.known_grid(), view.origin_m, view.resolution_m, apex,
                                  max(half_field_deg - VIEW_PITCH_MARGIN_DEG, 0.0), 1.0 / max(share, 0.05) - 1.0)
 
     def _runout(self, t_s: float, speed_m_s: float) -> np.ndarray:
@@ -570,6 +581,27 @@ class Flight:
             return pts[:1]  # the trajectory ends sooner: no runout to use
         end = int(np.searchsorted(s, stop_m))
         return pts[:end + 1]
+
+    def _margins_with_a_route(self, start: np.ndarray, margins_m: list[float], swept=(),
+                              movers: Movers | None = None, view=None) -> list[float]:
+        """Those of `margins_m` at which the map, as the planner will see it, joins `start`
+        to the goal (face neighbours or diagonal ones: any grid route), in their order; the
+        last one alone when none does, for the planner to fail on and the caller to report.
+
+        Why: a sampling planner cannot tell "no route" from "not found yet" and spends its
+        whole budget on a margin that closes the way (measured on PX4: two 2 s RRT-Connect
+        timeouts at 0.50 m before a 0.40 m plan, 3.6 s with the vehicle stopped)."""
+        c = self.config
+        view = view or self.map
+        grid = self._without_movers(view.occupied_grid(), movers, view)
+        if swept:
+            grid = with_moving_obstacles(grid, swept)
+        radii = [c.robot_radius_m + m for m in margins_m]
+        cells = [grid.cell_of(p) for p in (start, self.goal)]
+        snap = int(math.ceil((1.5 if swept else 1.0) / grid.resolution_m))  # as `_plan_sync` steps out
+        routed = [m for m, free in zip(margins_m, free_at_radii(grid, radii))
+                  if joined(free, cells[0], cells[1], diagonal=True, snap_a_cells=snap)]
+        return routed or margins_m[-1:]
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
         """The configured planner, then the fallback one; PlanningError if both find nothing."""
@@ -633,22 +665,35 @@ class Flight:
             t0 = time.perf_counter()
             margin = self._measured_margin_m(now)
             try:
+                # Plan on a snapshot: frames go on being integrated and checked meanwhile. Planning
+                # under the map's lock held them back, and the map then lagged 1 s behind after
+                # every long plan: a second stop (measured on PX4, indoor-unstructured-3d).
                 async with self._map_lock:
-                    least = self._least_margin_m(now)
-                    # Too tight for the margin the vehicle's tracking asks for: halfway down, then
-                    # the least margin, rather than not at all (the guard still watches).
-                    tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
-                    for i, tried in enumerate(tries):
-                        self._margin_m = tried  # what `_plan_sync` inflates by, and the trajectory then keeps
-                        try:
-                            planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                              self.tracker.snapshot(now), heading, runout)
-                            break
-                        except PlanningError as exc:
-                            if i == len(tries) - 1:  # (a goal near the floor may fit a smaller margin)
-                                raise
-                            self.log.events.append(f"t={now:.1f}s: no path with a {tried:.2f} m tracking "
-                                                   f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
+                    view = await asyncio.to_thread(self.map.snapshot)
+                movers = self.tracker.snapshot(now)
+                least = self._least_margin_m(now)
+                # Too tight for the margin the vehicle's tracking asks for: halfway down, then
+                # the least margin, rather than not at all (the guard still watches).
+                tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
+                if len(tries) > 1 and not len(evade):
+                    routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,
+                                                     movers, view)
+                    if routed[0] != tries[0]:
+                        self.log.events.append(
+                            f"t={now:.1f}s: the map shows no route with a {tries[0]:.2f} m tracking margin: "
+                            f"planning with {routed[0]:.2f} m")
+                    tries = routed
+                for i, tried in enumerate(tries):
+                    try:
+                        planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
+                                                          movers, heading, runout, view, tried)
+                        planned_margin_m = tried
+                        break
+                    except PlanningError as exc:
+                        if i == len(tries) - 1:  # (a goal near the floor may fit a smaller margin)
+                            raise
+                        self.log.events.append(f"t={now:.1f}s: no path with a {tried:.2f} m tracking "
+                                               f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -671,7 +716,7 @@ class Flight:
                 self._need_plan.set()
                 continue
             self.log.plan_times_s.append(time.perf_counter() - t0)
-            self.log.margins_m.append(round(self._margin_m, 3))
+            self.log.margins_m.append(round(planned_margin_m, 3))
             failures_in_a_row = self._plan_failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
             # Already held at the splice point: no stopping distance to fly.
@@ -693,6 +738,7 @@ class Flight:
             # began, and the old one is followed until then; a late plan found the vehicle
             # held there, so it starts now, from rest.
             published = self.clock.now()
+            self._margin_m = planned_margin_m  # the new trajectory's checks keep it (`_planning_radius_m`)
             if late or self.trajectory is None:
                 self.trajectory, self.trajectory_t0 = traj, published
             else:
@@ -1173,8 +1219,6 @@ class Flight:
         space, for the robot with the least margin (the goal, or the start, inside what is
         mapped counts too). Connectivity over all 26 neighbours, so "no route" holds for any
         planner on the grid. Tracked movers are not walls here."""
-        from scipy import ndimage
-
         c = self.config
         grid = self._without_movers(self.map.occupied_grid(), self.tracker.snapshot(self.clock.now()))
         # The configured least margin, not the one the vehicle's tracking now allows: a brief
@@ -1186,16 +1230,9 @@ class Flight:
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
         if not free[cells[1]]:
             return "the goal is inside what the map shows, or within the robot radius of it"
-        labels, _ = ndimage.label(free, structure=np.ones((3, 3, 3), dtype=bool))
-        start_label = labels[cells[0]]
-        if start_label == 0:  # the vehicle's own cell is inflated over: its nearest free region
-            near = np.argwhere(free[tuple(slice(max(i - 10, 0), i + 11) for i in cells[0])])
-            if not len(near):
-                return "the vehicle is boxed in by what the map shows"
-            lo = np.maximum(np.array(cells[0]) - 10, 0)
-            nearest = near[np.argmin(np.linalg.norm(near + lo - np.array(cells[0]), axis=1))] + lo
-            start_label = labels[tuple(nearest)]
-        if start_label != labels[cells[1]]:
+        if nearest_free_cell(free, cells[0], SNAP_START_CELLS) is None:
+            return "the vehicle is boxed in by what the map shows"
+        if not joined(free, cells[0], cells[1], diagonal=True, snap_a_cells=SNAP_START_CELLS):
             return "the known map shows no route: the goal is sealed off from all the space the vehicle can reach"
         return None
 

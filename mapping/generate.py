@@ -298,8 +298,7 @@ def route_exists(world, margin_m: float = LEAST_MARGIN_M) -> tuple[bool, bool, b
     world's known static map, the bounds as walls. The route is judged as a flight's
     planner would make one: connected free cells (face neighbours only when claiming a
     route, all 26 neighbours when claiming none, so both claims hold for any planner)."""
-    from scipy import ndimage
-
+    from mapping.connectivity import joined
     from mapping.raster import inflate, rasterise
 
     grid = rasterise(world)
@@ -308,12 +307,9 @@ def route_exists(world, margin_m: float = LEAST_MARGIN_M) -> tuple[bool, bool, b
     start_free, goal_free = bool(free[cells[0]]), bool(free[cells[1]])
     if not (start_free and goal_free):
         return start_free, goal_free, False
-    faces = ndimage.generate_binary_structure(free.ndim, 1)
-    labels, _ = ndimage.label(free, structure=faces)
-    if labels[cells[0]] == labels[cells[1]]:
+    if joined(free, *cells, diagonal=False):
         return True, True, True
-    labels, _ = ndimage.label(free, structure=np.ones((3,) * free.ndim, dtype=bool))
-    if labels[cells[0]] == labels[cells[1]]:
+    if joined(free, *cells, diagonal=True):
         raise GenerateError("a route only through diagonal squeezes: neither reachable nor sealed")
     return True, True, False
 

@@ -148,6 +148,18 @@ def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True) -> O
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
+def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True) -> list[np.ndarray]:
+    """Per radius, where the robot's centre may be (`~inflate(grid, radius).occupied`), from
+    one clearance computation: a planner's ladder of margins asks this of one map."""
+    radii = [float(r) for r in radii_m]
+    if not radii:
+        return []
+    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max(radii) + 1e-6)
+    if walls:
+        clearance = with_walls(clearance, grid.resolution_m)
+    return [~_blocked(clearance, grid.occupied, r) for r in radii]
+
+
 def risk_cost(
     grid: OccupancyGrid,
     robot_radius_m: float,

@@ -114,6 +114,26 @@ def statistical_inliers(points: np.ndarray, neighbors: int, std_ratio: float) ->
 OutlierFilter = Callable[[np.ndarray, int, float], np.ndarray]  # (points, neighbors, std_ratio) -> kept indices
 
 
+@dataclass(frozen=True)
+class MapSnapshot:
+    """A VoxelMap's planning layers at one moment, answering as the map does."""
+
+    _occupied: np.ndarray
+    _known: np.ndarray
+    _last_hit: np.ndarray
+    origin_m: np.ndarray
+    resolution_m: float
+
+    def occupied_grid(self) -> OccupancyGrid:
+        return OccupancyGrid(self._occupied, self.origin_m.copy(), self.resolution_m)
+
+    def known_grid(self) -> np.ndarray:
+        return self._known
+
+    def last_hit_frames(self) -> np.ndarray:
+        return self._last_hit
+
+
 class VoxelMap:
     """Log-odds occupancy over a box in the world's ENU frame, voxels of `resolution_m`.
 
@@ -206,6 +226,14 @@ class VoxelMap:
     def known_grid(self) -> np.ndarray:
         """True where the voxel has been observed (free or occupied)."""
         return (self._stamp != 0).reshape(self.shape)
+
+    def snapshot(self) -> "MapSnapshot":
+        """A copy of what planning reads (occupied, known, last returns), to plan on while
+        the map goes on integrating frames."""
+        layers = [self.occupied_grid().occupied, self.known_grid(), self.last_hit_frames().copy()]
+        for layer in layers:
+            layer.flags.writeable = False  # shared by every reader of the snapshot
+        return MapSnapshot(*layers, self.origin_m.copy(), self.resolution_m)
 
     def occupancy_probability(self) -> np.ndarray:
         return (1.0 / (1.0 + np.exp(-self._logodds))).reshape(self.shape)

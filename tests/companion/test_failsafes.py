@@ -426,3 +426,59 @@ def test_the_replan_rate_bound_holds_the_vehicle_until_the_minute_has_passed():
     assert f.clock.t == pytest.approx(130.0, abs=0.11)  # until the oldest of the four (70 s) is a minute old
     assert any("replan rate bound: 4 replans in the last minute; holding 30.0 s" in e for e in f.log.events)
     assert f._rate_bound_until is None
+
+
+def _wall_with_a_hole(f, x_m: float, hole_half_m: float):
+    """A mapped wall across the whole area at `x_m`, with a square hole round (x, 2.5, 1.5)."""
+    ys, zs = np.meshgrid(np.arange(0.0, 5.0, 0.05), np.arange(0.0, 3.0, 0.05), indexing="ij")
+    keep = (np.abs(ys - 2.5) > hole_half_m) | (np.abs(zs - 1.5) > hole_half_m)
+    f.map.add_prior(np.column_stack([np.full(keep.sum(), x_m), ys[keep], zs[keep]]))
+
+
+def test_margins_that_close_the_way_are_skipped_before_any_planner_runs():
+    f, _ = make_flight()
+    radius = f.config.robot_radius_m
+    _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.4)  # open at 0.1 and 0.25 m, shut at 0.5 m (voxels cost ~0.15 m)
+    start = np.array([1.0, 2.5, 1.5])
+    f.goal = np.array([9.0, 2.5, 1.5])
+    assert f._margins_with_a_route(start, [0.5, 0.25, 0.1]) == [0.25, 0.1]
+    f2, _ = make_flight()
+    f2.goal = f.goal
+    _wall_with_a_hole(f2, 5.0, hole_half_m=0.0)
+    assert f2._margins_with_a_route(start, [0.5, 0.25, 0.1]) == [0.1]  # none: the last, to fail on
+
+
+def test_a_plan_is_asked_only_at_margins_the_map_leaves_a_route_for(monkeypatch):
+    f, _ = make_flight()
+    radius = f.config.robot_radius_m
+    _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.5)  # open at 0.3 m, shut at 0.5 m
+    f.goal = np.array([9.0, 2.5, 1.5])
+    f.link.position_m = np.array([1.0, 2.5, 1.5])
+    f.trajectory = None
+    monkeypatch.setattr(f, "_measured_margin_m", lambda now: 0.5)
+    monkeypatch.setattr(f, "_least_margin_m", lambda now: 0.1)
+    asked = []
+    real_create = flight_module.create
+
+    class Recording:
+        def __init__(self, name):
+            self.planner = real_create(name)
+
+        def plan(self, problem):
+            asked.append(round(problem.robot_radius_m - radius, 3))
+            return self.planner.plan(problem)
+
+    monkeypatch.setattr(flight_module, "create", lambda name, **kw: Recording(name))
+
+    async def run():
+        f._need_plan.set()
+        task = asyncio.ensure_future(f._planning_job())
+        while f.trajectory is None and f.log.plan_failures == 0:
+            await asyncio.sleep(0.01)
+        f._done.set()
+        f._need_plan.set()
+        await asyncio.wait_for(task, 10)
+
+    asyncio.run(run())
+    assert f.trajectory is not None and asked == [0.3], asked  # (0.5 + 0.1) / 2: 0.5 shuts the hole
+    assert any("no route with a 0.50 m tracking margin: planning with 0.30 m" in e for e in f.log.events)
