@@ -20,6 +20,7 @@ _CHUNK = 200_000
 class AStar(Planner):
     name = "astar"
     handles_risk = True
+    exhaustive = True
 
     def _search(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
         # Pad by one blocked cell (z only in 3D) so the kernel needs no bounds checks.

@@ -43,6 +43,9 @@ class Planner(ABC):
     #: True when the search itself weighs `Problem.risk_cost` (A*). Other planners get
     #: the risk zone as a hard constraint first and as free space only if that fails.
     handles_risk: bool = False
+    #: True when the search itself proves "no path" by covering all it can reach (A*);
+    #: others are told so first by labelling the grid (`Problem.joined`).
+    exhaustive: bool = False
 
     #: Post-processing settings common to every planner (set through `planners.create`).
     smooth: bool = True
@@ -65,7 +68,10 @@ class Planner(ABC):
         if self.handles_risk or not problem.has_risk:
             return self._search(problem, deadline)
         strict = problem.with_risk_zone_blocked()
-        if strict is not None:
+        # A strict grid with no face route is not searched: a sampling planner cannot tell
+        # "none" from "not yet" and spent its half budget on it (1.2-2.6 s in three of the
+        # four 3D shared worlds, where the plain search then took 1 ms).
+        if strict is not None and strict.joined(diagonal=False):
             half = Deadline(problem.time_limit_s / 2)
             try:
                 return self._search(strict, half)
@@ -84,6 +90,9 @@ class Planner(ABC):
                 and problem.segment_free(problem.start, problem.goal):
             # Already there (same cell): some planners (OMPL's informed samplers) fail on it.
             raw, iterations = np.vstack([problem.start, problem.goal]), 0
+        elif not self.exhaustive and not problem.joined(diagonal=True):
+            raise PlanningError(PlanStatus.NO_PATH, f"{self.name}: no free cells join the start to the goal",
+                                exhaustive=True)
         else:
             raw, iterations = self._search_with_risk(problem, deadline)
         raw = np.asarray(raw, dtype=float)

@@ -151,6 +151,23 @@ class Problem:
             return bool(self.points_free(pts)[0])
         return bool(kernels.polyline_free(self.grid3, self.to_cells3(pts)))
 
+    def joined(self, diagonal: bool = True) -> bool:
+        """Whether free cells join the start's cell to the goal's: over all 26 (8 in 2D)
+        neighbours, or face ones only (`diagonal` False: what a voxel walk can follow).
+
+        Not joined over all neighbours means no planner on this grid has a path. (The
+        same labelling as `mapping.connectivity`, which planners may not import.)"""
+        from scipy import ndimage
+
+        free = ~self.occupied
+        structure = np.ones((3,) * free.ndim, dtype=bool) if diagonal else ndimage.generate_binary_structure(
+            free.ndim, 1)
+        a, b = self.cell_index(self.start), self.cell_index(self.goal)
+        if not (free[a] and free[b]):
+            return False
+        labels, _ = ndimage.label(free, structure=structure)
+        return bool(labels[a] == labels[b])
+
     def with_risk_zone_blocked(self) -> "Problem | None":
         """This problem with every risk-zone cell blocked, or None if start or goal is in the zone."""
         strict = self.occupied | (self.risk_cost > 0) if self.risk_cost is not None else self.occupied

@@ -113,6 +113,8 @@ def test_sealed_goal_fails_within_budget(planner, dims):
     assert info.value.status in (PlanStatus.NO_PATH, PlanStatus.TIMEOUT)
     # A generous margin: this checks that the budget is honoured, not how fast.
     assert elapsed < budget + 3.0
+    # The grid shows no route: every planner says so for sure, so no caller tries another.
+    assert info.value.status == PlanStatus.NO_PATH and info.value.exhaustive, info.value
 
 
 @pytest.mark.parametrize("planner", PLANNERS)
