@@ -290,6 +290,7 @@ class Flight:
         self._reported_send_error: str | None = None
         self.paused = False  # an operator's hold (the service's POST /command)
         self.tracking = TrackingMonitor()
+        self._slowing_helps = True  # what `_near_obstacle_speed_cap` last found
         self._corrector = SetpointCorrector(config.tracking_correction_gain, config.tracking_correction_integral_gain)
         self._velocity_bias = VelocityBiasEstimator()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
@@ -542,10 +543,20 @@ class Flight:
         with speed. Round the end of a thin wall (a switchback's turn, a door frame) the
         turn is tight and its inside is the wall: Trilha's SITL with PX4's response (error
         p95 0.5-0.7 m) hit the wall end there in 2 of 2 generated switchbacks at 1 m/s.
-        A vehicle that tracks within centimetres is hardly slowed."""
+        A vehicle that tracks within centimetres is hardly slowed, and one whose error does
+        not shrink with speed is not slowed at all (`TrackingMonitor.slowing_helps`): on
+        PX4 SIH that slowing made a third of indoor-unstructured-3d's cruise 0.5-0.8 m/s."""
         c = self.config
         error = self.tracking.percentile_m(now)
         if not c.slow_near_obstacles or error is None or len(path) < 2:
+            return None
+        helps = self.tracking.slowing_helps(now, c.speed_m_s)
+        if helps != self._slowing_helps:
+            self._slowing_helps = helps
+            self.log.events.append(f"t={now:.1f}s: the vehicle's tracking error "
+                                   f"{'shrinks' if helps else 'does not shrink'} at lower speed: "
+                                   f"{'slowing' if helps else 'not slowing'} near obstacles")
+        if not helps:
             return None
         error = max(error, 0.1)
         clearance = self._path_clearance(path, c.robot_radius_m + error + 1.0)
@@ -998,7 +1009,7 @@ class Flight:
         self.log.track.append((vehicle_s, *map(float, self.link.position_m)))
         position, velocity, _ = reference.setpoint(vehicle_s)
         kind = 2 if reference.trajectory is None else (1 if reference.frozen_at_s is not None else 0)
-        self.tracking.add(vehicle_s, position, self.link.position_m)
+        self.tracking.add(vehicle_s, position, self.link.position_m, float(np.linalg.norm(velocity)))
         self.log.setpoints.append((vehicle_s, *map(float, position), *map(float, velocity), kind))
 
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:

@@ -74,19 +74,40 @@ class TrackingMonitor:
         from collections import deque
 
         self.window_s = window_s
-        self._samples: "deque[tuple[float, float]]" = deque(maxlen=max_samples)
+        self._samples: "deque[tuple[float, float, float]]" = deque(maxlen=max_samples)
 
-    def add(self, t_s: float, setpoint_m, position_m) -> None:
+    def add(self, t_s: float, setpoint_m, position_m, speed_m_s: float = 0.0) -> None:
+        """One sample: the distance from the setpoint, and the setpoint's speed then."""
         distance = float(np.linalg.norm(np.asarray(position_m, dtype=float) - np.asarray(setpoint_m, dtype=float)))
         if np.isfinite(distance):
-            self._samples.append((t_s, distance))
+            self._samples.append((t_s, distance, float(speed_m_s) if np.isfinite(speed_m_s) else 0.0))
 
-    def percentile_m(self, now_s: float, q: float = 95.0, min_samples: int = 20) -> float | None:
-        """The q-th percentile of the distance over the last `window_s`; None with too few samples."""
-        recent = [d for t, d in list(self._samples) if now_s - t <= self.window_s]
+    def percentile_m(self, now_s: float, q: float = 95.0, min_samples: int = 20, window_s: float | None = None,
+                     speeds_m_s: tuple[float, float] | None = None) -> float | None:
+        """The q-th percentile of the distance over the last `window_s` (default: the
+        monitor's), of samples whose setpoint speed is within `speeds_m_s` [lo, hi) if
+        given; None with fewer than `min_samples`."""
+        window = self.window_s if window_s is None else window_s
+        lo, hi = speeds_m_s if speeds_m_s is not None else (-np.inf, np.inf)
+        recent = [d for t, d, v in list(self._samples) if now_s - t <= window and lo <= v < hi]
         if len(recent) < min_samples:
             return None
         return float(np.percentile(recent, q))
+
+    def slowing_helps(self, now_s: float, cruise_m_s: float, window_s: float = 60.0, min_samples: int = 40,
+                      by: float = 0.85) -> bool:
+        """Whether this vehicle tracks closer when its setpoint moves slower: the p95 error
+        while moving at 0.2 m/s to 70% of the cruise speed is under `by` times the one at
+        85% of it and above. True until both are measured (the cautious answer).
+
+        Measured: PX4 SIH's error does not shrink with speed (p95 0.41 m at 0.4-0.7 m/s,
+        0.40 m at 0.9-1.5 m/s, 40 flights), its estimate's drift is; slowing it near walls
+        cost time and bought no clearance."""
+        slow = self.percentile_m(now_s, window_s=window_s, min_samples=min_samples,
+                                 speeds_m_s=(MOVING_ABOVE_M_S, 0.7 * cruise_m_s))
+        fast = self.percentile_m(now_s, window_s=window_s, min_samples=min_samples,
+                                 speeds_m_s=(0.85 * cruise_m_s, np.inf))
+        return slow is None or fast is None or slow < by * fast
 
 
 class SetpointCorrector:

@@ -40,6 +40,22 @@ def test_monitor_gives_the_recent_p95_only():
     assert TrackingMonitor().percentile_m(0.0) is None
 
 
+def _monitor_with(error_at_speed) -> TrackingMonitor:
+    m = TrackingMonitor()
+    for i in range(1200):  # 60 s at 20 Hz, speeds cycling from 0 to 1.2 m/s
+        speed = (i % 60) / 50.0
+        m.add(i * 0.05, [0, 0, 0], [error_at_speed(speed), 0, 0], speed)
+    return m
+
+
+def test_slowing_helps_only_a_vehicle_whose_error_shrinks_with_speed():
+    now = 60.0
+    assert _monitor_with(lambda v: 0.1 + 0.4 * v).slowing_helps(now, cruise_m_s=1.0)
+    assert not _monitor_with(lambda v: 0.4).slowing_helps(now, cruise_m_s=1.0)  # PX4's drift: the same at any speed
+    assert TrackingMonitor().slowing_helps(now, cruise_m_s=1.0)  # unmeasured: slow down, to be safe
+    assert _monitor_with(lambda v: 0.4).percentile_m(now, speeds_m_s=(2.0, 3.0)) is None
+
+
 def test_correction_leads_the_setpoint_by_the_error_bounded():
     def correct_setpoint(setpoint, position, gain, max_m=0.5):  # the proportional part alone
         return SetpointCorrector(gain, 0.0, max_m=max_m, reset_above_m=np.inf)(0.0, setpoint, position)
@@ -111,3 +127,19 @@ def test_velocity_bias_is_the_drift_of_the_position_beyond_the_velocity():
     assert np.allclose(est.bias_m_s(5.0), 0.0)
     est.add(5.1, [np.nan, 0, 0], [0, 0, 0])  # a broken sample is ignored
     assert np.allclose(est.bias_m_s(5.1), 0.0)
+
+
+def test_the_flight_slows_near_walls_only_when_slowing_shrinks_the_error():
+    from tests.companion.test_failsafes import make_flight
+
+    path = np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]])
+    wall = np.column_stack([np.linspace(1, 9, 161), np.full(161, 1.6), np.full(161, 1.0)])  # 0.6 m beside it
+    for error_at_speed, slows in ((lambda v: 0.1 + 0.4 * v, True), (lambda v: 0.45, False)):
+        f, _ = make_flight()
+        f.map.add_prior(wall)
+        f.tracking = _monitor_with(error_at_speed)
+        cap = f._near_obstacle_speed_cap(path, now=60.0)
+        if slows:
+            assert cap is not None and cap(path[:1])[0] < f.config.speed_m_s
+        else:
+            assert cap is None and any("not slowing near obstacles" in e for e in f.log.events)
