@@ -33,8 +33,8 @@ from scipy.spatial import cKDTree
 from companion import guard, landing
 from companion.clearance_push import push_clear
 from companion.outlier_process import OutlierFilterProcess
-from companion.planning import (MOVER_HALF_HEIGHT_M, nearest_free, problem_from_grid, unseen_climb_cost,
-                                with_moving_obstacles)
+from companion.planning import (MOVER_HALF_HEIGHT_M, mover_lane_cost, nearest_free, problem_from_grid,
+                                unseen_climb_cost, with_moving_obstacles)
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
@@ -50,6 +50,8 @@ from planners.trajectory import Trajectory, splice, time_parametrise
 
 
 PLAN_LEAD_S = 0.3  # vehicle seconds a plan may take: it starts where the vehicle will be then
+MAX_PLAN_LEAD_S = 1.5  # ... at most, when plans are slow (`Flight._plan_lead_s`)
+LEAD_SPARE_M = 0.3  # a splice point leaves room to stop this far short of the blockage that asked for it
 # Flying into unseen space: the stopping distance plus this latency and spare must lie in
 # space the camera has seen.
 RUNWAY_LATENCY_S = 0.2
@@ -168,6 +170,7 @@ class FlightConfig:
     sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
     low_battery: float = 0.2  # remaining share at which the mission ends and the vehicle lands
     link_timeout_s: float = 3.0  # wall seconds without telemetry: the autopilot is lost
+    mover_lane_cost_per_m: float = 1.0  # planning cost where movers have been (`mover_lane_cost`)
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
     seed: int = 0  # planners' seeds are seed * 1000 + the plan's number, so runs reproduce
@@ -340,16 +343,53 @@ class Flight:
             if helper is not None and helper.failure and not self._helper_failure_logged:
                 self._helper_failure_logged = True
                 self.log.events.append(f"t={self.clock.now():.1f}s: {helper.failure}")
-            if blocked and self.trajectory is not None and self._replan_asked is None:
-                self.log.events.append(f"t={self.clock.now():.1f}s: obstacle on the path ahead: replanning")
-                self._replan_asked = (self.clock.now(), arrived_wall)
+            if blocked is not None and self.trajectory is not None and self._replan_asked is None:
+                now = self.clock.now()
+                self.log.events.append(f"t={now:.1f}s: obstacle on the path ahead: replanning")
+                self._replan_asked = (now, arrived_wall, self._plan_lead_s(now, blocked))
                 self._need_plan.set()
 
-    def _integrate_and_check(self, frame: DepthFrame, check: bool, movers: Movers | None = None) -> bool:
+    def _integrate_and_check(self, frame: DepthFrame, check: bool, movers: Movers | None = None) -> float | None:
+        """Integrate `frame`; with `check`, the distance along the trajectory ahead to where
+        it is now blocked (`_blocked_ahead_m`), None when it is not."""
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
         self._recent_frames.append(frame)
         self._mark_seen(frame)
-        return check and self.trajectory is not None and self._ahead_blocked(movers)
+        if not check or self.trajectory is None:
+            return None
+        return self._blocked_ahead_m(movers)
+
+    def _plan_lead_s(self, now: float, blocked_m: float | None = None) -> float:
+        """How long (vehicle s) the replan for a blockage may take while the vehicle flies
+        on: 1.25 times the recent plans' p80, from `PLAN_LEAD_S` to `MAX_PLAN_LEAD_S`, but
+        short enough to stop, from the splice point, `LEAD_SPARE_M` before the blockage
+        `blocked_m` along the trajectory. A plan later than its lead stops the vehicle at
+        the splice point.
+
+        Why: plans on PX4 SITL took 0.4-1.1 s (the autopilot shares the two cores), so with
+        a fixed 0.3 s lead every replan for a blockage stopped the vehicle and started it
+        again: 4 s of 11 replans in one indoor-unstructured-3d flight."""
+        recent = self.log.plan_times_s[-10:]
+        lead = PLAN_LEAD_S
+        if len(recent) >= 3:
+            rate = max(float(getattr(self.clock, "rate", 1.0)), 1e-3)  # plan times are wall seconds
+            lead = float(np.clip(1.25 * np.percentile(recent, 80) * rate, PLAN_LEAD_S, MAX_PLAN_LEAD_S))
+        if blocked_m is None or self.trajectory is None or lead <= PLAN_LEAD_S:
+            return lead
+        tau = now - self.trajectory_t0
+        for t in np.arange(lead, PLAN_LEAD_S, -0.05):
+            at = self.trajectory.sample(tau + t)
+            flown_m = self._arc_m(tau, tau + t)
+            stop_m = float(np.linalg.norm(at.velocity_m_s)) ** 2 / (2 * self.config.accel_m_s2)
+            if flown_m + stop_m + LEAD_SPARE_M <= blocked_m:
+                return float(t)
+        return PLAN_LEAD_S
+
+    def _arc_m(self, from_s: float, to_s: float) -> float:
+        """The trajectory's path length between two of its times."""
+        pts, s, first = self.trajectory.ahead(from_s)
+        times = np.concatenate([[from_s], self.trajectory.times_s[first:]])
+        return float(np.interp(to_s, times, s))
 
     def _mark_seen(self, frame: DepthFrame) -> None:
         """Mark the trajectory's points that `frame` saw clear: in view, within range, and
@@ -384,13 +424,14 @@ class Flight:
         depth[inside] = np.nan_to_num(frame.depth_m[v[inside], u[inside]], nan=0.0)
         return inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
 
-    def _ahead_blocked(self, movers: Movers | None = None) -> bool:
-        """True when an occupied voxel comes within the planning radius of the next
-        `horizon_m` of path. Distances are to the voxel's box, as the planner's inflation
-        measures them: a check stricter than the planner flags the paths it has just made
-        (measured: bursts of nine replans in half a second)."""
+    def _blocked_ahead_m(self, movers: Movers | None = None) -> float | None:
+        """How far along the next `horizon_m` of path an occupied voxel first comes within
+        the planning radius of it; None when none does. Distances are to the voxel's box, as
+        the planner's inflation measures them: a check stricter than the planner flags the
+        paths it has just made (measured: bursts of nine replans in half a second)."""
         pts, s, _ = self.trajectory.ahead(self.clock.now() - self.trajectory_t0)
-        pts = pts[s <= self.config.horizon_m]
+        within = s <= self.config.horizon_m
+        pts, s = pts[within], s[within]
         margin = self._planning_radius_m() + self.config.resolution_m * math.sqrt(3) / 2
         lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
         hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
@@ -400,16 +441,16 @@ class Flight:
         window = grid.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         cells = np.argwhere(window)
         if not len(cells):
-            return False
+            return None
         centres = self.map.origin_m + (cells + lo + 0.5) * self.map.resolution_m
         tree = cKDTree(centres)
         half, radius = self.map.resolution_m / 2, self._planning_radius_m()
-        for point, near in zip(pts, tree.query_ball_point(pts, margin)):
+        for point, along_m, near in zip(pts, s, tree.query_ball_point(pts, margin)):
             if near:
                 gap = np.maximum(np.abs(centres[near] - point) - half, 0.0)
                 if (np.einsum("ij,ij->i", gap, gap) <= radius * radius + 1e-9).any():
-                    return True
-        return False
+                    return float(along_m)
+        return None
 
     def _without_movers(self, grid, movers: Movers | None, view=None):
         """`grid` without the voxels tracked movers left, where they are and along their trails
@@ -477,6 +518,10 @@ class Flight:
         # tracked movers are handled in time, not as walls where they were seen
         grid = self._without_movers(view.occupied_grid(), movers, view)
         blind_cost = self._unseen_climb_cost(start, view)
+        lanes = mover_lane_cost(grid.shape, grid.origin_m, grid.resolution_m, movers.trail if movers else (),
+                                c.robot_radius_m, c.mover_lane_cost_per_m, start)
+        if lanes is not None:
+            blind_cost = lanes if blind_cost is None else blind_cost + lanes
         if self._prefer_known:  # plans through unexplored space kept failing: cost it more
             unknown = (~view.known_grid()).astype(np.float32) * np.float32(UNKNOWN_COST_PER_M)
             blind_cost = unknown if blind_cost is None else blind_cost + unknown
@@ -596,7 +641,7 @@ class Flight:
     def _margins_with_a_route(self, start: np.ndarray, margins_m: list[float], swept=(),
                               movers: Movers | None = None, view=None) -> list[float]:
         """Those of `margins_m` at which the map, as the planner will see it, joins `start`
-        to the goal (face neighbours or diagonal ones: any grid route), in their order; the
+        to the goal over face neighbours, in their order; the
         last one alone when none does, for the planner to fail on and the caller to report.
 
         Why: a sampling planner cannot tell "no route" from "not found yet" and spends its
@@ -610,17 +655,22 @@ class Flight:
         radii = [c.robot_radius_m + m for m in margins_m]
         cells = [grid.cell_of(p) for p in (start, self.goal)]
         snap = int(math.ceil((1.5 if swept else 1.0) / grid.resolution_m))  # as `_plan_sync` steps out
+        # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
         routed = [m for m, free in zip(margins_m, free_at_radii(grid, radii))
-                  if joined(free, cells[0], cells[1], diagonal=True, snap_a_cells=snap)]
+                  if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap)]
         return routed or margins_m[-1:]
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
-        """The configured planner, then the fallback one; PlanningError if both find nothing."""
+        """The configured planner, then the fallback one; PlanningError if both find nothing.
+        A planner that is its own fallback falls back on A* (exhaustive): RRT-Connect timed
+        out in 2 s on PX4 in indoor-unstructured-3d where the map, labelled, showed a route."""
         planner = create(planner_name)
         try:
             return planner.plan(problem).path
         except PlanningError as first:
             fallback = self.config.fallback_planner
+            if fallback == planner_name and planner_name != "astar":
+                fallback = "astar"
             if not fallback or fallback == planner_name or first.status.value in ("invalid_start", "invalid_goal"):
                 raise
             if first.exhaustive:
@@ -642,9 +692,9 @@ class Flight:
             # (waiting, detouring, paused) stays where it is, so plan from there, at rest.
             held = self._detour_pending or self._waiting_since is not None or self.paused \
                 or self._sensor_lost or self._map_lagging
-            lead_s = 0.0 if held else PLAN_LEAD_S
             now = self.clock.now()
             asked = self._replan_asked
+            lead_s = 0.0 if held else (max(asked[0] + asked[2] - now, 0.0) if asked else PLAN_LEAD_S)
             heading = runout = None
             if self.trajectory is not None:
                 at_splice = self.trajectory.sample(now + lead_s - self.trajectory_t0)
@@ -904,7 +954,7 @@ class Flight:
         if self._behind(now):
             return not self._replan_if_stuck_behind(now)  # replanned: the hold point is the reference
         if self._replan_asked is not None:
-            return now > self._replan_asked[0] + PLAN_LEAD_S
+            return now > self._replan_asked[0] + self._replan_asked[2]
         return False
 
     def _reference(self) -> Reference:

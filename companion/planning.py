@@ -81,6 +81,59 @@ def unseen_climb_cost(known: np.ndarray, origin_m, resolution_m: float, apex_m, 
     return cost
 
 
+LANE_RAMP_M = 0.5  # a mover lane's cost grows over this depth from its edge to its full value
+
+
+def mover_lane_cost(shape, origin_m, resolution_m: float, trail, robot_radius_m: float,
+                    cost_per_m: float, start_m=None) -> np.ndarray | None:
+    """Extra cost per metre (float32, shaped `shape`) in the cells where a robot's centre
+    would meet a mover that passed there before (`trail`: (centre, radius, frame) as
+    `ObstacleTracker.trail` gives), or None with no trail or no cost.
+
+    Why: a mover out of view is forgotten within seconds, but not its lane. One that
+    bounced along x = 9.5 in indoor-dynamic-3d passed, was forgotten, and came back from
+    the side as a replan laid the path along its lane: a collision on PX4. Costing the lane
+    lets a planner cross it rather than follow it.
+
+    Graded like the risk zone (`cost_per_m` at `LANE_RAMP_M` inside the lane's edge, the
+    edge itself free; distances by scipy's exact transform, in the horizontal plane, as a
+    mover is a tall disc), so that post-processing, which may not take a path deeper than it
+    was, keeps a crossing short; and free within the lane's width of `start_m`, or a plan
+    from inside a lane could be smoothed straight back along it."""
+    if not len(trail) or cost_per_m <= 0:
+        return None
+    from scipy import ndimage
+
+    shape3 = tuple(shape) if len(shape) == 3 else (*shape, 1)
+    origin = np.asarray(origin_m, dtype=float)
+    depth = np.zeros(shape3, dtype=np.float32)
+    widths = sorted({round(r + robot_radius_m, 3) for _, r, _ in trail})
+    for width in widths:  # a pass per width: one mover or a few
+        centres = np.array([np.asarray(c, dtype=float)[:3] for c, r, _ in trail if round(r + robot_radius_m, 3) == width])
+        # A mover is a tall disc: its lane is a horizontal band, over the heights it was seen at.
+        cells = np.floor((centres[:, :2] - origin[:2]) / resolution_m).astype(int)
+        inside = np.all((cells >= 0) & (cells < shape3[:2]), axis=1)
+        if not inside.any():
+            continue
+        line = np.ones(shape3[:2], dtype=bool)
+        line[cells[inside, 0], cells[inside, 1]] = False
+        distance = ndimage.distance_transform_edt(line) * resolution_m
+        band = np.clip((width - distance) / LANE_RAMP_M, 0.0, 1.0).astype(np.float32)
+        if len(shape) == 3 and centres.shape[1] == 3:
+            z_lo = int(np.clip(np.floor((centres[:, 2].min() - MOVER_HALF_HEIGHT_M - origin[2]) / resolution_m), 0, shape3[2]))
+            z_hi = int(np.clip(np.ceil((centres[:, 2].max() + MOVER_HALF_HEIGHT_M - origin[2]) / resolution_m), 0, shape3[2]))
+        else:
+            z_lo, z_hi = 0, shape3[2]
+        np.maximum(depth[:, :, z_lo:z_hi], band[:, :, None], out=depth[:, :, z_lo:z_hi])
+    if start_m is not None:
+        start = np.asarray(start_m, dtype=float)[:2]
+        reach = max(widths)
+        lo = np.clip(np.floor((start - reach - origin[:2]) / resolution_m).astype(int), 0, shape3[:2])
+        hi = np.clip(np.ceil((start + reach - origin[:2]) / resolution_m).astype(int), 0, shape3[:2])
+        depth[lo[0]:hi[0], lo[1]:hi[1], :] = 0.0
+    return (depth * np.float32(cost_per_m)).reshape(shape)
+
+
 MOVER_HALF_HEIGHT_M = 3.0  # a detection gives a centre and a radius, not a height: assume a tall one
 
 

@@ -89,7 +89,7 @@ def test_a_late_replan_stops_the_vehicle_where_the_new_plan_starts():
     frames_seen(f, 1e9)
     f.clock.t = 1.0
     f._setpoint()
-    f._replan_asked = (1.0, 0.0)  # a blockage seen at t = 1.0 s
+    f._replan_asked = (1.0, 0.0, flight_module.PLAN_LEAD_S)  # a blockage seen at t = 1.0 s
     f.clock.t = 1.0 + flight_module.PLAN_LEAD_S
     splice, _, _ = f._setpoint()
     f.clock.t = 3.0  # the plan is late
@@ -175,6 +175,23 @@ def test_planner_failure_falls_back(monkeypatch):
     assert calls == ["astar", "rrtconnect"]
     np.testing.assert_allclose(path[-1], [9.0, 1.0, 1.0])
     assert any("tried rrtconnect" in text for text in f.log.failsafes)
+
+
+def test_a_planner_that_is_its_own_fallback_falls_back_on_astar(monkeypatch):
+    f, _ = make_flight(planner="rrtconnect", fallback_planner="rrtconnect")
+    calls = []
+
+    class Failing:
+        def plan(self, problem):
+            raise PlanningError(PlanStatus.TIMEOUT, "rrtconnect: no path within 2 s")
+
+    def fake_create(name, **kw):
+        calls.append(name)
+        return Failing() if name == "rrtconnect" else create(name, **kw)
+
+    monkeypatch.setattr(flight_module, "create", fake_create)
+    path = f._plan_sync(np.array([1.0, 1.0, 1.0]), "rrtconnect").path
+    assert calls == ["rrtconnect", "astar"] and np.allclose(path[-1], [9.0, 1.0, 1.0])
 
 
 def test_both_planners_failing_raises(monkeypatch):
@@ -482,3 +499,19 @@ def test_a_plan_is_asked_only_at_margins_the_map_leaves_a_route_for(monkeypatch)
     asyncio.run(run())
     assert f.trajectory is not None and asked == [0.3], asked  # (0.5 + 0.1) / 2: 0.5 shuts the hole
     assert any("no route with a 0.50 m tracking margin: planning with 0.30 m" in e for e in f.log.events)
+
+
+def test_a_replan_may_take_as_long_as_plans_do_but_leaves_room_to_stop_short_of_the_blockage():
+    f, _ = make_flight()
+    f.trajectory = time_parametrise(np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0, accel_m_s2=1.0)
+    f.trajectory_t0 = -5.0  # cruising at 1 m/s
+    assert f._plan_lead_s(0.0) == flight_module.PLAN_LEAD_S  # no plans timed yet
+    f.log.plan_times_s = [0.8, 0.9, 1.0, 0.9, 0.8]
+    assert abs(f._plan_lead_s(0.0) - 1.25 * np.percentile(f.log.plan_times_s, 80)) < 1e-9
+    f.log.plan_times_s = [3.0] * 5
+    assert f._plan_lead_s(0.0) == flight_module.MAX_PLAN_LEAD_S
+    # Blocked 1.6 m ahead: flying on for the lead at 1 m/s, then stopping, must end 0.3 m short of it.
+    lead = f._plan_lead_s(0.0, blocked_m=1.6)
+    stop_m = 1.0 / (2 * f.config.accel_m_s2)
+    assert flight_module.PLAN_LEAD_S < lead <= 1.6 - 0.3 - stop_m + 1e-9 and lead > 1.6 - 0.3 - stop_m - 0.06, lead
+    assert f._plan_lead_s(0.0, blocked_m=0.5) == flight_module.PLAN_LEAD_S  # no room: as before

@@ -63,9 +63,9 @@ def test_the_path_ahead_check_measures_to_voxel_boxes_as_the_planner_inflates():
     gap, centre_distance = 2.4 - y, voxel_centre[1] - y
     assert r < gap and centre_distance <= r + res * np.sqrt(3) / 2  # the old check flagged this
     f.map.add_prior([voxel_centre])
-    assert not f._ahead_blocked()
+    assert f._blocked_ahead_m() is None
     f.map.add_prior([[3.05, y + r - 0.05, 1.55]])  # now one within the radius
-    assert f._ahead_blocked()
+    assert 1.5 < f._blocked_ahead_m() < 2.1  # where the path first comes within the radius of it
 
 
 def _tick(f, until_s):

@@ -147,3 +147,38 @@ def test_a_new_tracks_trail_reaches_back_along_its_velocity():
     assert back and max(p[1] for p, _ in back) == pytest.approx(9.0 + 2.0, abs=0.3)  # 2 s back at 1 m/s
     assert all(f == 40 for _, f in back)  # valid up to the first detection's map frame
     assert all(abs(p[0] - 5.0) < 1e-6 for p, _ in back)
+
+
+def test_a_movers_lane_costs_where_the_robot_would_meet_it_and_nowhere_else():
+    from companion.planning import mover_lane_cost
+
+    trail = [(np.array([5.0, y, 1.0]), 0.5, 3) for y in np.arange(0.0, 5.0, 0.25)]  # it walked along x = 5
+    cost = mover_lane_cost((100, 50, 30), np.zeros(3), 0.1, trail, robot_radius_m=0.3, cost_per_m=2.0)
+    assert cost.dtype == np.float32 and cost.shape == (100, 50, 30)
+    assert cost[50, 25, 10] == 2.0 and cost[52, 25, 0] == 2.0  # its lane, floor to ceiling
+    assert 0.0 < cost[56, 25, 10] < 2.0  # graded to its edge, 0.5 + 0.3 m out
+    assert cost[59, 25, 10] == 0.0 and cost[20, 25, 10] == 0.0
+    near_start = mover_lane_cost((100, 50, 30), np.zeros(3), 0.1, trail, 0.3, 2.0, start_m=[5.0, 1.0, 1.0])
+    assert near_start[50, 10, 10] == 0.0 and near_start[50, 40, 10] == 2.0  # free where the vehicle is
+    assert mover_lane_cost((100, 50, 30), np.zeros(3), 0.1, [], 0.3, 2.0) is None
+
+
+def test_a_plan_crosses_a_movers_lane_rather_than_following_it():
+    from companion.tracking import Movers
+    from tests.companion.test_failsafes import make_flight
+
+    f, _ = make_flight()
+    f.goal = np.array([9.0, 1.0, 1.0])
+    start = np.array([1.0, 1.0, 1.0])
+    # A mover walked the straight line from start to goal (and has been forgotten since).
+    lane = [(np.array([x, 1.0, 1.0]), 0.4, 1) for x in np.arange(2.0, 8.01, 0.25)]
+    path = f._plan_sync(start, "astar", movers=Movers(now=[], trail=lane)).path
+    plain = f._plan_sync(start, "astar").path
+
+    def in_lane_m(p):
+        dense = np.vstack([a + (b - a) * s for a, b in zip(p[:-1], p[1:]) for s in np.linspace(0, 1, 20)])
+        near = np.abs(dense[:, 1] - 1.0) < 0.4 + 0.3
+        return near.mean() * float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+    assert in_lane_m(plain) > 6.0  # without the lane: straight along it
+    assert in_lane_m(path) < 0.5 * in_lane_m(plain), (in_lane_m(path), in_lane_m(plain))
