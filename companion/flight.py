@@ -595,7 +595,8 @@ class Flight:
         error = self.tracking.percentile_m(now)
         if not c.slow_near_obstacles or error is None or len(path) < 2:
             return None
-        helps = self.tracking.slowing_helps(now, c.speed_m_s)
+        # Hysteresis: once found not to help, slowing must shrink the error by 30% to resume.
+        helps = self.tracking.slowing_helps(now, c.speed_m_s, by=0.85 if self._slowing_helps else 0.7)
         if helps != self._slowing_helps:
             self._slowing_helps = helps
             self.log.events.append(f"t={now:.1f}s: the vehicle's tracking error "
@@ -1065,7 +1066,7 @@ class Flight:
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
         now, position, velocity = self.clock.now(), self.link.position_m, self.link.velocity_m_s
-        position_m = self._corrector(now, position_m, position)
+        position_m = self._corrector(now, position_m, position, velocity_m_s)
         if self.config.velocity_bias_feed_forward:
             self._velocity_bias.add(now, position, velocity)
             velocity_m_s = np.asarray(velocity_m_s, dtype=float) - self._velocity_bias.bias_m_s(now)
@@ -1277,15 +1278,16 @@ class Flight:
     def _sealed_off(self, start: np.ndarray) -> str | None:
         """Why the known map shows no route from `start` to the goal, or None when it shows
         one: the goal sealed off from everything reachable through known-free and unexplored
-        space, for the robot with the least margin (the goal, or the start, inside what is
+        space, for the robot with no margin (the goal, or the start, inside what is
         mapped counts too). Connectivity over all 26 neighbours, so "no route" holds for any
         planner on the grid. Tracked movers are not walls here."""
         c = self.config
         grid = self._without_movers(self.map.occupied_grid(), self.tracker.snapshot(self.clock.now()))
-        # The configured least margin, not the one the vehicle's tracking now allows: a brief
-        # spike of the tracking error (braking from 1.2 m/s: p95 0.72 m) closed a 1.6 m window
-        # at the allowed least and gave a reachable goal up. Holding on, the error settles.
-        free = ~inflate(grid, c.robot_radius_m + c.tracking_margin_m).occupied
+        # The bare robot, no margin: "sealed" must hold for any vehicle of this size. The
+        # tracking error's margin closed a 1.6 m window and gave a reachable goal up; the
+        # configured least margin (0.1 m) gave a reachable generated window world up
+        # (`trilha bench stress`, window seed 4, at bcf1423).
+        free = ~inflate(grid, c.robot_radius_m).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]

@@ -46,6 +46,8 @@ class Planner(ABC):
     #: True when the search itself proves "no path" by covering all it can reach (A*);
     #: others are told so first by labelling the grid (`Problem.joined`).
     exhaustive: bool = False
+    #: The share of the budget the strict search (risk zone blocked) may take first.
+    strict_budget_share: float = 0.5
 
     #: Post-processing settings common to every planner (set through `planners.create`).
     smooth: bool = True
@@ -61,8 +63,8 @@ class Planner(ABC):
     def _search_with_risk(self, problem: Problem, deadline: Deadline) -> tuple[np.ndarray, int]:
         """Enter the risk zone only when nothing else works (Sec. 5.6).
 
-        For planners blind to costs, first search with the zone blocked, on half the
-        budget; if that finds nothing (or the start or goal lies in the zone), search the
+        For planners blind to costs, first search with the zone blocked, on
+        `strict_budget_share` of the budget; if that finds nothing (or the start or goal lies in the zone), search the
         plain grid with the time that is left.
         """
         if self.handles_risk or not problem.has_risk:
@@ -72,9 +74,9 @@ class Planner(ABC):
         # "none" from "not yet" and spent its half budget on it (1.2-2.6 s in three of the
         # four 3D shared worlds, where the plain search then took 1 ms).
         if strict is not None and strict.joined(diagonal=False):
-            half = Deadline(problem.time_limit_s / 2)
+            share = Deadline(problem.time_limit_s * self.strict_budget_share)
             try:
-                return self._search(strict, half)
+                return self._search(strict, share)
             except PlanningError as exc:
                 if exc.status not in (PlanStatus.NO_PATH, PlanStatus.TIMEOUT):
                     raise

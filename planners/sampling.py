@@ -196,16 +196,25 @@ class _OmplTreePlanner(Planner):
             setup.close()
 
 
+# RRT and RRT-Connect find an easy way in milliseconds; one they have not found in a fifth
+# of the budget with the risk zone (or unexplored space) blocked is a narrow one, and the
+# plain grid usually has a wide one: RRT-Connect's half-budget strict searches cost 1-2 s
+# per replan on PX4 once unexplored space was costed (indoor-unstructured-3d).
+FAST_TREE_STRICT_SHARE = 0.2
+
+
 @register("rrt", "OMPL RRT: one tree from the start, goal-biased")
 class RRT(_OmplTreePlanner):
     name = "rrt"
     ompl_class = og.RRT
+    strict_budget_share = FAST_TREE_STRICT_SHARE
 
 
 @register("rrtconnect", "OMPL RRT-Connect: two trees grown toward each other")
 class RRTConnect(_OmplTreePlanner):
     name = "rrtconnect"
     ompl_class = og.RRTConnect
+    strict_budget_share = FAST_TREE_STRICT_SHARE
 
 
 @register("rrtstar", "OMPL RRT*: asymptotically optimal RRT, fixed iteration budget")

@@ -25,19 +25,11 @@ def px4(tmp_path):
     vehicle.stop()
 
 
-# indoor-unstructured-3d on PX4 SIH: all 18 flights since 642e0fc were clean in the air, but
-# twice the landing beside the goal's block ended in a collision. Both times PX4's estimate
-# slid 0.8-0.9 m during AUTO.LAND and on the ground (docs/results/flights-px4). The follower
-# now parks a vehicle at touch-down (6713866+), but no PX4 flight has proved that yet. Until
-# one does, it runs every time and reports XPASS, or XFAIL with the referee's figures; it is
-# not a gate. forest-3d is.
-KNOWN_TO_COLLIDE_SOMETIMES = pytest.mark.xfail(
-    reason="PX4 SIH's estimate slides 0.8-0.9 m while it lands beside the goal's block (2 landings in 18 "
-           "flights touched it)", strict=False)
-
-
-@pytest.mark.parametrize("world", [pytest.param("indoor-unstructured-3d", marks=KNOWN_TO_COLLIDE_SOMETIMES),
-                                   "forest-3d"])
+# Both worlds are gates. indoor-unstructured-3d was an expected failure while PX4's estimate
+# slid 0.8-0.9 m on landing beside the goal's block (2 landings in 18 flights touched it);
+# since the follower parks a vehicle at touch-down and the companion descends under offboard
+# control, 17 of 17 PX4 flights there have been clean (9aa3410..103ea57).
+@pytest.mark.parametrize("world", ["indoor-unstructured-3d", "forest-3d"])
 def test_companion_flies_px4_without_collision(tmp_path, px4, world):
     report = tmp_path / "report.json"
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--follow", px4_sitl.GCS_URL,
