@@ -925,10 +925,18 @@ class Flight:
         return lagging
 
     def _behind(self, now: float) -> bool:
-        """The vehicle trails its setpoint by more than `max_lead_m` (until it is back within half)."""
+        """The vehicle trails its setpoint by more than `max_lead_m`, until it is back within
+        half of it or within its own p95 tracking error (at most 90% of the limit), as close
+        as it holds a fixed setpoint: PX4 SIH wanders 0.3-0.5 m round one, and waiting for it
+        to come within 0.375 m held a trajectory for 5 s (indoor-simple-3d)."""
         lead = float(np.linalg.norm(self.trajectory.sample(now - self.trajectory_t0).position_m - self.link.position_m))
         limit = self.config.max_lead_m
-        behind = lead > (limit / 2 if self._vehicle_behind else limit)
+        if self._vehicle_behind:
+            error = self.tracking.percentile_m(now)
+            back_within = max(limit / 2, min(error if error is not None else 0.0, 0.9 * limit))
+            behind = lead > back_within
+        else:
+            behind = lead > limit
         if behind and not self._vehicle_behind:
             self.log.lead_holds += 1
             self._behind_since = now
@@ -1066,7 +1074,7 @@ class Flight:
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
         now, position, velocity = self.clock.now(), self.link.position_m, self.link.velocity_m_s
-        position_m = self._corrector(now, position_m, position, velocity_m_s)
+        position_m = self._corrector(now, position_m, position)
         if self.config.velocity_bias_feed_forward:
             self._velocity_bias.add(now, position, velocity)
             velocity_m_s = np.asarray(velocity_m_s, dtype=float) - self._velocity_bias.bias_m_s(now)

@@ -110,24 +110,6 @@ class TrackingMonitor:
         return slow is None or fast is None or slow < by * fast
 
 
-def behind_along(error_m, velocity_m_s) -> np.ndarray:
-    """The part of `error_m` (setpoint - position) that is the vehicle lagging behind a
-    setpoint moving at `velocity_m_s` along its direction (zero when it is ahead, or the
-    setpoint is slower than `MOVING_ABOVE_M_S`).
-
-    Why it is not corrected: such a lag leaves the vehicle on its path, and pushing the
-    setpoint on by it makes the autopilot fly faster than the plan: Trilha's SITL with
-    PX4's attitude lag reached 1.7-2.1 m/s on a 1 m/s plan and overshot a turn into a wall
-    (indoor-unstructured-3d at x2); PX4 SIH reached 1.45 m/s."""
-    velocity = np.asarray(velocity_m_s, dtype=float)
-    speed = float(np.linalg.norm(velocity))
-    error = np.asarray(error_m, dtype=float)
-    if not np.isfinite(speed) or speed <= MOVING_ABOVE_M_S:
-        return np.zeros_like(error)
-    unit = velocity / speed
-    return max(float(error @ unit), 0.0) * unit
-
-
 class SetpointCorrector:
     """The position to send so that the autopilot's own position loop pulls harder toward
     the setpoint: the setpoint moved on by `gain` times the vehicle's error plus a bounded
@@ -152,15 +134,11 @@ class SetpointCorrector:
         self._integral = np.zeros(3)
         self._last_t: float | None = None
 
-    def __call__(self, t_s: float, setpoint_m, position_m, velocity_m_s=None) -> np.ndarray:
-        """`velocity_m_s`: the setpoint's; while it moves, a vehicle behind it along the path
-        is not pushed on (see `behind_along`)."""
+    def __call__(self, t_s: float, setpoint_m, position_m) -> np.ndarray:
         setpoint = np.asarray(setpoint_m, dtype=float)
         error = setpoint - np.asarray(position_m, dtype=float)
         if not np.all(np.isfinite(error)) or (self.gain <= 0 and self.integral_gain <= 0):
             return setpoint
-        if velocity_m_s is not None:
-            error = error - behind_along(error, velocity_m_s)
         dt = 0.0 if self._last_t is None else float(np.clip(t_s - self._last_t, 0.0, 0.2))
         self._last_t = t_s
         if np.linalg.norm(error) > self.reset_above_m:

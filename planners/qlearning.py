@@ -141,8 +141,6 @@ class QLearning(Planner):
         narrower than a few coarse cells: a 1.2 m window left Q-learning with no way through
         in 4 of 4 seeds, while A* went through it. Finer grids are tried until the start's
         free region holds the goal (face neighbours: a route the agent can walk)."""
-        from scipy import ndimage
-
         factor = factor_for(problem, self.max_cells)
         endpoints_blocked = False
         while factor >= 1:
@@ -152,9 +150,7 @@ class QLearning(Planner):
             if coarse is None:
                 endpoints_blocked = True
             else:
-                labels, _ = ndimage.label(~coarse.occupied, structure=ndimage.generate_binary_structure(
-                    coarse.occupied.ndim, 1))
-                if labels[coarse.cell_index(problem.start)] == labels[coarse.cell_index(problem.goal)]:
+                if coarse.joined(diagonal=False):
                     return factor, coarse
             factor //= 2
         if endpoints_blocked and factor < 1:

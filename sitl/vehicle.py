@@ -43,12 +43,12 @@ class VehicleParams:
 # The response of PX4 SIH (PX4-Autopilot a70a558, default parameters), as Trilha's manoeuvre
 # sequence measured it (`companion.response`, `trilha bench response`): MPC_XY_P 0.95,
 # MPC_XY_VEL_P_ACC 1.8, MPC_XY_VEL_I_ACC 0.4, MPC_TILTMAX_AIR 45, and a fixed setpoint held
-# within 0.5-0.6 m (p95) by its estimate. The attitude's time constant (0.2 s) is fitted to
-# six PX4 runs of that sequence (three with the companion's bias feed-forward, three
-# without): at 0.12 s this model turned and stopped with about half PX4's error (p95 0.14
-# and 0.27 m against 0.28 and 0.46 m); at 0.2 s, 0.21 and 0.31 m. The SITL's default.
-PX4_SIH = VehicleParams(max_tilt_deg=45.0, attitude_time_constant_s=0.2, position_gain=0.95, velocity_gain=1.8,
-                        velocity_integral_gain=0.4,
+# within 0.5-0.6 m (p95) by its estimate. The default of Trilha's SITL. (An attitude time
+# constant of 0.2 s fits six recorded PX4 runs of that sequence better, `scripts/
+# fit_sitl_response.py`: turns and stops at p95 0.21 and 0.31 m against PX4's 0.28 and 0.46 m,
+# where 0.12 s gives 0.14 and 0.27 m; but with the companion's outer loop it flew 1.7-2.1 m/s
+# on a 1 m/s plan at x2 and hit a wall in 1 of 4 flights, which PX4 at x1 does not: kept out.)
+PX4_SIH = VehicleParams(max_tilt_deg=45.0, position_gain=0.95, velocity_gain=1.8, velocity_integral_gain=0.4,
                         max_speed_m_s=5.0, max_climb_m_s=3.0, max_descent_m_s=1.5,
                         estimate_bias_xy_m_s=0.25, estimate_bias_z_m_s=0.12, estimate_bias_tau_s=3.0)
 # The SITL before it was calibrated: a vehicle that follows its setpoints within centimetres.

@@ -515,3 +515,24 @@ def test_a_replan_may_take_as_long_as_plans_do_but_leaves_room_to_stop_short_of_
     stop_m = 1.0 / (2 * f.config.accel_m_s2)
     assert flight_module.PLAN_LEAD_S < lead <= 1.6 - 0.3 - stop_m + 1e-9 and lead > 1.6 - 0.3 - stop_m - 0.06, lead
     assert f._plan_lead_s(0.0, blocked_m=0.5) == flight_module.PLAN_LEAD_S  # no room: as before
+
+
+def test_a_held_trajectory_goes_on_once_the_vehicle_is_as_close_as_it_ever_holds():
+    from companion.tracking_error import TrackingMonitor
+
+    f, link = make_flight(max_lead_m=0.75)
+    frames_seen(f, 1e9)
+    f.clock.t = 2.0  # the setpoint is well ahead of a vehicle that has not moved: held
+    f._setpoint()
+    assert f._vehicle_behind
+    held_at = f.trajectory.sample(f.clock.t - f.trajectory_t0).position_m
+    link.position_m = held_at + np.array([0.0, 0.45, 0.0])  # back, but 0.45 m off (PX4's wander)
+    f.clock.t = 2.1
+    f._setpoint()
+    assert f._vehicle_behind  # not within half the limit, and nothing says it holds closer
+    f.tracking = TrackingMonitor()
+    for i in range(100):
+        f.tracking.add(f.clock.t - 5 + i * 0.05, [0, 0, 0], [0.5, 0, 0])  # its p95: 0.5 m
+    f.clock.t = 2.2
+    f._setpoint()
+    assert not f._vehicle_behind  # as close as this vehicle holds anything: go on

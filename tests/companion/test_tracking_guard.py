@@ -146,16 +146,3 @@ def test_the_flight_slows_near_walls_only_when_slowing_shrinks_the_error():
             assert cap is not None and cap(path[:1])[0] < f.config.speed_m_s
         else:
             assert cap is None and any("not slowing near obstacles" in e for e in f.log.events)
-
-
-def test_a_vehicle_behind_a_moving_setpoint_is_not_pushed_on_but_one_beside_it_is():
-    corrector = SetpointCorrector(1.5, 0.0)
-    moving_east = np.array([1.0, 0.0, 0.0])
-    behind = corrector(0.0, [5.0, 0.0, 1.0], [4.6, 0.0, 1.0], moving_east)
-    assert np.allclose(behind, [5.0, 0.0, 1.0])  # on its path, only late: no faster than the plan
-    beside = corrector(0.1, [5.0, 0.0, 1.0], [4.6, 0.2, 1.0], moving_east)
-    assert np.allclose(beside, [5.0, -0.3, 1.0])  # the across-track part still pulled in
-    ahead = corrector(0.2, [5.0, 0.0, 1.0], [5.2, 0.0, 1.0], moving_east)
-    assert ahead[0] < 5.0  # ahead of it: held back
-    held = corrector(0.3, [5.0, 0.0, 1.0], [4.8, 0.0, 1.0], np.zeros(3))
-    assert np.allclose(held, [5.3, 0.0, 1.0])  # a hold point: the whole error
