@@ -75,6 +75,11 @@ SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 # After plans kept failing or the vehicle made no progress though a route exists: a metre
 # through unexplored space costs this much more than one through space seen free.
 UNKNOWN_COST_PER_M = 1.0
+def _start_step_m(swept) -> float:
+    """How far a plan whose start inflation covers may step to a free cell (farther off a mover's sweep)."""
+    return 1.5 if len(swept) else 1.0
+
+
 SNAP_START_CELLS = 10  # a start whose own cell inflation covers may step this many cells to a free one
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
@@ -545,7 +550,7 @@ class Flight:
         if not problem.points_free(start)[0]:
             # Conservative inflation (or a moving obstacle's sweep) can leave the vehicle's
             # own cell blocked: step to the nearest free cell first.
-            start_free = nearest_free(problem, start, max_m=1.5 if swept else 1.0)
+            start_free = nearest_free(problem, start, max_m=_start_step_m(swept))
             if start_free is None:
                 raise PlanningError("invalid_start", "the vehicle is boxed in by what it has seen")
             problem = dataclasses.replace(problem, start=start_free)  # same inflated grid, new start
@@ -655,7 +660,7 @@ class Flight:
             grid = with_moving_obstacles(grid, swept)
         radii = [c.robot_radius_m + m for m in margins_m]
         cells = [grid.cell_of(p) for p in (start, self.goal)]
-        snap = int(math.ceil((1.5 if swept else 1.0) / grid.resolution_m))  # as `_plan_sync` steps out
+        snap = int(math.ceil(_start_step_m(swept) / grid.resolution_m))  # as `_plan_sync` steps out
         # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
         routed = [m for m, free in zip(margins_m, free_at_radii(grid, radii))
                   if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap)]
