@@ -385,4 +385,6 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         # Every setpoint sent with the position read as it went out: t, setpoint xyz, its
         # velocity xyz, the reference's kind, position xyz (`track` above is every 5th).
         "setpoints": [[round(v, 3) for v in (*s, *p[1:])] for s, p in zip(log.setpoints, track)] if log else [],
+        # ... and for each, what went out: the outer loop's offset xyz and the velocity sent xyz.
+        "sent": [[round(v, 3) for v in row] for row in log.sent] if log else [],
     }

@@ -40,9 +40,9 @@ from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
-from mapping import UNKNOWN, Intrinsics, VoxelMap, inflate, look_at
+from mapping import UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
 from mapping.connectivity import joined, nearest_free_cell
-from mapping.raster import free_at_radii
+from mapping.raster import free_at_radii, unseen_shadows
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.postprocess import blend_start
@@ -75,6 +75,13 @@ SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 # After plans kept failing or the vehicle made no progress though a route exists: a metre
 # through unexplored space costs this much more than one through space seen free.
 UNKNOWN_COST_PER_M = 1.0
+def _try_text(attempt: tuple[float, bool], shadows_on: bool) -> str:
+    """A rung of the margin ladder, for events."""
+    margin_m, shadowed = attempt
+    return f"a {margin_m:.2f} m tracking margin" + \
+        (" and unseen space beside obstacles as free" if shadows_on and not shadowed else "")
+
+
 def _start_step_m(swept) -> float:
     """How far a plan whose start inflation covers may step to a free cell (farther off a mover's sweep)."""
     return 1.5 if len(swept) else 1.0
@@ -114,6 +121,14 @@ class FlightConfig:
     # from its setpoints (p95 over the last 20 s, `TrackingMonitor`) up to this. PX4 SIH holds
     # a fixed setpoint only within 0.5-0.6 m (p95), Trilha's ideal SITL within centimetres.
     max_tracking_margin_m: float = 0.5
+    # Unseen cells this close (along each axis) to a mapped obstacle count as occupied when
+    # planning (`mapping.raster.unseen_shadows`): a forward camera sees an obstacle's near
+    # face, and the part beside or behind it that the vehicle passes may not be seen at all.
+    # Measured on PX4: a box's far corner, never in view, hit by a vehicle 0.27 m off its
+    # setpoint while the nearest mapped voxel was 0.54 m away. A plan that finds no route
+    # this way is tried once more without it, at the least margin. 0 turns it off; a flight
+    # with a prior map has none (the prior is taken as the whole of what is there).
+    unseen_shadow_m: float = 0.3
     # The outer loop on the vehicle's error (`SetpointCorrector`): 0 and 0 send the trajectory as it is.
     tracking_correction_gain: float = 1.5
     tracking_correction_integral_gain: float = 0.6  # 1/s, bounded at 0.3 m (`SetpointCorrector`)
@@ -209,6 +224,9 @@ class FlightLog:
     # Beside each track point, what was asked: t, setpoint x, y, z, velocity x, y, z and the
     # reference's kind (0 follow, 1 trajectory held, 2 hold point): tracking error is measured from it.
     setpoints: list[tuple[float, ...]] = field(default_factory=list)
+    # ... and what went out on the wire for each: the outer loop's offset from the setpoint
+    # (x, y, z) and the velocity feed-forward sent (less the estimate's drift, x, y, z).
+    sent: list[tuple[float, ...]] = field(default_factory=list)
     reached_goal: bool = False
     landed: bool = False
     events: list[str] = field(default_factory=list)
@@ -303,6 +321,11 @@ class Flight:
         self._velocity_bias = VelocityBiasEstimator()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
+        self._brake_from: tuple[float, float] | None = None  # a braking stall: (vehicle time, speed) at its start
+        self._stall_rate = 0.0  # the trajectory's rate published at the last stalled tick
+        self._stalled_trajectory: Trajectory | None = None  # ... and the trajectory it held
+        self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
+        self._shadowed_grid = None  # (snapshot, movers, grid): `_planning_grid`'s last, for one planning cycle
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self._disarmed_since: float | None = None
@@ -457,6 +480,27 @@ class Flight:
                     return float(along_m)
         return None
 
+    def _shadows_apply(self) -> bool:
+        """Unseen shadows count (`unseen_shadow_m`): on, and no prior map (taken as complete)."""
+        return self.config.unseen_shadow_m > 0 and not self.map.has_prior
+
+    def _planning_grid(self, view, movers: Movers | None, shadowed: bool) -> OccupancyGrid:
+        """The occupancy a plan sees: the map (`view`) without tracked movers (time handles
+        them, not walls where they were seen), and with unseen shadows when `shadowed`."""
+        grid = self._without_movers(view.occupied_grid(), movers, view)
+        reach = int(round(self.config.unseen_shadow_m / grid.resolution_m))
+        if not shadowed or reach <= 0 or not self._shadows_apply():
+            return grid
+        # A planning cycle asks this of one snapshot several times (the route check, then
+        # each rung of the margin ladder): the shadows are worked out once for it.
+        cached = self._shadowed_grid
+        if view is not self.map and cached is not None and cached[0] is view and cached[1] is movers:
+            return cached[2]
+        shadows = unseen_shadows(grid.occupied, view.known_grid(), reach)
+        shadowed_grid = OccupancyGrid(grid.occupied | shadows, grid.origin_m, grid.resolution_m)
+        self._shadowed_grid = (view, movers, shadowed_grid)
+        return shadowed_grid
+
     def _without_movers(self, grid, movers: Movers | None, view=None):
         """`grid` without the voxels tracked movers left, where they are and along their trails
         (`view`: the map or a `MapSnapshot` of it that `grid` came from)."""
@@ -499,7 +543,7 @@ class Flight:
 
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
-                   view=None, margin_m: float | None = None) -> "PlannedPath":
+                   view=None, margin_m: float | None = None, shadowed: bool = True) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -517,11 +561,11 @@ class Flight:
         they are now and have been, whose voxels are taken out of the map (time handles them).
         `view`: what to read the map from (a `MapSnapshot`, so that frames integrate meanwhile).
         `margin_m`: the tracking margin to plan with (default: the flown trajectory's).
+        `shadowed`: unseen space beside mapped obstacles counts as occupied (`unseen_shadow_m`).
         """
         c = self.config
         view = view or self.map
-        # tracked movers are handled in time, not as walls where they were seen
-        grid = self._without_movers(view.occupied_grid(), movers, view)
+        grid = self._planning_grid(view, movers, shadowed)
         blind_cost = self._unseen_climb_cost(start, view)
         lanes = mover_lane_cost(grid.shape, grid.origin_m, grid.resolution_m, movers.trail if movers else (),
                                 c.robot_radius_m, c.mover_lane_cost_per_m, start)
@@ -644,27 +688,30 @@ class Flight:
         end = int(np.searchsorted(s, stop_m))
         return pts[:end + 1]
 
-    def _margins_with_a_route(self, start: np.ndarray, margins_m: list[float], swept=(),
-                              movers: Movers | None = None, view=None) -> list[float]:
-        """Those of `margins_m` at which the map, as the planner will see it, joins `start`
-        to the goal over face neighbours, in their order; the
-        last one alone when none does, for the planner to fail on and the caller to report.
+    def _margins_with_a_route(self, start: np.ndarray, tries: list[tuple[float, bool]], swept=(),
+                              movers: Movers | None = None, view=None) -> list[tuple[float, bool]]:
+        """Those of `tries` (tracking margin, with unseen shadows or not) at which the map,
+        as the planner will see it, joins `start` to the goal over face neighbours, in their
+        order; the last one alone when none does, for the planner to fail on and the caller
+        to report.
 
         Why: a sampling planner cannot tell "no route" from "not found yet" and spends its
         whole budget on a margin that closes the way (measured on PX4: two 2 s RRT-Connect
         timeouts at 0.50 m before a 0.40 m plan, 3.6 s with the vehicle stopped)."""
         c = self.config
         view = view or self.map
-        grid = self._without_movers(view.occupied_grid(), movers, view)
-        if swept:
-            grid = with_moving_obstacles(grid, swept)
-        radii = [c.robot_radius_m + m for m in margins_m]
-        cells = [grid.cell_of(p) for p in (start, self.goal)]
-        snap = int(math.ceil(_start_step_m(swept) / grid.resolution_m))  # as `_plan_sync` steps out
-        # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
-        routed = [m for m, free in zip(margins_m, free_at_radii(grid, radii))
-                  if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap)]
-        return routed or margins_m[-1:]
+        snap = int(math.ceil(_start_step_m(swept) / view.resolution_m))  # as `_plan_sync` steps out
+        has_route = {}
+        for shadowed in dict.fromkeys(s for _, s in tries):
+            grid = self._planning_grid(view, movers, shadowed)
+            if swept:
+                grid = with_moving_obstacles(grid, swept)
+            margins = [m for m, s in tries if s == shadowed]
+            cells = [grid.cell_of(p) for p in (start, self.goal)]
+            # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
+            for m, free in zip(margins, free_at_radii(grid, [c.robot_radius_m + m for m in margins])):
+                has_route[(m, shadowed)] = joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap)
+        return [t for t in tries if has_route[t]] or tries[-1:]
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
         """The configured planner, then the fallback one; PlanningError if both find nothing.
@@ -740,27 +787,29 @@ class Flight:
                 movers = self.tracker.snapshot(now)
                 least = self._least_margin_m(now)
                 # Too tight for the margin the vehicle's tracking asks for: halfway down, then
-                # the least margin, rather than not at all (the guard still watches).
-                tries = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
+                # the least margin, rather than not at all (the guard still watches); the
+                # last try takes unseen space beside obstacles as free.
+                shadowed = self._shadows_apply()
+                margins = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
+                tries = [(m, shadowed) for m in margins] + ([(least, False)] if shadowed else [])
                 if len(tries) > 1 and not len(evade):
                     routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,
                                                      movers, view)
                     if routed[0] != tries[0]:
-                        self.log.events.append(
-                            f"t={now:.1f}s: the map shows no route with a {tries[0]:.2f} m tracking margin: "
-                            f"planning with {routed[0]:.2f} m")
+                        self.log.events.append(f"t={now:.1f}s: the map shows no route with {_try_text(tries[0], shadowed)}: "
+                                               f"planning with {_try_text(routed[0], shadowed)}")
                     tries = routed
-                for i, tried in enumerate(tries):
+                for i, (tried, shadow) in enumerate(tries):
                     try:
                         planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                          movers, heading, runout, view, tried)
+                                                          movers, heading, runout, view, tried, shadow)
                         planned_margin_m = tried
                         break
                     except PlanningError as exc:
                         if i == len(tries) - 1:  # (a goal near the floor may fit a smaller margin)
                             raise
-                        self.log.events.append(f"t={now:.1f}s: no path with a {tried:.2f} m tracking "
-                                               f"margin ({exc.status.value}): planning with {tries[i + 1]:.2f} m")
+                        self.log.events.append(f"t={now:.1f}s: no path with {_try_text(tries[i], shadowed)} "
+                                               f"({exc.status.value}): planning with {_try_text(tries[i + 1], shadowed)}")
             except PlanningError as exc:
                 self.log.plan_failures += 1
                 self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
@@ -790,6 +839,12 @@ class Flight:
             path = planned.path[planned.turn_back_points:] if late else planned.path
             if moving is None and self.config.push_clear:  # (a detour keeps off a mover's sweep, which this cannot see)
                 path = await asyncio.to_thread(self._pushed_clear, path, 0 if late else planned.turn_back_points, now)
+            if late and self.trajectory is not None:
+                # A stall brakes along the old trajectory past the splice point (`_braking_rate`):
+                # the new one starts where that left the setpoint, back over what it just flew.
+                braked_at = self.trajectory.sample(self.clock.now() - self.trajectory_t0).position_m
+                if np.linalg.norm(braked_at - path[0]) > 0.02:
+                    path = np.vstack([braked_at, path])
             cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now)
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
@@ -959,30 +1014,66 @@ class Flight:
         self._replan_from_here()
         return True
 
-    def _stall(self, now: float) -> bool:
-        """Hold the trajectory's clock: sensors lost, map lagging, an operator's hold, the
-        vehicle fallen behind, or a replan that is late, in which case the vehicle stops
-        where the new plan will start."""
+    def _stall(self, now: float) -> str | None:
+        """Why the trajectory's clock stops, if it does: "brake" (sensors lost, map lagging,
+        an operator's hold, or a replan that is late: the vehicle stops along the trajectory
+        from where the new plan will start) or "behind" (the vehicle fell behind: the
+        trajectory waits where it is for it)."""
         if self._sensors_lost(now) or self._map_lags(now) or self.paused:
-            return True
+            return "brake"
         if self._behind(now):
-            return not self._replan_if_stuck_behind(now)  # replanned: the hold point is the reference
-        if self._replan_asked is not None:
-            return now > self._replan_asked[0] + self._replan_asked[2]
-        return False
+            return None if self._replan_if_stuck_behind(now) else "behind"  # replanned: the hold point is the reference
+        if self._replan_asked is not None and now > self._replan_asked[0] + self._replan_asked[2]:
+            return "brake"
+        return None
+
+    def _braking_rate(self, now: float) -> float:
+        """The rate trajectory time runs at, `now`, in a stall that brakes: from 1 down to 0
+        so that the setpoint decelerates at `accel_m_s2` along the trajectory.
+
+        Why not stop its clock at once: a setpoint that goes from 1 m/s to rest in one step
+        left PX4 0.5-0.7 m beyond it (p95 0.62 m from a held setpoint at speed factor 2,
+        0.70 m in real time), the wrong way, toward what the replan was for; PX4 follows a
+        setpoint that slows within its acceleration like any other (0.3 m). The lead a
+        replan is given leaves room for this stop (`_plan_lead_s`)."""
+        if self._brake_from is None:
+            speed = float(np.linalg.norm(self.trajectory.sample(now - self.trajectory_t0).velocity_m_s))
+            self._brake_from = (now, speed)
+        started, speed = self._brake_from
+        wanted = speed - self.config.accel_m_s2 * (now - started)
+        if wanted <= 0.05:
+            return 0.0
+        here = float(np.linalg.norm(self.trajectory.sample(now - self.trajectory_t0).velocity_m_s))
+        return float(np.clip(wanted / max(here, 1e-6), 0.0, 1.0))
 
     def _reference(self) -> Reference:
         """What the setpoints follow now: the trajectory, the trajectory held (stalled or
         giving way), or a hold point. Runs on the event loop, the only writer of this state."""
         now = self.clock.now()
         self._settle_rate(now)
-        if self.trajectory is not None and self._stall(now):
+        stall = self._stall(now) if self.trajectory is not None else None
+        if stall is not None:
             last, self._last_tick = self._last_tick, now
-            if last is not None:
-                self.trajectory_t0 += now - last  # the trajectory waits where it is
+            braking = stall == "brake"
+            first = self._brake_from is None
+            rate = self._braking_rate(now) if braking else 0.0
+            if last is not None and not (braking and first):
+                # Since the last tick trajectory time ran at the rate published then.
+                self.trajectory_t0 += (now - last) * (1.0 - self._stall_rate)
                 self.log.stalled_s += now - last
+            self._stall_rate, self._stalled_trajectory = rate, self.trajectory
+            if not braking:
+                self._brake_from = None
+            if rate > 0.0:
+                return Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw, rate=rate, anchor_s=now,
+                                 answers_frame_wall=self._trajectory_answers_wall)
             return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
                              answers_frame_wall=self._trajectory_answers_wall)
+        if self._stalled_trajectory is self.trajectory:
+            # The same trajectory goes on after a stall: pick up speed within the acceleration
+            # limit (`_runway_rate` smooths its rate from here), not in one step.
+            self._rate_smoothed = min(self._rate_smoothed, self._stall_rate)
+        self._brake_from, self._stall_rate, self._stalled_trajectory = None, 0.0, None
         if self.trajectory is None:
             self._last_tick = None
             p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
@@ -1075,15 +1166,19 @@ class Flight:
         kind = 2 if reference.trajectory is None else (1 if reference.frozen_at_s is not None else 0)
         self.tracking.add(vehicle_s, position, self.link.position_m, float(np.linalg.norm(velocity)))
         self.log.setpoints.append((vehicle_s, *map(float, position), *map(float, velocity), kind))
+        offset, sent_velocity = self._last_sent
+        self.log.sent.append((*map(float, offset), *map(float, sent_velocity)))
 
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
         now, position, velocity = self.clock.now(), self.link.position_m, self.link.velocity_m_s
-        position_m = self._corrector(now, position_m, position)
+        corrected = self._corrector(now, position_m, position)
         if self.config.velocity_bias_feed_forward:
             self._velocity_bias.add(now, position, velocity)
             velocity_m_s = np.asarray(velocity_m_s, dtype=float) - self._velocity_bias.bias_m_s(now)
-        self.link.send_setpoint_blocking(position_m, velocity_m_s, yaw_deg, acceleration_m_s2)
+        self._last_sent = (np.asarray(corrected, dtype=float) - np.asarray(position_m, dtype=float),
+                           np.asarray(velocity_m_s, dtype=float))
+        self.link.send_setpoint_blocking(corrected, velocity_m_s, yaw_deg, acceleration_m_s2)
 
     def _guard(self, now: float) -> None:
         """Hold the vehicle away from a mapped obstacle that it is at, or about to be at

@@ -167,6 +167,7 @@ class VoxelMap:
         # observed), `_scratch` marks voxels while binning a frame; `_slot` goes with it.
         self._stamp = np.zeros(cells, dtype=np.int32)
         self._last_hit = np.zeros(cells, dtype=np.int32)  # frame of the last return (0: none)
+        self.has_prior = False  # `add_prior` marked voxels: the map started from a known one
         self._scratch = np.zeros(cells, dtype=np.int32)
         self._slot = np.zeros(cells, dtype=np.int32)
         self._frame = 0
@@ -255,6 +256,7 @@ class VoxelMap:
         flat = np.unique(np.ravel_multi_index(tuple(idx.T), self.shape)) if len(idx) else np.zeros(0, np.int64)
         self._logodds[flat] = np.maximum(self._logodds[flat], min(3 * self._l_hit, self._l_max))
         self._stamp[flat] = np.maximum(self._stamp[flat], 1)
+        self.has_prior = self.has_prior or bool(len(flat))
         return int(len(flat))
 
     def insert_depth(self, depth_m, intrinsics, T_world_camera, max_range_m: float = 8.0) -> InsertStats:
@@ -322,6 +324,7 @@ class VoxelMap:
         self._logodds[:] = 0
         self._stamp[:] = 0
         self._last_hit[:] = 0
+        self.has_prior = False
 
     # --- internals -------------------------------------------------------------------
 

@@ -9,6 +9,7 @@ import pytest
 
 import companion.flight as flight_module
 from companion.flight import Flight, FlightConfig
+from mapping import Intrinsics, look_at, parse_world, render_depth
 from planners import PlanningError, PlanStatus, create
 from planners.trajectory import time_parametrise
 
@@ -68,20 +69,46 @@ def test_a_lagging_map_holds_the_trajectory_until_it_catches_up():
     _, v1, _ = f._setpoint()
     assert np.linalg.norm(v1) > 0
     frames_seen(f, 1.9, mapped=False)  # frames arrive; the map is still at 0.4 s
-    f.clock.t = 2.0
-    p2, v2, _ = f._setpoint()
-    f.clock.t = 2.5
-    p3, v3, _ = f._setpoint()
-    assert np.allclose(v2, 0) and np.allclose(p2, p3)
+    f.clock.t = 1.95
+    p_lag, _, _ = f._setpoint()
+    lagging = dict(before=lambda t: frames_seen(f, t - 0.05, mapped=False))  # frames go on arriving, unmapped
+    braking = ticks(f, 2.0, 2.8, **lagging)
+    p3, v3 = braking[-1][1:]
+    assert np.allclose(v3, 0) and np.allclose(ticks(f, 2.85, 3.0, **lagging)[-1][1], p3)  # stopped, and held there
+    assert_braked(f, braking, p_lag)
     assert any("map lags" in e for e in f.log.events)
     assert not any("sensor stream lost" in e for e in f.log.failsafes)
-    frames_seen(f, 2.55)
-    f.clock.t = 2.6
-    f._setpoint()
-    f.clock.t = 3.6
-    frames_seen(f, 3.5)
-    p4, _, _ = f._setpoint()
-    assert np.linalg.norm(p4 - p3) > 0.5  # caught up: flying again
+    frames_seen(f, 3.0)
+    flying = ticks(f, 3.05, 4.0)
+    assert np.linalg.norm(flying[-1][1] - p3) > 0.5  # caught up: flying again
+    speeds = [np.linalg.norm(v) for _, _, v in flying]
+    assert speeds[0] < 0.2 and max(np.diff(speeds)) <= f.config.accel_m_s2 * 0.05 + 1e-6  # picking up speed smoothly
+
+
+def ticks(f, first_s: float, last_s: float, dt: float = 0.05, before=None):
+    """The decision loop's ticks from `first_s` to `last_s`: (t, setpoint, velocity) of each
+    (`before(t)` runs ahead of each)."""
+    out = []
+    for t in np.arange(first_s, last_s + 1e-9, dt):
+        f.clock.t = float(t)
+        if before is not None:
+            before(float(t))
+        p, v, _ = f._setpoint()
+        out.append((float(t), p.copy(), v.copy()))
+    return out
+
+
+def assert_braked(f, braking, from_m):
+    """The setpoint slowed at the configured deceleration along the trajectory and stopped
+    within its stopping distance of `from_m` (not at once: PX4 overshoots that)."""
+    speeds = np.array([np.linalg.norm(v) for _, _, v in braking])
+    a = f.config.accel_m_s2
+    v0 = speeds[0] + a * 0.05  # (the first tick is one into the stop)
+    assert speeds[0] > 0.2 and speeds[-1] == 0
+    # (trajectory time slows at a fixed rate; the trajectory's own speed varies a little)
+    assert np.all(np.diff(speeds) <= 1e-9) and np.all(np.diff(speeds) >= -1.1 * a * 0.05)
+    braked_m = float(np.linalg.norm(braking[-1][1] - from_m))
+    assert 0.5 * v0 ** 2 / (2 * a) < braked_m <= v0 ** 2 / (2 * a) + 0.1
 
 
 def test_a_late_replan_stops_the_vehicle_where_the_new_plan_starts():
@@ -90,11 +117,12 @@ def test_a_late_replan_stops_the_vehicle_where_the_new_plan_starts():
     f.clock.t = 1.0
     f._setpoint()
     f._replan_asked = (1.0, 0.0, flight_module.PLAN_LEAD_S)  # a blockage seen at t = 1.0 s
-    f.clock.t = 1.0 + flight_module.PLAN_LEAD_S
-    splice, _, _ = f._setpoint()
-    f.clock.t = 3.0  # the plan is late
-    p_late, v_late, _ = f._setpoint()
-    assert np.allclose(v_late, 0) and np.allclose(p_late, splice, atol=1e-6)
+    ticks(f, 1.05, 1.0 + flight_module.PLAN_LEAD_S - 0.01)
+    splice = f.trajectory.sample(1.0 + flight_module.PLAN_LEAD_S - f.trajectory_t0).position_m
+    braking = ticks(f, 1.0 + flight_module.PLAN_LEAD_S + 0.01, 3.0)  # the plan is late
+    p_late, v_late = braking[-1][1:]
+    assert np.allclose(v_late, 0)
+    assert_braked(f, braking, splice)  # from the splice point, on along the trajectory
     assert f.log.stalled_s > 1.0
 
 
@@ -142,8 +170,11 @@ def test_sensor_stream_lost_holds_then_continues():
     f.clock.t = 0.5
     p1, v1, _ = f._setpoint()
     assert np.linalg.norm(v1) > 0  # flying
-    f.clock.t = 2.0  # 2 s without a depth frame
-    p2, v2, _ = f._setpoint()
+    ticks(f, 0.55, 0.95)
+    lost_at = ticks(f, 1.0, 1.0)[0][1]  # 1 s without a depth frame: lost
+    braking = ticks(f, 1.05, 2.0)
+    assert_braked(f, braking, lost_at)
+    p2, v2 = braking[-1][1:]
     f.clock.t = 3.0
     p3, v3, _ = f._setpoint()
     assert np.allclose(v2, 0) and np.allclose(v3, 0) and np.allclose(p2, p3)  # holding
@@ -151,9 +182,7 @@ def test_sensor_stream_lost_holds_then_continues():
     frames_seen(f, 3.1)  # frames are back
     f.clock.t = 3.2
     p4, v4, _ = f._setpoint()
-    f.clock.t = 4.2
-    frames_seen(f, 4.1)
-    p5, _, _ = f._setpoint()
+    p5 = ticks(f, 3.25, 4.2, before=lambda t: frames_seen(f, t - 0.05))[-1][1]
     assert np.linalg.norm(p5 - p4) > 0.1  # moving on from where it held
     assert any("sensor stream back" in text for text in f.log.events)
 
@@ -255,8 +284,9 @@ def test_a_step_back_out_of_the_inflation_from_rest_is_flown_in_seconds():
     """The vehicle at rest 8 cm inside the inflation of a voxel on its way: the path steps
     back to the nearest free cell, then turns round it. Start and turn are both stops
     less than a densified step apart; that segment once took 1.6e8 s, and the vehicle
-    hovered at the start until the mission timed out (the silent hovers of the benchmarks)."""
-    f, _ = make_flight()
+    hovered at the start until the mission timed out (the silent hovers of the benchmarks).
+    (Its one voxel has no seen space round it: no unseen shadows, or they would be the hook.)"""
+    f, _ = make_flight(unseen_shadow_m=0.0)
     start = np.array([1.03, 1.05, 1.05])
     wall = start + np.array([0.5, 0.0, 0.0])  # its box is 0.47 m ahead: the start is blocked
     idx = np.ravel_multi_index(tuple(((wall - f.map.origin_m) / f.map.resolution_m).astype(int)), f.map.shape)
@@ -458,11 +488,11 @@ def test_margins_that_close_the_way_are_skipped_before_any_planner_runs():
     _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.4)  # open at 0.1 and 0.25 m, shut at 0.5 m (voxels cost ~0.15 m)
     start = np.array([1.0, 2.5, 1.5])
     f.goal = np.array([9.0, 2.5, 1.5])
-    assert f._margins_with_a_route(start, [0.5, 0.25, 0.1]) == [0.25, 0.1]
+    assert f._margins_with_a_route(start, [(0.5, False), (0.25, False), (0.1, False)]) == [(0.25, False), (0.1, False)]
     f2, _ = make_flight()
     f2.goal = f.goal
     _wall_with_a_hole(f2, 5.0, hole_half_m=0.0)
-    assert f2._margins_with_a_route(start, [0.5, 0.25, 0.1]) == [0.1]  # none: the last, to fail on
+    assert f2._margins_with_a_route(start, [(0.5, False), (0.25, False), (0.1, False)]) == [(0.1, False)]  # none: the last, to fail on
 
 
 def test_a_plan_is_asked_only_at_margins_the_map_leaves_a_route_for(monkeypatch):
@@ -498,7 +528,7 @@ def test_a_plan_is_asked_only_at_margins_the_map_leaves_a_route_for(monkeypatch)
 
     asyncio.run(run())
     assert f.trajectory is not None and asked == [0.3], asked  # (0.5 + 0.1) / 2: 0.5 shuts the hole
-    assert any("no route with a 0.50 m tracking margin: planning with 0.30 m" in e for e in f.log.events)
+    assert any("no route with a 0.50 m tracking margin: planning with a 0.30 m" in e for e in f.log.events), f.log.events
 
 
 def test_a_replan_may_take_as_long_as_plans_do_but_leaves_room_to_stop_short_of_the_blockage():
@@ -536,3 +566,41 @@ def test_a_held_trajectory_goes_on_once_the_vehicle_is_as_close_as_it_ever_holds
     f.clock.t = 2.2
     f._setpoint()
     assert not f._vehicle_behind  # as close as this vehicle holds anything: go on
+
+
+def test_plans_keep_clear_of_what_may_lie_behind_an_obstacle_seen_in_part():
+    """The camera saw a box's near face only; the shortest way round it cuts across its
+    unseen depth. With unseen shadows the plan keeps the robot clear of the real box."""
+    K = Intrinsics.from_fov(160, 120, 90.0)
+    hidden = parse_world({"format": "trilha-world/1", "name": "hidden-box", "dims": 3,
+                          "bounds": {"min": [0, 0, 0], "max": [10, 5, 3]}, "resolution": 0.1, "robot_radius": 0.3,
+                          "start": [1, 2.5, 1.2], "goal": [9, 2.5, 1.2],
+                          "obstacles": [{"type": "box", "min": [4.5, 2.1, 0.0], "max": [5.3, 2.9, 3.0]}]}, "hidden")
+    camera = look_at([1.0, 2.5, 1.2], [8.0, 2.5, 1.2])
+    clearance = {}
+    for shadow_m in (0.0, 0.3):
+        f, _ = make_flight(unseen_shadow_m=shadow_m)
+        f.map.insert_depth(render_depth(hidden, K, camera, 160, 120, 10.0), K, camera, 10.0)
+        f.goal = np.array([6.5, 2.6, 1.2])
+        path = f._plan_sync(np.array([3.5, 1.3, 1.2]), "astar", margin_m=0.1).path
+        dense = np.vstack([a + np.linspace(0, 1, 20)[:, None] * (b - a) for a, b in zip(path[:-1], path[1:])])
+        clearance[shadow_m] = float(hidden.clearance(dense).min())
+    assert clearance[0.0] < f.config.robot_radius_m  # without: through the box's unseen far corner
+    assert clearance[0.3] > f.config.robot_radius_m + 0.1
+
+
+def test_a_goal_reachable_only_through_unseen_shadows_is_still_planned_for():
+    """A gap between two obstacles seen only in part, no wider than their shadows leave
+    open: the last rung of the margin ladder plans without them rather than fail."""
+    f, _ = make_flight()
+    radius = f.config.robot_radius_m
+    occupied = f.map.occupied_grid().occupied
+    assert not occupied.any()
+    start = np.array([1.0, 2.5, 1.5])
+    f.goal = np.array([9.0, 2.5, 1.5])
+    tries = [(0.1, True), (0.1, False)]
+    _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.25)
+    f.map.has_prior = False  # as if the camera had seen the wall (its hole unobserved): shadows count
+    assert f._margins_with_a_route(start, tries) == [(0.1, False)]
+    f.goal = np.array([1.0, 4.0, 1.5])  # on this side: the shadows leave a route
+    assert f._margins_with_a_route(start, tries) == tries

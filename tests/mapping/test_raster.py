@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mapping import inflate, parse_world, planning_layers, rasterise, risk_cost
+from mapping.raster import unseen_shadows
 from tests.conftest import world
 
 
@@ -108,3 +109,15 @@ def test_stamped_clearance_equals_the_distance_transform_within_its_reach(name):
     near = exact <= reach
     np.testing.assert_allclose(stamped[near], exact[near], atol=1e-6)
     assert np.isinf(stamped[exact > reach + 1e-6]).all()
+
+
+def test_unseen_shadows_grow_only_into_unobserved_cells():
+    occupied = np.zeros((9, 9, 9), dtype=bool)
+    occupied[4, 4, 4] = True
+    known = np.zeros_like(occupied)
+    known[:, :4, :] = True  # one side seen free
+    shadows = unseen_shadows(occupied, known, reach_cells=2)
+    assert not shadows[occupied].any() and not shadows[known].any()
+    assert shadows[4, 6, 4] and shadows[6, 6, 6] and shadows[2, 4, 2]  # within 2 cells per axis, unseen
+    assert not shadows[4, 7, 4] and not shadows[4, 4, 7]  # beyond the reach
+    assert not unseen_shadows(occupied, known, reach_cells=0).any()
