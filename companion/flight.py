@@ -75,6 +75,30 @@ SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 # After plans kept failing or the vehicle made no progress though a route exists: a metre
 # through unexplored space costs this much more than one through space seen free.
 UNKNOWN_COST_PER_M = 1.0
+JOIN_BRAKED_M = 0.05  # a late plan that passes this close to where braking stopped the setpoint goes on from there
+
+
+def _from_braked(braked_at: np.ndarray, path: np.ndarray, within_m: float = 1.5) -> np.ndarray:
+    """`path` (from the splice point) begun where braking left the setpoint: from its point
+    nearest `braked_at` among its first `within_m`, when that is within `JOIN_BRAKED_M` (a
+    plan that goes on the same way need not turn back to where it starts), else back to
+    its start over the stretch the setpoint has just come along."""
+    if np.linalg.norm(braked_at - path[0]) <= 0.02:
+        return path
+    run = 0.0
+    for i in range(len(path) - 1):
+        a, b = path[i], path[i + 1]
+        ab = b - a
+        length = float(np.linalg.norm(ab))
+        u = float(np.clip((braked_at - a) @ ab / max(length * length, 1e-12), 0.0, 1.0))
+        if float(np.linalg.norm(a + u * ab - braked_at)) <= JOIN_BRAKED_M:
+            return np.vstack([braked_at, path[i + 1:]])
+        run += length
+        if run > within_m:
+            break
+    return np.vstack([braked_at, path])
+
+
 def _try_text(attempt: tuple[float, bool], shadows_on: bool) -> str:
     """A rung of the margin ladder, for events."""
     margin_m, shadowed = attempt
@@ -321,11 +345,12 @@ class Flight:
         self._velocity_bias = VelocityBiasEstimator()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
-        self._brake_from: tuple[float, float] | None = None  # a braking stall: (vehicle time, speed) at its start
-        self._stall_rate = 0.0  # the trajectory's rate published at the last stalled tick
-        self._stalled_trajectory: Trajectory | None = None  # ... and the trajectory it held
+        self._brake_from: tuple[float, float] | None = None  # a braking hold: (vehicle time, speed) at its start
+        self._held_rate = 1.0  # the trajectory's rate published at the last tick that held it
+        self._held_trajectory: Trajectory | None = None  # ... and the trajectory it held
+        self._held_stalled = False  # ... and whether that hold was a stall (not a wait for a mover)
         self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
-        self._shadowed_grid = None  # (snapshot, movers, grid): `_planning_grid`'s last, for one planning cycle
+        self._shadowed_grid = None  # (snapshot, movers, start, grid): `_planning_grid`'s last, for one planning cycle
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self._disarmed_since: float | None = None
@@ -484,9 +509,13 @@ class Flight:
         """Unseen shadows count (`unseen_shadow_m`): on, and no prior map (taken as complete)."""
         return self.config.unseen_shadow_m > 0 and not self.map.has_prior
 
-    def _planning_grid(self, view, movers: Movers | None, shadowed: bool) -> OccupancyGrid:
-        """The occupancy a plan sees: the map (`view`) without tracked movers (time handles
-        them, not walls where they were seen), and with unseen shadows when `shadowed`."""
+    def _planning_grid(self, view, movers: Movers | None, shadowed: bool, start: np.ndarray) -> OccupancyGrid:
+        """The occupancy a plan from `start` sees: the map (`view`) without tracked movers
+        (time handles them, not walls where they were seen), and with unseen shadows when
+        `shadowed`, within `horizon_m` of `start` (further on, the camera will see the
+        place before the vehicle is there, and the blockage check replans; over the whole
+        map the shadows' surfaces doubled the cost of inflation: plans took 2.2 s for 0.8 s
+        on PX4 in forest-3d)."""
         grid = self._without_movers(view.occupied_grid(), movers, view)
         reach = int(round(self.config.unseen_shadow_m / grid.resolution_m))
         if not shadowed or reach <= 0 or not self._shadows_apply():
@@ -494,11 +523,18 @@ class Flight:
         # A planning cycle asks this of one snapshot several times (the route check, then
         # each rung of the margin ladder): the shadows are worked out once for it.
         cached = self._shadowed_grid
-        if view is not self.map and cached is not None and cached[0] is view and cached[1] is movers:
-            return cached[2]
-        shadows = unseen_shadows(grid.occupied, view.known_grid(), reach)
-        shadowed_grid = OccupancyGrid(grid.occupied | shadows, grid.origin_m, grid.resolution_m)
-        self._shadowed_grid = (view, movers, shadowed_grid)
+        if view is not self.map and cached is not None and cached[0] is view and cached[1] is movers \
+                and np.array_equal(cached[2], start):
+            return cached[3]
+        res, shape = grid.resolution_m, np.array(grid.shape)
+        pad = self.config.horizon_m + self.config.unseen_shadow_m
+        lo = np.clip(np.floor((np.asarray(start) - pad - grid.origin_m) / res).astype(int), 0, shape)
+        hi = np.clip(np.ceil((np.asarray(start) + pad - grid.origin_m) / res).astype(int), 0, shape)
+        window = tuple(slice(a, b) for a, b in zip(lo, hi))
+        occupied = grid.occupied.copy()
+        occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)
+        shadowed_grid = OccupancyGrid(occupied, grid.origin_m, grid.resolution_m)
+        self._shadowed_grid = (view, movers, np.asarray(start, dtype=float).copy(), shadowed_grid)
         return shadowed_grid
 
     def _without_movers(self, grid, movers: Movers | None, view=None):
@@ -565,7 +601,7 @@ class Flight:
         """
         c = self.config
         view = view or self.map
-        grid = self._planning_grid(view, movers, shadowed)
+        grid = self._planning_grid(view, movers, shadowed, start)
         blind_cost = self._unseen_climb_cost(start, view)
         lanes = mover_lane_cost(grid.shape, grid.origin_m, grid.resolution_m, movers.trail if movers else (),
                                 c.robot_radius_m, c.mover_lane_cost_per_m, start)
@@ -701,17 +737,22 @@ class Flight:
         c = self.config
         view = view or self.map
         snap = int(math.ceil(_start_step_m(swept) / view.resolution_m))  # as `_plan_sync` steps out
-        has_route = {}
+        routed: list[tuple[float, bool]] = []
+        # Grid by grid in the order tried (with unseen shadows, then without), and only as
+        # far as a route is found: each grid is a clearance computation and labellings.
         for shadowed in dict.fromkeys(s for _, s in tries):
-            grid = self._planning_grid(view, movers, shadowed)
+            grid = self._planning_grid(view, movers, shadowed, start)
             if swept:
                 grid = with_moving_obstacles(grid, swept)
-            margins = [m for m, s in tries if s == shadowed]
+            rung = [t for t in tries if t[1] == shadowed]
             cells = [grid.cell_of(p) for p in (start, self.goal)]
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
-            for m, free in zip(margins, free_at_radii(grid, [c.robot_radius_m + m for m in margins])):
-                has_route[(m, shadowed)] = joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap)
-        return [t for t in tries if has_route[t]] or tries[-1:]
+            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung])):
+                if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap):
+                    routed.append(attempt)
+            if routed:
+                break
+        return routed or tries[-1:]
 
     def _plan_with_fallback(self, problem, planner_name: str) -> np.ndarray:
         """The configured planner, then the fallback one; PlanningError if both find nothing.
@@ -841,10 +882,8 @@ class Flight:
                 path = await asyncio.to_thread(self._pushed_clear, path, 0 if late else planned.turn_back_points, now)
             if late and self.trajectory is not None:
                 # A stall brakes along the old trajectory past the splice point (`_braking_rate`):
-                # the new one starts where that left the setpoint, back over what it just flew.
-                braked_at = self.trajectory.sample(self.clock.now() - self.trajectory_t0).position_m
-                if np.linalg.norm(braked_at - path[0]) > 0.02:
-                    path = np.vstack([braked_at, path])
+                # the new one starts where that left the setpoint.
+                path = _from_braked(self.trajectory.sample(self.clock.now() - self.trajectory_t0).position_m, path)
             cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now)
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
@@ -918,15 +957,12 @@ class Flight:
     def _give_way(self, now: float) -> bool:
         """Deal with moving obstacles predicted to cross the timed trajectory.
 
-        Wait (the trajectory's clock stops) if the point where the vehicle is stays clear of
+        Wait (the trajectory brakes to a stop, `_held`) if the point where the vehicle is stays clear of
         the prediction; if the obstacle is coming at that point, side-step out of its way
         and replan around its sweep; a wait that lasts too long replans around it too.
         Returns True while the trajectory is held.
         """
-        last, self._last_tick = self._last_tick, now
         if self._detour_pending:  # a detour is being planned: hold meanwhile
-            if last is not None:
-                self.trajectory_t0 += now - last
             return True
         r, margin = self.config.robot_radius_m, self._moving_margin()
         track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, r, margin)
@@ -957,9 +993,7 @@ class Flight:
             self._end_wait(now)
             self._moving_plan, self._detour_pending = ("avoid", track), True
             self._need_plan.set()
-        if last is not None:
-            self.trajectory_t0 += now - last  # hold the trajectory where it is
-        return True
+        return True  # hold the trajectory (`_held`)
 
     def _end_wait(self, now: float) -> None:
         if self._waiting_since is not None:
@@ -1027,9 +1061,10 @@ class Flight:
             return "brake"
         return None
 
-    def _braking_rate(self, now: float) -> float:
-        """The rate trajectory time runs at, `now`, in a stall that brakes: from 1 down to 0
-        so that the setpoint decelerates at `accel_m_s2` along the trajectory.
+    def _braking_rate(self, now: float, flying_rate: float) -> float:
+        """The rate trajectory time runs at, `now`, in a hold that brakes: down to 0 so that
+        the setpoint decelerates at `accel_m_s2` along the trajectory, from the speed it had
+        (the trajectory's at `flying_rate`) when the braking began.
 
         Why not stop its clock at once: a setpoint that goes from 1 m/s to rest in one step
         left PX4 0.5-0.7 m beyond it (p95 0.62 m from a held setpoint at speed factor 2,
@@ -1038,7 +1073,7 @@ class Flight:
         replan is given leaves room for this stop (`_plan_lead_s`)."""
         if self._brake_from is None:
             speed = float(np.linalg.norm(self.trajectory.sample(now - self.trajectory_t0).velocity_m_s))
-            self._brake_from = (now, speed)
+            self._brake_from = (now, speed * float(np.clip(flying_rate, 0.0, 1.0)))
         started, speed = self._brake_from
         wanted = speed - self.config.accel_m_s2 * (now - started)
         if wanted <= 0.05:
@@ -1051,36 +1086,24 @@ class Flight:
         giving way), or a hold point. Runs on the event loop, the only writer of this state."""
         now = self.clock.now()
         self._settle_rate(now)
-        stall = self._stall(now) if self.trajectory is not None else None
-        if stall is not None:
-            last, self._last_tick = self._last_tick, now
-            braking = stall == "brake"
-            first = self._brake_from is None
-            rate = self._braking_rate(now) if braking else 0.0
-            if last is not None and not (braking and first):
-                # Since the last tick trajectory time ran at the rate published then.
-                self.trajectory_t0 += (now - last) * (1.0 - self._stall_rate)
+        last, self._last_tick = self._last_tick, now
+        if last is not None and self.trajectory is not None and self._held_trajectory is self.trajectory:
+            # Since the last tick, trajectory time ran at the rate that tick published: catch
+            # up before anything decides on where the trajectory is now.
+            self.trajectory_t0 += (now - last) * (1.0 - self._held_rate)
+            if self._held_stalled:
                 self.log.stalled_s += now - last
-            self._stall_rate, self._stalled_trajectory = rate, self.trajectory
-            if not braking:
-                self._brake_from = None
-            if rate > 0.0:
-                return Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw, rate=rate, anchor_s=now,
-                                 answers_frame_wall=self._trajectory_answers_wall)
-            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
-                             answers_frame_wall=self._trajectory_answers_wall)
-        if self._stalled_trajectory is self.trajectory:
-            # The same trajectory goes on after a stall: pick up speed within the acceleration
-            # limit (`_runway_rate` smooths its rate from here), not in one step.
-            self._rate_smoothed = min(self._rate_smoothed, self._stall_rate)
-        self._brake_from, self._stall_rate, self._stalled_trajectory = None, 0.0, None
+        stall = self._stall(now) if self.trajectory is not None else None  # (it may replan: no trajectory)
+        if stall is not None:
+            return self._held(now, braking=stall == "brake", stalled=True)
         if self.trajectory is None:
             self._last_tick = None
+            self._end_hold()
             p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
             return Reference(hold_point_m=p, yaw_deg=self._yaw)
         if self._give_way(now):
-            return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
-                             answers_frame_wall=self._trajectory_answers_wall)
+            return self._held(now, braking=True, stalled=False)
+        self._end_hold()
         self._rate, self._rate_since = self._runway_rate(now), now
         reference = Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw,
                               answers_frame_wall=self._trajectory_answers_wall, rate=self._rate, anchor_s=now)
@@ -1088,6 +1111,32 @@ class Flight:
         if np.linalg.norm(velocity[:2]) > 0.2:
             self._yaw = yaw
         return reference
+
+    def _held(self, now: float, braking: bool, stalled: bool) -> Reference:
+        """The trajectory held: braking to a stop along it (`_braking_rate`), or stopped where
+        it is. `stalled`: the time counts as stalled (a wait for a mover is on purpose)."""
+        if self._held_trajectory is not self.trajectory:  # a hold begins: it was flying
+            self._brake_from = None
+            flying_rate = self._rate_smoothed if math.isfinite(self._rate_smoothed) else 1.0
+        else:
+            flying_rate = self._held_rate
+        rate = self._braking_rate(now, flying_rate) if braking else 0.0
+        if not braking:
+            self._brake_from = None
+        self._held_rate, self._held_trajectory, self._held_stalled = rate, self.trajectory, stalled
+        if rate > 0.0:
+            return Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw, rate=rate, anchor_s=now,
+                             answers_frame_wall=self._trajectory_answers_wall)
+        return Reference(self.trajectory, self.trajectory_t0, now - self.trajectory_t0, yaw_deg=self._yaw,
+                         answers_frame_wall=self._trajectory_answers_wall)
+
+    def _end_hold(self) -> None:
+        """Leave a hold of the trajectory, if there was one. The same trajectory goes on: it
+        picks up speed within the acceleration limit (`_runway_rate` smooths its rate from
+        here), not in one step."""
+        if self._held_trajectory is not None and self._held_trajectory is self.trajectory:
+            self._rate_smoothed = min(self._rate_smoothed, self._held_rate)
+        self._brake_from, self._held_rate, self._held_trajectory, self._held_stalled = None, 1.0, None, False
 
     def _settle_rate(self, now: float) -> None:
         """Shift the trajectory's clock by what the last slowed-down stretch did not fly, so

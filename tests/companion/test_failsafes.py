@@ -139,11 +139,12 @@ def test_the_trajectory_waits_for_a_vehicle_that_falls_behind():
     assert np.allclose(v3, 0) and np.allclose(p2, p3)  # held, not running away
     assert np.linalg.norm(p3 - link.position_m) < 0.6 and f.log.lead_holds == 1
     link.position_m = p3.copy()  # it catches up
-    f.clock.t = 3.0
-    f._setpoint()
-    f.clock.t = 3.2
-    p4, v4, _ = f._setpoint()
+    going = ticks(f, 3.0, 3.4)  # (this fake vehicle stays put: soon it is behind again)
+    p4, v4 = going[-1][1:]
     assert np.linalg.norm(v4) > 0 and np.linalg.norm(p4 - p3) > 0.1  # and the trajectory goes on
+    speeds = [np.linalg.norm(v) for _, _, v in going]
+    # From rest, within the acceleration (plus the trajectory's own: it was still speeding up here).
+    assert max(np.diff(speeds)) <= 2 * f.config.accel_m_s2 * 0.05
 
 
 def test_a_vehicle_that_never_catches_up_is_replanned_from_where_it_is():
@@ -603,4 +604,4 @@ def test_a_goal_reachable_only_through_unseen_shadows_is_still_planned_for():
     f.map.has_prior = False  # as if the camera had seen the wall (its hole unobserved): shadows count
     assert f._margins_with_a_route(start, tries) == [(0.1, False)]
     f.goal = np.array([1.0, 4.0, 1.5])  # on this side: the shadows leave a route
-    assert f._margins_with_a_route(start, tries) == tries
+    assert f._margins_with_a_route(start, tries) == [(0.1, True)]  # (and no grid without them is needed)

@@ -134,3 +134,14 @@ def test_a_camera_with_no_return_ahead_has_seen_the_path_clear():
     f._mark_seen(wall)  # a return 2 m ahead: what lies behind it is not seen
     x = f.trajectory.positions_m[:, 0]
     assert f._seen[(x > 1.4) & (x < 3.6)].all() and not f._seen[x > 3.8].any()
+
+
+def test_a_late_plan_starts_where_braking_left_the_setpoint():
+    from companion.flight import _from_braked
+
+    path = np.array([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [2.0, 2.0, 1.0]])
+    on = _from_braked(np.array([0.3, 0.01, 1.0]), path)  # braked 0.3 m on along the new path's way
+    np.testing.assert_allclose(on, [[0.3, 0.01, 1.0], [2.0, 0.0, 1.0], [2.0, 2.0, 1.0]])
+    back = _from_braked(np.array([-0.3, 0.0, 1.0]), path)  # the new path turns away: back to its start first
+    np.testing.assert_allclose(back, np.vstack([[[-0.3, 0.0, 1.0]], path]))
+    assert _from_braked(path[0], path) is path
