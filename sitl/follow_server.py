@@ -26,6 +26,7 @@ from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
+LANDED_STATE_RATE_HZ = 10.0  # ... and for EXTENDED_SYS_STATE
 
 
 @dataclass
@@ -115,13 +116,16 @@ class Follower:
         asyncio.get_running_loop().create_task(self.sensor_server.publish(frame))
 
     def _ask_rates(self) -> None:
-        """Ask for position and attitude at 50 Hz (PX4's GCS stream sends them slower), addressed
-        to the autopilot's own component, as the protocol wants."""
+        """Ask for position and attitude at 50 Hz (PX4's GCS stream sends them slower) and the
+        landed state at 10 Hz (a landing is known from it before the next 1 Hz HEARTBEAT),
+        addressed to the autopilot's own component, as the protocol wants."""
         self._rates_asked = True
         system, component = self.vehicle.autopilot_id
-        for message_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+        for message_id, rate_hz in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, TELEMETRY_RATE_HZ),
+                                    (mavlink.MAVLINK_MSG_ID_ATTITUDE, TELEMETRY_RATE_HZ),
+                                    (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, LANDED_STATE_RATE_HZ)):
             self._send(self.parser.command_long_encode(system, component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                       message_id, 1e6 / TELEMETRY_RATE_HZ, 0, 0, 0, 0, 0))
+                                                       message_id, 1e6 / rate_hz, 0, 0, 0, 0, 0))
 
     def _send(self, message) -> None:
         if self.link is not None:

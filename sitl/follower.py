@@ -34,6 +34,9 @@ class FollowedBattery:
     remaining: float = 1.0  # 0..1, as the autopilot reports it
 
 
+LANDING_MODES = ("AUTO.LAND", "AUTO.RTL")  # the modes that land, by `mode_name`
+
+
 @dataclass(frozen=True)
 class FollowedMode:
     name: str
@@ -106,6 +109,11 @@ class FollowedVehicle:
             self.state.yaw_rad = yaw_ned_to_enu(float(msg.yaw))
         elif kind == "EXTENDED_SYS_STATE":
             self._landed_state = int(msg.landed_state)
+            if self._landed_state == mavlink.MAV_LANDED_STATE_LANDING and self.mode.name not in LANDING_MODES:
+                # PX4 says it is landing before its next HEARTBEAT (1 Hz) names the mode: until
+                # then the referee would count the descent to the floor as a collision (seen
+                # on PX4: the floor "hit" at 0.29 m, 16 ms before AUTO.LAND was heard of).
+                self.mode = FollowedMode("AUTO.LAND")
             self._update_on_ground()
         elif kind == "SYS_STATUS" and msg.battery_remaining >= 0:
             self.battery.remaining = msg.battery_remaining / 100.0

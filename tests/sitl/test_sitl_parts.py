@@ -420,7 +420,9 @@ def test_followed_vehicle_on_the_ground_stays_where_it_landed():
     feed(mav.local_position_ned_encode(1_300, 1.8, 2.4, -0.3, 0.0, 0.0, 0.0))
     np.testing.assert_allclose(v.state.position_m, [2.4, 1.8, 0.3])  # taking off: the estimate again
     # Landing: once its estimate reaches the ground it is down, before the land detector says so.
+    assert v.mode.name != "AUTO.LAND"
     feed(mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_LANDING))
+    assert v.mode.name == "AUTO.LAND"  # known from the landed state, before the next HEARTBEAT says so
     feed(mav.local_position_ned_encode(1_400, 1.8, 2.4, -0.2, 0.0, 0.0, 0.3))
     assert not v.state.on_ground
     feed(mav.local_position_ned_encode(1_500, 1.8, 2.4, 0.01, 0.0, 0.0, 0.3))
