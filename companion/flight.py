@@ -42,7 +42,7 @@ from companion.tracking_error import SetpointCorrector, TrackingMonitor, Velocit
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
 from mapping.connectivity import joined, nearest_free_cell
-from mapping.raster import free_at_radii, unseen_shadows
+from mapping.raster import cell_window, free_at_radii, unseen_shadows
 from mapping.sensor_wire import DepthFrame
 from planners import PlanningError, create
 from planners.postprocess import blend_start
@@ -486,9 +486,8 @@ class Flight:
         within = s <= self.config.horizon_m
         pts, s = pts[within], s[within]
         margin = self._planning_radius_m() + self.config.resolution_m * math.sqrt(3) / 2
-        lo = np.floor((pts.min(axis=0) - margin - self.map.origin_m) / self.map.resolution_m).astype(int)
-        hi = np.ceil((pts.max(axis=0) + margin - self.map.origin_m) / self.map.resolution_m).astype(int)
-        lo, hi = np.clip(lo, 0, self.map.shape), np.clip(hi, 0, self.map.shape)
+        lo, hi = cell_window(self.map.origin_m, self.map.resolution_m, self.map.shape,
+                             pts.min(axis=0) - margin, pts.max(axis=0) + margin)
         # a tracked mover's voxels are the give-way logic's business, not a blockage
         grid = self._without_movers(self.map.occupied_grid(), movers)
         window = grid.occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
@@ -526,10 +525,9 @@ class Flight:
         if view is not self.map and cached is not None and cached[0] is view and cached[1] is movers \
                 and np.array_equal(cached[2], start):
             return cached[3]
-        res, shape = grid.resolution_m, np.array(grid.shape)
         pad = self.config.horizon_m + self.config.unseen_shadow_m
-        lo = np.clip(np.floor((np.asarray(start) - pad - grid.origin_m) / res).astype(int), 0, shape)
-        hi = np.clip(np.ceil((np.asarray(start) + pad - grid.origin_m) / res).astype(int), 0, shape)
+        lo, hi = cell_window(grid.origin_m, grid.resolution_m, grid.shape, np.asarray(start) - pad,
+                             np.asarray(start) + pad)
         window = tuple(slice(a, b) for a, b in zip(lo, hi))
         occupied = grid.occupied.copy()
         occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)

@@ -160,6 +160,16 @@ def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True) -> list[np.n
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
 
 
+def cell_window(origin_m, resolution_m: float, shape, lo_m, hi_m) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (first, one past the last, per axis) of a grid at `origin_m` with cells of
+    `resolution_m` and `shape` that the box `lo_m`..`hi_m` touches, clipped to the grid
+    (empty on an axis where last <= first)."""
+    origin, shape = np.asarray(origin_m, dtype=float), np.asarray(shape, dtype=np.int64)
+    lo = np.clip(np.floor((np.asarray(lo_m, dtype=float) - origin) / resolution_m).astype(np.int64), 0, shape)
+    hi = np.clip(np.ceil((np.asarray(hi_m, dtype=float) - origin) / resolution_m).astype(np.int64), 0, shape)
+    return lo, hi
+
+
 def unseen_shadows(occupied: np.ndarray, known: np.ndarray, reach_cells: int) -> np.ndarray:
     """Unobserved cells within `reach_cells` (along each axis) of an occupied one: where an
     obstacle seen in part may go on out of the camera's sight (a box's far corner, the end of

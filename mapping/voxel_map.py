@@ -37,7 +37,7 @@ import open3d as o3d
 
 from mapping import voxel_kernels
 from mapping.depth import Intrinsics, check_pose
-from mapping.raster import OccupancyGrid, grid_shape
+from mapping.raster import OccupancyGrid, cell_window, grid_shape
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1
 
@@ -216,8 +216,7 @@ class VoxelMap:
         c = np.asarray(centre_m, dtype=float).reshape(3)
         if not np.all(np.isfinite(c)):
             return np.zeros((0, 3))
-        lo = np.clip(np.floor((c - half_extent_m - self.origin_m) / self.resolution_m).astype(np.int64), 0, self._shape_arr)
-        hi = np.clip(np.ceil((c + half_extent_m - self.origin_m) / self.resolution_m).astype(np.int64), 0, self._shape_arr)
+        lo, hi = cell_window(self.origin_m, self.resolution_m, self._shape_arr, c - half_extent_m, c + half_extent_m)
         if np.any(hi <= lo):
             return np.zeros((0, 3))
         window = self._logodds.reshape(self.shape)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] > 0
