@@ -81,3 +81,16 @@ def test_tracking_and_guard_settings_are_checked():
         raise AssertionError("accepted")
     assert "tracking_correction_gain: must be at most 3" in text
     assert "guard_trip_margin_m: must not be negative" in text and "guard: must be true or false" in text
+
+
+def test_unseen_shadows_may_be_turned_off_but_not_made_negative_or_huge(tmp_path):
+    from companion.config import ConfigError, load_config
+
+    off = tmp_path / "off.toml"
+    off.write_text("unseen_shadow_m = 0\n")
+    assert load_config(off)["unseen_shadow_m"] == 0.0
+    for bad, words in (("-0.1", "must not be negative"), ("5", "must be at most 1")):
+        path = tmp_path / "bad.toml"
+        path.write_text(f"unseen_shadow_m = {bad}\n")
+        with pytest.raises(ConfigError, match=words):
+            load_config(path)
