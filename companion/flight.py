@@ -38,7 +38,7 @@ from companion.planning import (MOVER_HALF_HEIGHT_M, mover_lane_cost, nearest_fr
 from companion.sensor_link import SensorLink, VehicleClock
 from companion.setpoint_stream import Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
-from companion.tracking_error import SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
+from companion.tracking_error import MOVING_ABOVE_M_S, SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
 from mapping.connectivity import joined, nearest_free_cell
@@ -556,9 +556,17 @@ class Flight:
         route for this vehicle: with an error p95 of 0.35 m, a plan through a slot kept at
         0.1 m (over a wall whose top was unseen) hit the wall. A goal that no plan reaches at
         this margin is held for, not given up, unless the known map is sealed at the least
-        configured margin (`_sealed_off`)."""
+        configured margin (`_sealed_off`).
+
+        The error counted is the one while the setpoint moves (when there is enough of it):
+        that is what a path's margin is for; where the vehicle holds, the guard watches.
+        Measured on PX4: its estimate stood 0.7-0.9 m from a guard's hold point for 15 s, the
+        p95 over all samples went to 1.03 m, and at half of that (0.5 m) a pass the vehicle
+        had flown closed: 40 s of failed plans (indoor-dynamic-3d astar seed 2, 75ff7df)."""
         c = self.config
-        measured = self.tracking.percentile_m(now)
+        measured = self.tracking.percentile_m(now, speeds_m_s=(MOVING_ABOVE_M_S, np.inf))
+        if measured is None:
+            measured = self.tracking.percentile_m(now)
         if measured is None:
             return c.tracking_margin_m
         half = math.ceil(measured / 2 / 0.05 - 1e-9) * 0.05
@@ -813,7 +821,7 @@ class Flight:
                 kind, track = moving
                 swept = self.tracker.swept(now + lead_s)
                 if kind == "evade":
-                    clearance = track.radius_m + self.config.robot_radius_m + self._moving_margin() + 0.3
+                    clearance = track.radius_m + self.config.robot_radius_m + self._moving_margin(now) + 0.3
                     evade = evasion_targets(track, start, now + lead_s, clearance)
             t0 = time.perf_counter()
             margin = self._measured_margin_m(now)
@@ -949,8 +957,18 @@ class Flight:
 
     # --- setpoints -------------------------------------------------------------------
 
-    def _moving_margin(self) -> float:
-        return max(self.config.dynamic_margin_m, self.config.risk_zone_m)
+    def _moving_margin(self, now: float) -> float:
+        """The clearance kept from a moving obstacle's prediction, beyond both radii: the
+        configured margin (or the risk zone), plus how far this vehicle strays from its
+        setpoints while it flies (p95, at most `max_tracking_margin_m`). Predictions are
+        checked against the timed trajectory, and a vehicle that lags it crosses a mover's
+        lane later than planned: on PX4 (along-track p5 -0.33 m) a sphere crossing at
+        0.8 m/s passed 0.016 m from the robot with no conflict predicted at 0.3 m
+        (indoor-dynamic-3d rrtconnect seed 2, 75ff7df)."""
+        c = self.config
+        base = max(c.dynamic_margin_m, c.risk_zone_m)
+        strays = self.tracking.percentile_m(now, speeds_m_s=(MOVING_ABOVE_M_S, np.inf))
+        return base + (0.0 if strays is None else float(min(strays, c.max_tracking_margin_m)))
 
     def _give_way(self, now: float) -> bool:
         """Deal with moving obstacles predicted to cross the timed trajectory.
@@ -962,7 +980,7 @@ class Flight:
         """
         if self._detour_pending:  # a detour is being planned: hold meanwhile
             return True
-        r, margin = self.config.robot_radius_m, self._moving_margin()
+        r, margin = self.config.robot_radius_m, self._moving_margin(now)
         track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, r, margin)
         if track is None:
             if self._waiting_since is not None:
