@@ -65,13 +65,16 @@ def register_into(bsub) -> None:
                         "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
     s.add_argument("--response", choices=("px4", "ideal"), default="px4",
                    help="Trilha's SITL: the vehicle's control response (calibrated on PX4 SIH, or ideal)")
+    s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
+                   help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default; the "
+                        "companion flies on PX4's estimate, as a real vehicle does) or at the estimate")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
     s.add_argument("--out", default="out/bench-flights", metavar="DIR", help="runs.csv, summary.md, reports")
     s.set_defaults(handler=run_flights)
 
 
 def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
-             extra: tuple = (), autopilot: str = "sitl") -> dict:
+             extra: tuple = (), autopilot: str = "sitl", judge: str = "truth") -> dict:
     """One `trilha demo` run; its report, or a failure record when it crashed or hung.
     `autopilot="px4"` boots a fresh PX4 SITL (at speed factor `speed`) for the run and flies
     it through the follower."""
@@ -86,7 +89,9 @@ def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, ti
     except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
         return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
     try:
-        return _run_demo([*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL], report, timeout_s)
+        truth = ("--truth", px4_sitl.TRUTH_URL) if judge == "truth" else ()
+        return _run_demo([*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL, *truth], report,
+                         timeout_s)
     finally:
         px4.stop()
 
@@ -121,6 +126,8 @@ def _row(world: str, planner: str, seed: int, r: dict) -> dict:
                 tracking_error_p95_m=(r.get("tracking") or {}).get("error_p95_m"),
                 tracking_error_max_m=(r.get("tracking") or {}).get("error_max_m"),
                 stalled_s=r.get("stalled_s"), guard_trips=r.get("guard_trips", 0),
+                judged_at=r.get("judged_at") or "",
+                estimate_error_p95_m=(r.get("estimate_error_m") or {}).get("p95"),
                 latencies=r.get("replan_latencies_s") or [])
 
 
@@ -164,6 +171,7 @@ def summarise(rows: list[dict], speed: float, autopilot: str = "Trilha's SITL") 
             f"{_fmt(max(trackmax) if trackmax else None, '.2f')} | "
             f"{_fmt(np.mean(stalled) if stalled else None, '.1f')} ({_fmt(max(stalled) if stalled else None, '.1f')}) | "
             f"{sum(r.get('guard_trips') or 0 for r in cell)} |")
+    lines += _truth_and_estimate(rows, cells)
     lines += _dissertation_flights(rows)
     failures = [r for r in rows if not r["success"]]
     if failures:
@@ -171,6 +179,22 @@ def summarise(rows: list[dict], speed: float, autopilot: str = "Trilha's SITL") 
         lines += [f"- {r['world']} {r['planner']} seed {r['seed']}: collisions {r['collisions']}, "
                   f"reached goal {r['reached_goal']}, {r['error'] or 'no error text'}" for r in failures]
     return "\n".join(lines)
+
+
+def _truth_and_estimate(rows: list[dict], cells) -> list[str]:
+    """PX4 judged at SIH's ground truth: how far the estimate the companion flew on was from it."""
+    if not any(r.get("judged_at") for r in rows):
+        return []
+    out = ["", "Judged at SIH's ground truth: the camera sees from the truth, the companion places what it sees "
+               "and flies by PX4's estimate, the referee judges the truth; estimate error is the estimate's "
+               "distance from the truth while airborne", "",
+           "| world | planner | judged at the truth | estimate error p95 m mean (max) |", "|---|---|---|---|"]
+    for world, planner in cells:
+        cell = [r for r in rows if r["world"] == world and r["planner"] == planner]
+        err = [r["estimate_error_p95_m"] for r in cell if r.get("estimate_error_p95_m") is not None]
+        out.append(f"| {world} | {planner} | {sum(r.get('judged_at') == 'truth' for r in cell)}/{len(cell)} | "
+                   f"{_fmt(np.mean(err) if err else None, '.2f')} ({_fmt(max(err) if err else None, '.2f')}) |")
+    return out
 
 
 def _dissertation_flights(rows: list[dict]) -> list[str]:
@@ -230,6 +254,7 @@ def run_flights(args) -> int:
     t0 = time.monotonic()
     flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
                      lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot,
+                                                judge=args.judge,
                                                 extra=() if args.autopilot == "px4" else ("--response", args.response)))
     rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
     summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4"

@@ -51,6 +51,10 @@ def register(sub) -> None:
     p.add_argument("--origin", default=None, metavar="X,Y,Z",
                    help="with --follow: where the autopilot's local origin is in the world "
                         "(default: the ground under the world's start)")
+    p.add_argument("--truth", default=None, metavar="URL",
+                   help="with --follow: the autopilot's simulated ground truth (PX4 SIH: udpin:127.0.0.1:19410); "
+                        "the camera then sees from the truth and the referee judges it, while the companion flies "
+                        "on the estimate, as a real vehicle does")
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
@@ -140,6 +144,8 @@ def run(args) -> int:
         origin = world.ground_below_start() if args.origin is None else _xyz(args.origin, "--origin")
     elif args.origin is not None:
         raise UserError("--origin is for --follow: Trilha's own SITL flies in the world's frame")
+    if args.truth is not None and not args.follow:
+        raise UserError("--truth is for --follow: Trilha's own SITL referees its own physics, which is the truth")
     mission = None
     if args.mission:
         from companion.mission import MissionError, load_mission
@@ -171,6 +177,8 @@ def run(args) -> int:
     if args.follow:
         mav_url = args.connect
         command = ["--follow", args.follow, "--origin", ",".join(f"{v:g}" for v in origin)]
+        if args.truth is not None:
+            command += ["--truth", args.truth]
     else:
         mav_url = f"udpin://127.0.0.1:{mav_port}"
         command = ["--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--speed", str(args.speed),
@@ -354,6 +362,10 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "landed": bool(log and log.landed),
         "collisions": collisions,
         "min_clearance_m": referee.get("min_clearance_m"),
+        # Following an autopilot with its ground truth: the verdict above is at the truth, and
+        # how far the estimate the companion flew on was from it.
+        **({"judged_at": referee["judged_at"], "estimate_error_m": referee.get("estimate_error_m")}
+           if "judged_at" in referee else {}),
         "flight_time_s": round(times[-1] - times[0], 2) if len(times) > 1 else 0.0,
         "flown_length_m": referee.get("path_length_m", 0.0),
         "planned_length_m": round(log.planned_lengths_m[0], 3) if log and log.planned_lengths_m else None,

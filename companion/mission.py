@@ -13,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.frames import geodetic_to_enu
+
 MISSION_FORMAT = "trilha-mission/1"
 UNREACHABLE_ACTIONS = ("land", "return")
 END_ACTIONS = ("land", "hold", "return")
-EARTH_RADIUS_M = 6_378_137.0
 
 # MAVLink mission commands a QGC .plan may hold
 _NAV_WAYPOINT, _NAV_RTL, _NAV_LAND, _NAV_TAKEOFF = 16, 20, 21, 22
@@ -91,14 +92,6 @@ def check_in_bounds(mission: Mission, bounds_min, bounds_max, source: str = "mis
     problems = bounds_problems(mission, bounds_min, bounds_max)
     if problems:
         raise MissionError(problems, source)
-
-
-def geodetic_to_enu(lat_deg: float, lon_deg: float, alt_m: float, home: tuple[float, float, float]) -> np.ndarray:
-    """Local tangent-plane approximation around `home` (lat, lon, alt AMSL): fine over a flight's few km."""
-    lat0, lon0, alt0 = home
-    north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
-    east = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-    return np.array([east, north, alt_m - alt0])
 
 
 def _number(value, path, problems, positive=False, non_negative=False):

@@ -19,6 +19,7 @@ from pathlib import Path
 ENV_RUNNER = "TRILHA_PX4_RUNNER"
 GCS_URL = "udpin:127.0.0.1:14550"  # PX4 instance 0 sends its ground-station stream here
 OFFBOARD_URL = "udpin://127.0.0.1:14540"  # ... and its onboard/offboard-API stream here (MAVSDK)
+TRUTH_URL = "udpin:127.0.0.1:19410"  # ... and SIH its ground truth (HIL_STATE_QUATERNION, 25 Hz)
 
 
 def find_runner() -> Path | None:

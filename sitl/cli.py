@@ -16,6 +16,10 @@ def register(sub) -> None:
     p.add_argument("--origin", default=None, metavar="X,Y,Z",
                    help="with --follow: where the autopilot's local origin is in the world (default: the ground "
                         "under the world's start)")
+    p.add_argument("--truth", default=None, metavar="URL",
+                   help="with --follow: where the autopilot's simulated ground truth arrives (PX4 SIH sends "
+                        "HIL_STATE_QUATERNION to udpin:127.0.0.1:19410): the camera renders from the truth, its frames "
+                        "are placed at the estimate, and the referee judges the truth")
     p.add_argument("--stale-after", type=float, default=0.5, metavar="S",
                    help="with --follow: wall seconds without a position before the autopilot counts as silent")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="companion link (PX4's offboard port)")
@@ -78,6 +82,8 @@ def run(args) -> int:
         return _fail(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
     if args.follow:
         return _follow(world, args)
+    if args.truth is not None:
+        return _fail("--truth is for --follow: Trilha's own SITL referees its own physics, which is the truth")
     try:
         home = tuple(float(v) for v in args.home.split(","))
         if len(home) != 3 or not all(math.isfinite(v) for v in home) or abs(home[0]) > 90 or abs(home[1]) > 180:
@@ -135,6 +141,8 @@ def _follow(world, args) -> int:
 
     try:
         parse_udp(args.follow)
+        if args.truth is not None:
+            parse_udp(args.truth)
         origin = world.ground_below_start() if args.origin is None else parse_origin(args.origin)
         if args.sensors.lower() == "none":
             raise ValueError("--follow renders for a sensor client: --sensors cannot be 'none'")
@@ -144,7 +152,8 @@ def _follow(world, args) -> int:
     if not (math.isfinite(args.stale_after) and args.stale_after > 0):
         return _fail(f"--stale-after must be positive, got {args.stale_after}")
     config = FollowConfig(follow=args.follow, origin_enu=tuple(origin), sensors=args.sensors, report=args.report,
-                          renderer=args.renderer, stale_after_s=args.stale_after, seed=args.seed)
+                          renderer=args.renderer, stale_after_s=args.stale_after, seed=args.seed,
+                          truth=args.truth)
     try:
         report = asyncio.run(Follower(world, config).run())
     except OSError as exc:

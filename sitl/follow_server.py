@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -21,12 +21,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
+from sitl.truth import GroundTruth, TruthVehicle, camera_at_estimate
 from sitl.server import handle_signals, write_report
 from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
 LANDED_STATE_RATE_HZ = 10.0  # ... and for EXTENDED_SYS_STATE
+TRUTH_FRESH_S = 0.2  # wall seconds: an older ground truth is not rendered from (the estimate is)
 
 
 @dataclass
@@ -40,6 +42,10 @@ class FollowConfig:
     renderer: str = "analytic"
     stale_after_s: float = 0.5  # wall seconds without a position: the autopilot is silent
     seed: int = 0
+    # Where the autopilot's simulated ground truth arrives (PX4 SIH: HIL_STATE_QUATERNION to
+    # udpin:127.0.0.1:19410). Given, the camera renders from the truth, its frames are placed
+    # at the estimate (as the vehicle would place them), and the referee judges the truth.
+    truth: str | None = None
 
 
 class Follower:
@@ -49,6 +55,17 @@ class Follower:
         self.world, self.config = world, config
         self.vehicle = FollowedVehicle(config.origin_enu)
         self.referee: Referee | None = None  # made at the first pose, so the flight starts there
+        # With `truth`: the referee judges the truth; `estimate_referee` judges the estimate
+        # only for a report that no truth ever arrived for. (The estimate's own clearance means
+        # nothing then: the camera sees from the truth, so what the companion maps is placed
+        # by the estimate, not where the world has it.)
+        self.truth = GroundTruth(config.origin_enu) if config.truth else None
+        self.estimate_referee: Referee | None = None
+        self.truth_link: UdpLink | None = None
+        self.truth_parser = mavlink.MAVLink(None)
+        self.truth_parser.robust_parsing = True
+        self._truth_wall: float | None = None
+        self._estimate_errors: list[float] = []
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
         self.link: UdpLink | None = None
@@ -101,17 +118,57 @@ class Follower:
             self._stale_since = None
         self._last_pose_wall = now_wall
         v = self.vehicle
-        if self.referee is None:
-            self.referee = Referee(self.world, v)
-        self.referee.check(v.world_time_s)
+        if self.truth is None:
+            if self.referee is None:
+                self.referee = Referee(self.world, v)
+            self.referee.check(v.world_time_s)
+        else:
+            if self.estimate_referee is None:
+                self.estimate_referee = Referee(self.world, v)
+            self.estimate_referee.check(v.world_time_s)
         if v.time_s >= self._next_frame_t:
             self._next_frame_t = v.time_s + 1.0 / self.config.camera_rate_hz
             self._render()
 
+    def receive_truth(self, data: bytes) -> None:
+        """Ground-truth datagrams: the referee judges the vehicle where it really is."""
+        try:
+            messages = self.truth_parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.bad_data += 1
+            return
+        for msg in messages:
+            try:
+                fresh = self.truth.on_message(msg)
+            except Exception as exc:  # decodable but unusable: count it, go on
+                self.bad_data += 1
+                self._log(f"ignored ground truth {msg.get_type()}: {exc}")
+                continue
+            if not fresh or not self.vehicle.has_pose:
+                continue  # judged from the first estimate on, as without the truth
+            self._truth_wall = time.monotonic()
+            if self.referee is None:
+                self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle))
+            self.referee.check(self.vehicle.world_time_s)
+            if not self.vehicle.state.on_ground:
+                self._estimate_errors.append(float(np.linalg.norm(self.vehicle.state.position_m
+                                                                  - self.truth.state.position_m)))
+
+    def _truth_is_fresh(self) -> bool:
+        return self._truth_wall is not None and time.monotonic() - self._truth_wall < TRUTH_FRESH_S
+
     def _render(self) -> None:
         if self.camera is None or self.sensor_server is None or not self.sensor_server.has_clients():
             return
-        frame = self.vehicle.to_local(self.camera.capture(self.vehicle.state, self.vehicle.world_time_s))
+        if self._truth_is_fresh():
+            # Seen from where the vehicle is, placed where it thinks it is.
+            depth, detections = self.camera.capture(self.truth.state, self.vehicle.world_time_s)
+            at_estimate = self.camera.pose(self.vehicle.state)
+            items = camera_at_estimate(depth.T_world_camera, at_estimate, detections.items)
+            captured = (replace(depth, T_world_camera=at_estimate), replace(detections, items=items))
+        else:
+            captured = self.camera.capture(self.vehicle.state, self.vehicle.world_time_s)
+        frame = self.vehicle.to_local(captured)
         self.frames_rendered += 1
         asyncio.get_running_loop().create_task(self.sensor_server.publish(frame))
 
@@ -159,6 +216,9 @@ class Follower:
         self.link = UdpLink(self.config.follow, lambda data, addr: self.receive(data),
                             learn_remote=lambda link: link.remote is None or self.vehicle.autopilot_id is None)
         self.link.start()
+        if self.truth is not None:
+            self.truth_link = UdpLink(self.config.truth, lambda data, addr: self.receive_truth(data))
+            self.truth_link.start()
         from sitl.camera import DepthCamera
         from sitl.sensor_server import SensorServer
 
@@ -176,13 +236,16 @@ class Follower:
             for task in tasks:
                 task.cancel()
             await self.sensor_server.stop()
-            if self.link is not None:
-                self.link.close()
+            for link in (self.link, self.truth_link):
+                if link is not None:
+                    link.close()
         return self._write_report()
 
     def report(self) -> dict:
-        if self.referee is not None:
-            out = self.referee.report()
+        # Judged at the truth when it came; without it (none given, or none arrived) at the estimate.
+        judge = self.referee if self.referee is not None else self.estimate_referee
+        if judge is not None:
+            out = judge.report()
         else:
             out = {"world": self.world.name, "collisions": [], "min_clearance_m": None, "crashed": False}
         wall = max(time.monotonic() - self._wall_started, 1e-9)
@@ -195,6 +258,15 @@ class Follower:
         out["telemetry_stale"] = self.stale_events
         out["mavlink"] = {"received": self.messages, "bad_data": self.bad_data}
         out["events"] = self.vehicle.events
+        if self.truth is not None:
+            out["judged_at"] = "truth" if self.referee is not None else \
+                f"the estimate: no ground truth arrived at {self.config.truth}"
+            if self.referee is not None:  # the collisions seen at the truth
+                out["events"] = self.vehicle.events + self.referee.ap.events
+            errors = np.asarray(self._estimate_errors)
+            out["estimate_error_m"] = None if not len(errors) else {
+                "p50": round(float(np.percentile(errors, 50)), 3), "p95": round(float(np.percentile(errors, 95)), 3),
+                "max": round(float(errors.max()), 3), "samples": int(len(errors))}
         return out
 
     def _write_report(self) -> dict:

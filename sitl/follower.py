@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mapping.sensor_wire import DepthFrame, Detection, Detections
 from sitl.autopilot import MAIN_AUTO, Mode
-from sitl.mavlink_endpoint import ned_to_enu, yaw_ned_to_enu
+from mapping.frames import ned_to_enu, yaw_ned_to_enu
 from sitl.vehicle import VehicleState
 
 

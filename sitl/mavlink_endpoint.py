@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mapping.frames import enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.autopilot import (ACCEPTED, DENIED, HOLD, LAND, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, OFFBOARD, POSCTL, RTL,
                             SUB_LAND, SUB_LOITER, SUB_RTL, SUB_TAKEOFF, TAKEOFF, UNSUPPORTED, Autopilot, Mode,
                             Sticks)
 from sitl.vehicle import Setpoint
 
 SYSTEM_ID, COMPONENT_ID = 1, 1
-EARTH_RADIUS_M = 6_378_137.0
 PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0, official release
 
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED
@@ -54,19 +54,6 @@ PARAMS_DEFAULT = {
 }
 
 
-def enu_to_ned(v: np.ndarray) -> np.ndarray:
-    return np.array([v[1], v[0], -v[2]])
-
-
-def ned_to_enu(v: np.ndarray) -> np.ndarray:
-    return np.array([v[1], v[0], -v[2]])
-
-
-def yaw_enu_to_ned(yaw_rad: float) -> float:
-    return (math.pi / 2 - yaw_rad + math.pi) % (2 * math.pi) - math.pi
-
-
-yaw_ned_to_enu = yaw_enu_to_ned  # the map is its own inverse
 
 
 @dataclass
@@ -281,11 +268,10 @@ class MavlinkEndpoint:
         else:
             lat, lon, relative = msg.param5, msg.param6, False
         alt = msg.z if msg.get_type() == "COMMAND_INT" else msg.param7
-        lat0, lon0, alt0 = self.home
+        alt0 = self.home[2]
         east = north = up = math.nan
         if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
-            north = math.radians(lat - lat0) * EARTH_RADIUS_M
-            east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+            east, north, _ = geodetic_to_enu(lat, lon, alt0, self.home)
         if math.isfinite(alt):
             up = alt if relative else alt - alt0
         yaw_deg = msg.param4
@@ -361,11 +347,8 @@ class MavlinkEndpoint:
         return p
 
     def _global(self) -> tuple[int, int, int]:
-        lat0, lon0, alt0 = self.home
-        p = self._reported_position()
-        lat = lat0 + math.degrees(p[1] / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(p[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        return int(lat * 1e7), int(lon * 1e7), int((alt0 + p[2]) * 1000)
+        lat, lon, alt = enu_to_geodetic(self._reported_position(), self.home)
+        return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
 
     def message(self, name: str) -> bytes:
         ap, s = self.ap, self.ap.state

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from companion.mission import MissionError, geodetic_to_enu, load_mission, parse_mission, parse_qgc_plan
+from companion.mission import MissionError, load_mission, parse_mission, parse_qgc_plan
+from mapping.frames import geodetic_to_enu
 
 HOME = (47.397742, 8.545594, 488.0)
 GOOD = {"format": "trilha-mission/1", "name": "two legs",

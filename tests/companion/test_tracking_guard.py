@@ -8,14 +8,7 @@ import pytest
 from companion import guard
 from companion.response import analyse, manoeuvres
 from companion.tracking_error import SetpointCorrector, TrackingMonitor, tracking_errors
-from mapping.frames import enu_to_ned, ned_to_enu
 from mapping.voxel_map import VoxelMap
-
-
-def test_frames_round_trip():
-    v = np.array([1.0, 2.0, 3.0])
-    assert np.allclose(enu_to_ned(v), [2.0, 1.0, -3.0])
-    assert np.allclose(ned_to_enu(enu_to_ned(v)), v)
 
 
 def test_tracking_errors_split_along_and_across():

@@ -347,6 +347,8 @@ def test_followed_vehicle_from_telemetry():
     (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--origin", "1,2"], "--origin expects X,Y,Z"),
     (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--sensors", "none"], "sensor client"),
     (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--stale-after", "0"], "--stale-after"),
+    (["--world", "indoor-simple-3d", "--truth", "udpin:127.0.0.1:19410"], "--truth is for --follow"),
+    (["--world", "indoor-simple-3d", "--follow", "udpin:127.0.0.1:14550", "--truth", "19410"], "udpin:HOST:PORT"),
 ])
 def test_follow_options_are_checked(argv, says, capsys):
     from companion.cli import main
