@@ -66,6 +66,8 @@ class Follower:
         self.truth_parser.robust_parsing = True
         self._truth_wall: float | None = None
         self._estimate_errors: list[float] = []
+        # world time s, truth xyz, estimate xyz, truth velocity xyz, estimate velocity xyz (world ENU)
+        self._truth_track: list[list[float]] = []
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
         self.link: UdpLink | None = None
@@ -87,23 +89,30 @@ class Follower:
 
     # --- incoming telemetry (sync, called from the datagram protocol) ----------------
 
-    def receive(self, data: bytes) -> None:
+    def _decoded(self, parser, data: bytes) -> list:
+        """The messages in one datagram; what does not decode is counted as bad data."""
         try:
-            messages = self.parser.parse_buffer(data) or []
+            messages = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input even when robust
             self.bad_data += 1
-            return
-        for msg in messages:
-            if msg.get_type() == "BAD_DATA":
-                self.bad_data += 1
-                continue
-            self.messages += 1
-            try:
-                moved = self.vehicle.on_message(msg)
-            except Exception as exc:  # decodable but unusable: count it, go on
-                self.bad_data += 1
-                self._log(f"ignored {msg.get_type()}: {exc}")
-                continue
+            return []
+        good = [m for m in messages if m.get_type() != "BAD_DATA"]
+        self.bad_data += len(messages) - len(good)
+        self.messages += len(good)
+        return good
+
+    def _taken(self, take, msg, what: str = "") -> bool:
+        """`take(msg)`'s answer; False, counted and logged, for a message that decodes but is unusable."""
+        try:
+            return bool(take(msg))
+        except Exception as exc:
+            self.bad_data += 1
+            self._log(f"ignored {what}{msg.get_type()}: {exc}")
+            return False
+
+    def receive(self, data: bytes) -> None:
+        for msg in self._decoded(self.parser, data):
+            moved = self._taken(self.vehicle.on_message, msg)
             if self.vehicle.autopilot_id is not None and not self._rates_asked:
                 self._ask_rates()
             if moved:
@@ -132,24 +141,18 @@ class Follower:
 
     def receive_truth(self, data: bytes) -> None:
         """Ground-truth datagrams: the referee judges the vehicle where it really is."""
-        try:
-            messages = self.truth_parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even when robust
-            self.bad_data += 1
-            return
-        for msg in messages:
-            try:
-                fresh = self.truth.on_message(msg)
-            except Exception as exc:  # decodable but unusable: count it, go on
-                self.bad_data += 1
-                self._log(f"ignored ground truth {msg.get_type()}: {exc}")
-                continue
-            if not fresh or not self.vehicle.has_pose:
+        for msg in self._decoded(self.truth_parser, data):
+            if not self._taken(self.truth.on_message, msg, "ground truth ") or not self.vehicle.has_pose:
                 continue  # judged from the first estimate on, as without the truth
             self._truth_wall = time.monotonic()
             if self.referee is None:
-                self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle))
+                self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle), fence=self.vehicle)
             self.referee.check(self.vehicle.world_time_s)
+            self._truth_track.append([round(self.vehicle.world_time_s, 3),
+                                      *np.round(self.truth.state.position_m, 3).tolist(),
+                                      *np.round(self.vehicle.state.position_m, 3).tolist(),
+                                      *np.round(self.truth.state.velocity_m_s, 3).tolist(),
+                                      *np.round(self.vehicle.state.velocity_m_s, 3).tolist()])
             if not self.vehicle.state.on_ground:
                 self._estimate_errors.append(float(np.linalg.norm(self.vehicle.state.position_m
                                                                   - self.truth.state.position_m)))
@@ -267,6 +270,7 @@ class Follower:
             out["estimate_error_m"] = None if not len(errors) else {
                 "p50": round(float(np.percentile(errors, 50)), 3), "p95": round(float(np.percentile(errors, 95)), 3),
                 "max": round(float(errors.max()), 3), "samples": int(len(errors))}
+            out["truth_track"] = self._truth_track
         return out
 
     def _write_report(self) -> dict:

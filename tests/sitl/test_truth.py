@@ -95,3 +95,24 @@ def test_without_any_truth_arriving_the_estimate_is_judged_and_the_report_says_s
     report = follower.report()
     assert "no ground truth arrived" in report["judged_at"]
     assert len(report["collisions"]) == 1  # judged at the estimate: never a silent pass
+
+
+def test_the_area_is_a_geofence_kept_by_the_estimate_while_the_ground_is_solid_at_the_truth():
+    world = parse_world(WALL_WORLD)  # bounds y 0..10; the vehicle booted at y = 5
+
+    def judged(truth_enu, estimate_ned):
+        follower = Follower(world, FollowConfig(origin_enu=(2.0, 5.0, 0.0), truth="udpin:127.0.0.1:19410"))
+        follower.receive(_heartbeat().pack(PX4))
+        follower.receive(_estimate((0.0, 0.0, 0.0), 9_000).pack(PX4))
+        follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+        follower.receive(_estimate((0.0, 0.0, -2.0), 9_500).pack(PX4))  # up and clear of the ground first
+        follower.receive_truth(_truth([0.0, 0.0, 2.0]).pack(PX4))
+        follower.receive(_estimate(estimate_ned, 10_000).pack(PX4))
+        follower.receive_truth(_truth(truth_enu).pack(PX4))
+        return follower.report()["collisions"]
+
+    # Really 0.1 m from the north side, 0.6 m by its estimate: inside the fence as it can know it.
+    assert judged([0.0, 4.9, 2.0], (4.4, 0.0, -2.0)) == []
+    assert "north side" in judged([0.0, 4.9, 2.0], (4.9, 0.0, -2.0))[0]["with"]  # by its estimate too: out
+    # Really 0.1 m over the ground, 0.6 m by its estimate: the ground is where it is.
+    assert "floor" in judged([0.0, 0.0, 0.1], (0.0, 0.0, -0.6))[0]["with"]
