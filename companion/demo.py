@@ -315,7 +315,9 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
                    stalled_s=round(log.stalled_s, 2), lead_holds=log.lead_holds)
     out.update(guard_trips=getattr(log, "guard_trips", 0), tracking_margins_m=list(getattr(log, "margins_m", [])),
                landing_spot_m=getattr(log, "landing_spot_m", None),
-               landing_clearance_m=getattr(log, "landing_clearance_m", None))
+               landing_clearance_m=getattr(log, "landing_clearance_m", None),
+               frame_alignment=getattr(log, "frame_alignment", None),
+               frame_offsets=[list(row) for row in getattr(log, "frame_offsets", [])[::5]])
     return out
 
 

@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from companion import guard, landing
 from companion.clearance_push import push_clear
+from companion.drift import EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import (MOVER_HALF_HEIGHT_M, mover_lane_cost, nearest_free, problem_from_grid,
                                 unseen_climb_cost, with_moving_obstacles)
@@ -164,6 +165,10 @@ class FlightConfig:
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
     # away from it, and replan. `guard = false` turns it off.
     guard: bool = True
+    # Lay every other depth frame onto the map (and the ground) and correct the autopilot's
+    # wandering position estimate by what that finds (`companion.drift`): the map, the plans
+    # and the vehicle then share one frame. `align_frames = false` flies on the estimate as it is.
+    align_frames: bool = True
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -281,6 +286,9 @@ class FlightLog:
     slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
     helper_cpu_s: float | None = None  # the outlier filter's helper process, as it reported when closed
     helper_max_rss_mb: float | None = None
+    # The map frame's offset from the autopilot's estimate as frames were aligned: t, x, y, z.
+    frame_offsets: list[tuple[float, float, float, float]] = field(default_factory=list)
+    frame_alignment: dict | None = None  # `EstimateDrift.summary()` at the end
 
 
 class PlannedPath(NamedTuple):
@@ -295,8 +303,10 @@ class Flight:
     def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land",
                  prior_points: np.ndarray | None = None):
         """`goal_enu` is one point (3,) or the mission's waypoints in order (N, 3); `prior_points`
-        are obstacle points known before the flight (a prior map), which the sensors may correct."""
-        self.link = link
+        are obstacle points known before the flight (a prior map), which the sensors may correct.
+        `self.link` is `link` as the map's frame sees it (`companion.drift`)."""
+        self.drift = EstimateDrift()
+        self.link = MapFrameLink(link, self.drift)
         self.config = config
         goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
         self.waypoints = [g for g in goals]
@@ -377,7 +387,10 @@ class Flight:
 
     async def _on_detections(self, detections) -> None:
         # The depth frames showing the movers where they are now may still be queued.
-        self.tracker.update(detections.time_s, detections.items, self.map.frames_integrated + TRAIL_FRAMES_LATE)
+        offset = self.drift.offset_m
+        items = [dataclasses.replace(d, position_m=np.asarray(d.position_m, dtype=float) + offset)
+                 for d in detections.items]
+        self.tracker.update(detections.time_s, items, self.map.frames_integrated + TRAIL_FRAMES_LATE)
 
     async def _mapping_job(self) -> None:
         while not self._done.is_set():
@@ -404,7 +417,15 @@ class Flight:
 
     def _integrate_and_check(self, frame: DepthFrame, check: bool, movers: Movers | None = None) -> float | None:
         """Integrate `frame`; with `check`, the distance along the trajectory ahead to where
-        it is now blocked (`_blocked_ahead_m`), None when it is not."""
+        it is now blocked (`_blocked_ahead_m`), None when it is not. The frame is placed in
+        the map's frame, after laying it onto the map moved that frame on (`companion.drift`)."""
+        if self.config.align_frames:
+            before = self.drift.offset_m
+            frame = self.drift.placed(frame, self.map, ground_z_m=float(self.config.bounds_min[2]))
+            if self.drift.offset_m is not before:
+                self.log.frame_offsets.append((frame.time_s, *map(float, np.round(self.drift.offset_m, 3))))
+        else:
+            frame = self.drift.in_map(frame)
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
         self._recent_frames.append(frame)
         self._mark_seen(frame)
@@ -558,15 +579,11 @@ class Flight:
         this margin is held for, not given up, unless the known map is sealed at the least
         configured margin (`_sealed_off`).
 
-        The error counted is the one while the setpoint moves (when there is enough of it):
-        that is what a path's margin is for; where the vehicle holds, the guard watches.
-        Measured on PX4: its estimate stood 0.7-0.9 m from a guard's hold point for 15 s, the
-        p95 over all samples went to 1.03 m, and at half of that (0.5 m) a pass the vehicle
-        had flown closed: 40 s of failed plans (indoor-dynamic-3d astar seed 2, 75ff7df)."""
+        All of the error counts, holds too: half the error while flying only (0.1 m on
+        Trilha's SITL) let plans through gaps too tight for a vehicle stopping near walls,
+        and 4 of 10 generated sealed worlds ended in a collision instead of unreachable."""
         c = self.config
-        measured = self.tracking.percentile_m(now, speeds_m_s=(MOVING_ABOVE_M_S, np.inf))
-        if measured is None:
-            measured = self.tracking.percentile_m(now)
+        measured = self.tracking.percentile_m(now)
         if measured is None:
             return c.tracking_margin_m
         half = math.ceil(measured / 2 / 0.05 - 1e-9) * 0.05
@@ -1677,6 +1694,7 @@ class Flight:
             if self._stream is not None:
                 self._stream.stop()
             gc.unfreeze()  # back to normal: what the flight held can be collected
+            self.log.frame_alignment = self.drift.summary()
             if self._outlier_process is not None:
                 self.log.events.append(f"outlier filter: {self._outlier_process.calls} frames filtered "
                                        f"in the helper process")

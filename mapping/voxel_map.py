@@ -167,6 +167,7 @@ class VoxelMap:
         # observed), `_scratch` marks voxels while binning a frame; `_slot` goes with it.
         self._stamp = np.zeros(cells, dtype=np.int32)
         self._last_hit = np.zeros(cells, dtype=np.int32)  # frame of the last return (0: none)
+        self._first_hit = np.zeros(cells, dtype=np.int32)  # frame of the first return (0: none)
         self.has_prior = False  # `add_prior` marked voxels: the map started from a known one
         self._scratch = np.zeros(cells, dtype=np.int32)
         self._slot = np.zeros(cells, dtype=np.int32)
@@ -210,9 +211,11 @@ class VoxelMap:
         occupied = (self._logodds > 0).reshape(self.shape)
         return OccupancyGrid(occupied, self.origin_m.copy(), self.resolution_m)
 
-    def occupied_centres_near(self, centre_m, half_extent_m: float) -> np.ndarray:
+    def occupied_centres_near(self, centre_m, half_extent_m: float, first_hit_before: int | None = None) -> np.ndarray:
         """Centres (N, 3) of the occupied voxels in the box `centre_m` +- `half_extent_m`:
-        a cheap local query (it reads only that window), for checks at the setpoint rate."""
+        a cheap local query (it reads only that window), for checks at the setpoint rate.
+        `first_hit_before`: only voxels whose first return came in an earlier frame than
+        that (structure the map has held for a while, not what the last frames just added)."""
         c = np.asarray(centre_m, dtype=float).reshape(3)
         if not np.all(np.isfinite(c)):
             return np.zeros((0, 3))
@@ -220,6 +223,9 @@ class VoxelMap:
         if np.any(hi <= lo):
             return np.zeros((0, 3))
         window = self._logodds.reshape(self.shape)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] > 0
+        if first_hit_before is not None:
+            first = self._first_hit.reshape(self.shape)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+            window &= (first >= 1) & (first < first_hit_before)
         cells = np.argwhere(window)
         return self.origin_m + (cells + lo + 0.5) * self.resolution_m
 
@@ -255,6 +261,7 @@ class VoxelMap:
         flat = np.unique(np.ravel_multi_index(tuple(idx.T), self.shape)) if len(idx) else np.zeros(0, np.int64)
         self._logodds[flat] = np.maximum(self._logodds[flat], min(3 * self._l_hit, self._l_max))
         self._stamp[flat] = np.maximum(self._stamp[flat], 1)
+        self._first_hit[flat] = np.where(self._first_hit[flat] == 0, 1, self._first_hit[flat])
         self.has_prior = self.has_prior or bool(len(flat))
         return int(len(flat))
 
@@ -323,6 +330,7 @@ class VoxelMap:
         self._logodds[:] = 0
         self._stamp[:] = 0
         self._last_hit[:] = 0
+        self._first_hit[:] = 0
         self.has_prior = False
 
     # --- internals -------------------------------------------------------------------
@@ -356,6 +364,7 @@ class VoxelMap:
         if self._frame >= 2**30 - 1:  # int32 stamps: renumber, keeping "observed"
             self._stamp[self._stamp != 0] = 1
             self._last_hit[self._last_hit != 0] = 1
+            self._first_hit[self._first_hit != 0] = 1
             self._frame = 1
         hit_mark, miss_mark = 2 * self._frame, 2 * self._frame + 1
         bin_mark, clear_mark = hit_mark, miss_mark  # on the scratch stamps
@@ -394,6 +403,8 @@ class VoxelMap:
             sensor, voxels, np.ascontiguousarray(centroids), clear_ends, edge_ends,
             self._l_hit, self._l_miss, self._l_min, self._l_max))
         self._last_hit[voxels] = self._frame
+        fresh = voxels[self._first_hit[voxels] == 0]
+        self._first_hit[fresh] = self._frame
 
 
 def load_cloud(path: str | Path) -> np.ndarray:

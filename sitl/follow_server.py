@@ -146,7 +146,7 @@ class Follower:
                 continue  # judged from the first estimate on, as without the truth
             self._truth_wall = time.monotonic()
             if self.referee is None:
-                self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle), fence=self.vehicle)
+                self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle))
             self.referee.check(self.vehicle.world_time_s)
             self._truth_track.append([round(self.vehicle.world_time_s, 3),
                                       *np.round(self.truth.state.position_m, 3).tolist(),

@@ -19,14 +19,9 @@ FACE_NAMES = ("west side", "east side", "south side", "north side", "floor", "ce
 class Referee:
     """Watches the true vehicle: collisions, clearance, path length, airborne time, modes."""
 
-    def __init__(self, world: World, autopilot: Autopilot, fence=None):
-        """`fence`: the vehicle whose position is judged against the bounds' sides and ceiling,
-        when that is not `autopilot` (see `sitl.truth`): the operating area is a geofence, which
-        a vehicle can only keep by its own estimate of where it is; obstacles and the ground
-        are solid, and are judged where the vehicle really is."""
+    def __init__(self, world: World, autopilot: Autopilot):
         self.world = world
         self.ap = autopilot
-        self.fence = fence
         self.collisions: list[dict] = []
         self.min_clearance_m = math.inf
         self.path_length_m = 0.0
@@ -69,10 +64,7 @@ class Referee:
         elif float(p[-1] - self.world.bounds_min[-1]) > self.world.robot_radius_m + 0.1:
             self._risen = True  # up and clear of the ground since it left it
         if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
-            fenced = p if self.fence is None else self.fence.state.position_m
-            low, high = fenced[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - fenced[: self.world.dims]
-            low[self.world.dims - 1] = p[self.world.dims - 1] - self.world.bounds_min[-1]  # the floor is the ground
-            gaps = np.concatenate([low, high])
+            gaps = np.concatenate([p[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - p[: self.world.dims]])
             if not self._risen:  # still rising from the ground (a take-off in any mode): not the floor yet
                 gaps[self.world.dims - 1] = np.inf
             which = int(np.argmin(gaps))

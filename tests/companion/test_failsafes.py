@@ -607,23 +607,6 @@ def test_a_goal_reachable_only_through_unseen_shadows_is_still_planned_for():
     assert f._margins_with_a_route(start, tries) == [(0.1, True)]  # (and no grid without them is needed)
 
 
-def test_the_least_margin_follows_the_error_while_flying_not_a_hold_the_estimate_stays_off():
-    """PX4's estimate can stand 0.7-0.9 m from a hold point for seconds: that error is the
-    guard's business, and must not close every narrow way for the next plan."""
-    f, _ = make_flight(max_tracking_margin_m=0.5)
-    for i in range(200):  # 10 s flown 0.3 m off a moving setpoint ...
-        f.tracking.add(i * 0.05, [0.0, 0.0, 0.0], [0.3, 0.0, 0.0], speed_m_s=1.0)
-    for i in range(200):  # ... then 10 s held 0.9 m off a hold point
-        f.tracking.add(10.0 + i * 0.05, [0.0, 0.0, 0.0], [0.9, 0.0, 0.0], speed_m_s=0.0)
-    now = 19.99
-    assert f._measured_margin_m(now) == pytest.approx(0.5)  # the first try still asks for all of it
-    assert f._least_margin_m(now) == pytest.approx(0.15)  # half the error while flying
-    held_only, _ = make_flight(max_tracking_margin_m=0.5)
-    for i in range(200):
-        held_only.tracking.add(i * 0.05, [0.0, 0.0, 0.0], [0.9, 0.0, 0.0], speed_m_s=0.0)
-    assert held_only._least_margin_m(9.99) == pytest.approx(0.45)  # nothing flown yet: all of it counts
-
-
 def test_a_mover_passing_the_trajectory_within_the_vehicles_tracking_error_is_waited_for():
     """The give-way check runs against the timed trajectory; a vehicle that strays 0.4 m
     from its setpoints (PX4) needs that much more room from a mover's prediction."""

@@ -97,7 +97,7 @@ def test_without_any_truth_arriving_the_estimate_is_judged_and_the_report_says_s
     assert len(report["collisions"]) == 1  # judged at the estimate: never a silent pass
 
 
-def test_the_area_is_a_geofence_kept_by_the_estimate_while_the_ground_is_solid_at_the_truth():
+def test_the_area_and_the_ground_are_judged_where_the_vehicle_really_is():
     world = parse_world(WALL_WORLD)  # bounds y 0..10; the vehicle booted at y = 5
 
     def judged(truth_enu, estimate_ned):
@@ -111,8 +111,8 @@ def test_the_area_is_a_geofence_kept_by_the_estimate_while_the_ground_is_solid_a
         follower.receive_truth(_truth(truth_enu).pack(PX4))
         return follower.report()["collisions"]
 
-    # Really 0.1 m from the north side, 0.6 m by its estimate: inside the fence as it can know it.
-    assert judged([0.0, 4.9, 2.0], (4.4, 0.0, -2.0)) == []
-    assert "north side" in judged([0.0, 4.9, 2.0], (4.9, 0.0, -2.0))[0]["with"]  # by its estimate too: out
-    # Really 0.1 m over the ground, 0.6 m by its estimate: the ground is where it is.
+    # Really 0.1 m from the north side, 0.6 m by its estimate: out of the area.
+    assert "north side" in judged([0.0, 4.9, 2.0], (4.4, 0.0, -2.0))[0]["with"]
+    assert judged([0.0, 4.4, 2.0], (4.9, 0.0, -2.0)) == []  # out by its estimate only: inside
+    # Really 0.1 m over the ground, 0.6 m by its estimate.
     assert "floor" in judged([0.0, 0.0, 0.1], (0.0, 0.0, -0.6))[0]["with"]

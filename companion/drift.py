@@ -1,0 +1,152 @@
+"""The map's own frame: the autopilot's estimate corrected by how far its depth frames land
+off the map (`mapping.alignment`), and the vehicle link as seen in that frame.
+
+Why: PX4's position estimate wanders under the vehicle (SIH, measured against its ground
+truth: 0.33 m median and 0.77 m p95 within 5 s, 1.06 m p95 within 10 s). Frames placed by
+that estimate smear the map, and the vehicle is placed wrongly among walls it saw seconds
+ago; judged where the vehicle really was, flights that were clean by the estimate hit
+obstacles (indoor-unstructured-3d: -0.66 and -0.30 m). Each frame is laid onto what the map
+already holds (and onto the ground, which is known), the shift is filtered into an offset,
+and everything the companion does (mapping, planning, the guard, setpoints) happens in the
+map's frame = the estimate + that offset. Only at the link is it taken off again.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from mapping.alignment import Alignment, align_translation, frame_points_and_normals
+from mapping.sensor_wire import DepthFrame
+
+
+@dataclass
+class DriftConfig:
+    gain: float = 0.5  # share of each accepted shift taken into the offset (a low-pass)
+    # Laid onto what the map has held for this many frames, not onto what the last frames
+    # just put there: a map that takes in each frame where the estimate puts it wanders with
+    # the estimate, and a frame is then never far off it.
+    settled_frames: int = 30
+    # Voxel centres hold a surface up to half a voxel off it, the same way for surfaces on the
+    # voxel lattice: a shift within this is not wander, and following it would creep.
+    deadband_m: float = 0.03
+    max_shift_m: float = 0.6  # a frame this far off the map is rejected, not followed
+    # The most the offset moves per aligned frame: the vehicle's place in the map moves with
+    # it, and so do the outer loop and the velocity feed-forward that read it (0.05 m at
+    # 7.5 aligned frames a second is 0.4 m/s; PX4 SIH's estimate wandered at about 0.1 m/s).
+    max_step_m: float = 0.05
+    min_matched_share: float = 0.1  # (a frame into new ground matches little of it; what matches counts)
+    max_residual_m: float = 0.08
+    every_n_frames: int = 2  # align every n-th frame (the wander is slow: ~0.1 m/s)
+    min_map_frames: int = 10  # frames integrated before there is a map to align to (beside `settled_frames`)
+    stride_px: int = 6  # every n-th pixel of the frame in each direction
+    match_m: float = 0.35
+
+
+@dataclass(frozen=True)
+class Measured:
+    alignment: Alignment
+    accepted: bool
+    residual_shift_m: np.ndarray  # what of the frame's shift the offset has not taken in
+
+
+@dataclass
+class EstimateDrift:
+    """The offset from the autopilot's estimated frame to the map's (metres, ENU): a point
+    the autopilot puts at p is at p + `offset_m` in the map."""
+
+    config: DriftConfig = field(default_factory=DriftConfig)
+    offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    aligned: int = 0
+    rejected: int = 0
+    largest_m: float = 0.0
+    seconds: float = 0.0  # wall time spent aligning
+    _frames: int = 0
+    _residual_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def in_map(self, frame: DepthFrame) -> DepthFrame:
+        """`frame` with its camera pose moved into the map's frame."""
+        T = np.array(frame.T_world_camera, dtype=float)
+        T[:3, 3] += self.offset_m
+        return replace(frame, T_world_camera=T)
+
+    def placed(self, frame: DepthFrame, vmap, ground_z_m: float | None) -> DepthFrame:
+        """`frame` (as received, in the autopilot's frame) placed in the map's frame to be
+        integrated: by the offset, and, when this frame was aligned, by all of its own shift.
+        The offset follows the shift only in part (a low-pass, for the vehicle's position);
+        a frame integrated that far off the map would clear the surfaces it was laid onto
+        and leave them where the estimate put them, and the map would wander with it
+        (measured on a synthetic sweep: 0.2 m left of 0.55 m of wander)."""
+        started = time.perf_counter()
+        found = self.align(self.in_map(frame), vmap, ground_z_m)
+        self.seconds += time.perf_counter() - started
+        if found is not None:  # (a frame not aligned keeps the last one's: it is one frame old)
+            self._residual_m = found.residual_shift_m if found.accepted else np.zeros(3)
+        T = np.array(frame.T_world_camera, dtype=float)
+        T[:3, 3] += self.offset_m + self._residual_m
+        return replace(frame, T_world_camera=T)
+
+    def align(self, frame_in_map: DepthFrame, vmap, ground_z_m: float | None) -> "Measured | None":
+        """Measure `frame_in_map` (already in the map's frame) against `vmap`, fold an accepted
+        shift into the offset, and return the measurement (None when none was made). Call
+        it for every frame, before integrating it; it skips those it need not align."""
+        c = self.config
+        self._frames += 1
+        if self._frames % max(c.every_n_frames, 1) or vmap.frames_integrated < c.min_map_frames:
+            return None
+        T = np.asarray(frame_in_map.T_world_camera, dtype=float)
+        points, normals = frame_points_and_normals(frame_in_map.depth_m, frame_in_map.intrinsics, T,
+                                                   stride=c.stride_px, max_range_m=frame_in_map.max_range_m)
+        if len(points) < 50:
+            return None
+        reach = float(np.max(np.linalg.norm(points - T[:3, 3], axis=1))) + c.match_m
+        centres = vmap.occupied_centres_near(T[:3, 3], reach,
+                                             first_hit_before=vmap.frames_integrated - c.settled_frames + 1)
+        found = align_translation(points, normals, centres, max_match_m=c.match_m, ground_z_m=ground_z_m)
+        if found is None:
+            return None
+        size = float(np.linalg.norm(found.shift_m))
+        if size > c.max_shift_m or found.matched_share < c.min_matched_share or found.residual_m > c.max_residual_m:
+            self.rejected += 1
+            return Measured(found, False, np.zeros(3))
+        step = np.zeros(3)
+        if size > c.deadband_m:  # (a new array: readers on other threads see one or the other)
+            step = c.gain * found.shift_m * (1.0 - c.deadband_m / size)
+            step *= min(1.0, c.max_step_m / max(float(np.linalg.norm(step)), 1e-12))
+            self.offset_m = self.offset_m + step
+            self.largest_m = max(self.largest_m, float(np.linalg.norm(self.offset_m)))
+        self.aligned += 1
+        return Measured(found, True, found.shift_m - step)
+
+    def summary(self) -> dict:
+        return {"aligned_frames": self.aligned, "rejected_frames": self.rejected,
+                "ms_per_aligned_frame": round(1000 * self.seconds / max(self.aligned + self.rejected, 1), 1),
+                "offset_m": np.round(self.offset_m, 3).tolist(), "largest_offset_m": round(self.largest_m, 3)}
+
+
+class MapFrameLink:
+    """A vehicle link as the map sees it: positions in the map's frame (the autopilot's
+    estimate + the drift's offset), setpoints taken back to the autopilot's frame as they go
+    out. Everything else is the link's own."""
+
+    def __init__(self, link, drift: EstimateDrift):
+        object.__setattr__(self, "_link", link)
+        object.__setattr__(self, "_drift", drift)
+
+    @property
+    def position_m(self) -> np.ndarray:
+        return self._link.position_m + self._drift.offset_m
+
+    def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
+        self._link.send_setpoint_blocking(np.asarray(position_m, dtype=float) - self._drift.offset_m, velocity_m_s,
+                                          yaw_deg, acceleration_m_s2)
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    def __setattr__(self, name, value) -> None:  # (tests move a fake vehicle through this)
+        if name == "position_m":
+            value = np.asarray(value, dtype=float) - self._drift.offset_m
+        setattr(self._link, name, value)

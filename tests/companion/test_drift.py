@@ -1,0 +1,73 @@
+"""The map's frame: an estimate that wanders under the vehicle is corrected by laying its depth
+frames onto the map, and the link converts between that frame and the autopilot's."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.drift import EstimateDrift, MapFrameLink
+from mapping.depth import Intrinsics, look_at, render_depth
+from mapping.sensor_wire import DepthFrame
+from mapping.voxel_map import VoxelMap
+from tests.mapping.test_alignment import CLUTTER, _world
+
+K = Intrinsics.from_fov(160, 120, 87.0)
+
+
+def _fly(wander, frames: int = 90):
+    """Frames seen from the truth (a slow sweep past the clutter), placed by an estimate
+    that is `wander(i)` off it; each aligned, then integrated as the companion does."""
+    world = _world(CLUTTER)
+    vmap = VoxelMap(world.bounds_min, world.bounds_max, 0.1)
+    drift = EstimateDrift()
+    errors = []
+    for i in range(frames):
+        eye = np.array([1.5 + 0.01 * i, 5.0 + 0.3 * np.sin(i / 15), 1.5])
+        T = look_at(eye, eye + [1.0, 0.2 * np.cos(i / 10), -0.35])
+        depth = render_depth(world, K, T, 160, 120)
+        estimate = T.copy()
+        estimate[:3, 3] += wander(i)
+        frame = drift.placed(DepthFrame(i / 15, depth, (K.fx, K.fy, K.cx, K.cy), estimate, 0.3, 8.0), vmap,
+                             ground_z_m=0.0)
+        vmap.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
+        errors.append(wander(i) + drift.offset_m)  # where the map frame has the vehicle, less the truth
+    return drift, np.array(errors)
+
+
+def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
+    off = np.array([0.4, -0.3, 0.25])
+    # 0.55 m in 2 s, once the map has held its first frames for 2 s (a wander from the first
+    # frame on is the map's frame: what the vehicle saw first is where it is, for it).
+    drift, errors = _fly(lambda i: off * np.clip((i - 40) / 30, 0.0, 1.0), frames=120)
+    assert drift.aligned > 30 and drift.rejected <= 3
+    # The map frame holds the vehicle where it is, within the voxels' half-size and the filter's
+    # lag, where the estimate alone is 0.55 m off.
+    assert np.linalg.norm(errors[-1]) < 0.1, (drift.summary(), errors[-1])
+    assert np.max(np.linalg.norm(errors, axis=1)) < 0.15, drift.summary()
+
+
+def test_an_estimate_that_holds_true_is_left_alone():
+    drift, errors = _fly(lambda i: np.zeros(3), frames=120)
+    # (Voxel centres hold surfaces on the voxel lattice half a voxel off: the offset may take in some of that.)
+    assert np.max(np.linalg.norm(errors, axis=1)) < 0.06, drift.summary()
+
+
+class _Link:
+    def __init__(self):
+        self.position_m = np.array([1.0, 2.0, 3.0])
+        self.sent = None
+
+    def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg, acceleration_m_s2=None):
+        self.sent = np.asarray(position_m)
+
+
+def test_the_link_speaks_the_maps_frame_and_sends_in_the_autopilots():
+    drift, link = EstimateDrift(), _Link()
+    drift.offset_m = np.array([0.5, -0.5, 0.1])
+    seen = MapFrameLink(link, drift)
+    np.testing.assert_allclose(seen.position_m, [1.5, 1.5, 3.1])
+    seen.send_setpoint_blocking([2.0, 2.0, 2.0], np.zeros(3), 0.0)
+    np.testing.assert_allclose(link.sent, [1.5, 2.5, 1.9])
+    seen.position_m = np.array([0.5, -0.5, 0.1])  # a test moving the vehicle moves it in the map's frame
+    np.testing.assert_allclose(link.position_m, [0.0, 0.0, 0.0])
+    assert seen.sent is link.sent  # the rest is the link's own
