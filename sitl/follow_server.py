@@ -21,8 +21,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
-from sitl.truth import GroundTruth, TruthVehicle, camera_at_estimate
 from sitl.server import handle_signals, write_report
+from sitl.truth import GroundTruth, TruthVehicle, camera_at_estimate
 from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -131,7 +131,7 @@ class Follower:
             if self.referee is None:
                 self.referee = Referee(self.world, v)
             self.referee.check(v.world_time_s)
-        else:
+        elif self.referee is None:  # no truth yet: judged at the estimate until one comes
             if self.estimate_referee is None:
                 self.estimate_referee = Referee(self.world, v)
             self.estimate_referee.check(v.world_time_s)

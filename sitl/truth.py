@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from mapping.frames import geodetic_to_enu, yaw_ned_to_enu
+from mapping.sensor_wire import Detection
 from sitl.vehicle import VehicleState
 
 
@@ -97,8 +98,6 @@ class TruthVehicle:
 def camera_at_estimate(T_truth: np.ndarray, T_estimate: np.ndarray, detections):
     """Detections rendered from the true camera pose, placed as the vehicle would place them:
     through its estimated camera pose (a detector measures relative to the camera)."""
-    from mapping.sensor_wire import Detection
-
     to_estimate = T_estimate @ np.linalg.inv(T_truth)
     out = []
     for d in detections:
