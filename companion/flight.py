@@ -167,8 +167,10 @@ class FlightConfig:
     guard: bool = True
     # Lay every other depth frame onto the map (and the ground) and correct the autopilot's
     # wandering position estimate by what that finds (`companion.drift`): the map, the plans
-    # and the vehicle then share one frame. `align_frames = false` flies on the estimate as it is.
-    align_frames: bool = True
+    # and the vehicle then share one frame. Off by default: where the frames are placed right
+    # (rendered at the estimate) it still slipped 0.84 m on a thin scene (forest-3d, PX4), and
+    # a fresh-clone CI run had a PX4 indoor-unstructured-3d flight hit an obstacle with it on.
+    align_frames: bool = False
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
