@@ -65,9 +65,13 @@ def register_into(bsub) -> None:
                         "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
     s.add_argument("--response", choices=("px4", "ideal"), default="px4",
                    help="Trilha's SITL: the vehicle's control response (calibrated on PX4 SIH, or ideal)")
+    s.add_argument("--estimate-error", choices=("none", "px4"), default="none",
+                   help="Trilha's SITL: 'px4' flies on an estimate that wanders from the truth as PX4 SIH's does "
+                        "(the referee judges the truth)")
     s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
                    help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default; the "
                         "companion flies on PX4's estimate, as a real vehicle does) or at the estimate")
+    s.add_argument("--config", default=None, metavar="FILE", help="companion settings for every flight, TOML or JSON")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
     s.add_argument("--out", default="out/bench-flights", metavar="DIR", help="runs.csv, summary.md, reports")
     s.set_defaults(handler=run_flights)
@@ -244,6 +248,8 @@ def run_flights(args) -> int:
     if not worlds:
         raise UserError("no 3D world selected: flights need 3D worlds")
     planners = _select(args.planners, available(), "planner")
+    if args.config and not Path(args.config).is_file():
+        raise UserError(f"--config {args.config}: no such file")
     if args.autopilot == "px4":
         from companion import px4_sitl
 
@@ -255,10 +261,14 @@ def run_flights(args) -> int:
     flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
                      lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot,
                                                 judge=args.judge,
-                                                extra=() if args.autopilot == "px4" else ("--response", args.response)))
+                                                extra=(() if args.autopilot == "px4" else
+                                                       ("--response", args.response,
+                                                        "--estimate-error", args.estimate_error))
+                                                + (("--config", args.config) if args.config else ())))
     rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
     summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4"
-                        else f"Trilha's SITL ({args.response} response)")
+                        else f"Trilha's SITL ({args.response} response"
+                        + (", PX4's estimate error)" if args.estimate_error == "px4" else ")"))
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
     summary += "\n\n" + "\n".join(f"![{f.stem}]({f.name})" for f in figs)
     _write(out, rows, summary, fields=[k for k in rows[0] if k != "latencies"])

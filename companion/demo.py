@@ -37,6 +37,9 @@ def register(sub) -> None:
     p.add_argument("--wind", default="0,0,0", metavar="E,N,U", help="the SITL's mean wind, m/s")
     p.add_argument("--response", choices=("px4", "ideal"), default="px4",
                    help="the SITL vehicle's control response: calibrated on PX4 SIH (default) or ideal")
+    p.add_argument("--estimate-error", choices=("none", "px4"), default="none",
+                   help="'px4': the SITL vehicle flies on a position estimate that wanders from its truth as PX4 "
+                        "SIH's does; the camera sees and the referee judges the truth")
     p.add_argument("--gusts", type=float, default=0.0, metavar="M_S", help="the SITL's gusts (std dev), seeded")
     p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
                    help="std dev of the position the SITL reports, seeded")
@@ -61,7 +64,7 @@ def register(sub) -> None:
     _SITL_PHYSICS_DEFAULTS.update({dest: p.get_default(dest) for dest in _SITL_PHYSICS_ONLY})
 
 
-_SITL_PHYSICS_ONLY = ("speed", "wind", "gusts", "position_noise", "response")  # meaningless with --follow: refused there
+_SITL_PHYSICS_ONLY = ("speed", "wind", "gusts", "position_noise", "response", "estimate_error")  # meaningless with --follow: refused there
 _SITL_PHYSICS_DEFAULTS: dict = {}
 
 
@@ -183,7 +186,7 @@ def run(args) -> int:
         mav_url = f"udpin://127.0.0.1:{mav_port}"
         command = ["--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--speed", str(args.speed),
                    "--wind", args.wind, "--gusts", str(args.gusts), "--position-noise", str(args.position_noise),
-                   "--response", args.response]
+                   "--response", args.response, "--estimate-error", args.estimate_error]
     sitl = subprocess.Popen(
         [sys.executable, "-m", "companion", "sitl", "--world", world.path or args.world, *command,
          "--sensors", f"tcp:127.0.0.1:{sensor_port}", "--seed", str(args.seed), "--report", str(sitl_report)],

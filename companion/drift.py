@@ -18,13 +18,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from mapping.alignment import Alignment, align_translation, frame_points_and_normals
+from mapping.alignment import Alignment, align_translation, frame_points_and_normals, ground_height_shift
 from mapping.sensor_wire import DepthFrame
 
 
 @dataclass
 class DriftConfig:
-    gain: float = 0.5  # share of each accepted shift taken into the offset (a low-pass)
+    gain: float = 0.8  # share of each accepted shift taken into the offset (a low-pass)
     # Laid onto what the map has held for this many frames, not onto what the last frames
     # just put there: a map that takes in each frame where the estimate puts it wanders with
     # the estimate, and a frame is then never far off it.
@@ -36,13 +36,24 @@ class DriftConfig:
     # The most the offset moves per aligned frame: the vehicle's place in the map moves with
     # it, and so do the outer loop and the velocity feed-forward that read it (0.05 m at
     # 7.5 aligned frames a second is 0.4 m/s; PX4 SIH's estimate wandered at about 0.1 m/s).
-    max_step_m: float = 0.05
+    max_step_m: float = 0.1
     min_matched_share: float = 0.1  # (a frame into new ground matches little of it; what matches counts)
     max_residual_m: float = 0.08
     every_n_frames: int = 2  # align every n-th frame (the wander is slow: ~0.1 m/s)
     min_map_frames: int = 10  # frames integrated before there is a map to align to (beside `settled_frames`)
     stride_px: int = 6  # every n-th pixel of the frame in each direction
     match_m: float = 0.35
+    # The world axes the offset may follow. "z": only the height, which the known ground fixes
+    # in every frame that sees it; replayed over four PX4 SIH flights (estimate error from SIH's
+    # truth, scripts/drift_replay.py), following x and y as well made the map-frame error
+    # wander more in three of four worlds, not less (walls matched to the wrong wall, movers).
+    axes: str = "z"
+    # With "z" the frame is laid onto the known ground plane, not onto the map: within this
+    # of it until the offset has been measured, and again when no frame has seen the ground
+    # for `ground_lost_frames` (the estimate may have wandered off meanwhile); else within
+    # `match_m`, so that a box top or a step is not taken for the ground.
+    ground_window_m: float = 1.0
+    ground_lost_frames: int = 10
 
 
 @dataclass(frozen=True)
@@ -65,6 +76,8 @@ class EstimateDrift:
     seconds: float = 0.0  # wall time spent aligning
     _frames: int = 0
     _residual_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    _ground_seen_frame: int | None = None
+    _ground_shift_m: float = 0.0
 
     def in_map(self, frame: DepthFrame) -> DepthFrame:
         """`frame` with its camera pose moved into the map's frame."""
@@ -94,26 +107,65 @@ class EstimateDrift:
         it for every frame, before integrating it; it skips those it need not align."""
         c = self.config
         self._frames += 1
-        if self._frames % max(c.every_n_frames, 1) or vmap.frames_integrated < c.min_map_frames:
+        ground_only = c.axes == "z"
+        if self._frames % max(c.every_n_frames, 1):
+            return None
+        if ground_only and ground_z_m is None:
+            return None
+        if not ground_only and vmap.frames_integrated < c.min_map_frames:
             return None
         T = np.asarray(frame_in_map.T_world_camera, dtype=float)
         points, normals = frame_points_and_normals(frame_in_map.depth_m, frame_in_map.intrinsics, T,
-                                                   stride=c.stride_px, max_range_m=frame_in_map.max_range_m)
+                                                   stride=c.stride_px, max_range_m=frame_in_map.max_range_m,
+                                                   neighbour_px=2 if ground_only else None)
         if len(points) < 50:
             return None
+        if ground_only:
+            measured = self._fold(self._on_ground(points, normals, ground_z_m), wide=self._ground_lost())
+            if measured is not None and measured.accepted:
+                self._ground_seen_frame = self._frames
+                self._ground_shift_m = abs(float(measured.alignment.shift_m[2]))
+            return measured
         reach = float(np.max(np.linalg.norm(points - T[:3, 3], axis=1))) + c.match_m
         centres = vmap.occupied_centres_near(T[:3, 3], reach,
                                              first_hit_before=vmap.frames_integrated - c.settled_frames + 1)
-        found = align_translation(points, normals, centres, max_match_m=c.match_m, ground_z_m=ground_z_m)
+        found = align_translation(points, normals, centres, max_match_m=c.match_m, ground_z_m=ground_z_m,
+                                  free_axes=tuple(axis in c.axes for axis in "xyz"))
+        return self._fold(found)
+
+    def _ground_lost(self) -> bool:
+        """True until the offset has caught up with the ground (the last measured shift well
+        inside `match_m`), or when no frame has seen the ground for a while."""
+        return self._ground_seen_frame is None or self._ground_shift_m > 0.5 * self.config.match_m or \
+            self._frames - self._ground_seen_frame > self.config.ground_lost_frames
+
+    def _on_ground(self, points: np.ndarray, normals: np.ndarray, ground_z_m: float) -> Alignment | None:
+        c = self.config
+        window = c.ground_window_m if self._ground_lost() else c.match_m
+        fit = ground_height_shift(points, normals, ground_z_m, window_m=window)
+        if fit is None:
+            return None
+        return Alignment(np.array([0.0, 0.0, fit.shift_z_m]), fit.points, fit.points / len(points), fit.spread_m,
+                         np.array([[0.0, 0.0, 1.0]]))
+
+    def _fold(self, found: Alignment | None, wide: bool = False) -> "Measured | None":
+        """Take an accepted measured shift into the offset (in part: a low-pass). On the
+        ground (`c.axes == "z"`) what counts is how much ground was seen, not its share of
+        the view, and there is no deadband: a measured plane has no voxel-centre bias."""
+        c = self.config
         if found is None:
             return None
+        ground = c.axes == "z"
         size = float(np.linalg.norm(found.shift_m))
-        if size > c.max_shift_m or found.matched_share < c.min_matched_share or found.residual_m > c.max_residual_m:
+        max_shift = c.ground_window_m if wide else c.max_shift_m
+        min_share = 0.0 if ground else c.min_matched_share
+        deadband = 0.0 if ground else c.deadband_m
+        if size > max_shift or found.matched_share < min_share or found.residual_m > c.max_residual_m:
             self.rejected += 1
             return Measured(found, False, np.zeros(3))
         step = np.zeros(3)
-        if size > c.deadband_m:  # (a new array: readers on other threads see one or the other)
-            step = c.gain * found.shift_m * (1.0 - c.deadband_m / size)
+        if size > deadband:  # (a new array: readers on other threads see one or the other)
+            step = c.gain * found.shift_m * (1.0 - deadband / size)
             step *= min(1.0, c.max_step_m / max(float(np.linalg.norm(step)), 1e-12))
             self.offset_m = self.offset_m + step
             self.largest_m = max(self.largest_m, float(np.linalg.norm(self.offset_m)))

@@ -34,18 +34,21 @@ class Alignment:
 
 
 def frame_points_and_normals(depth_m: np.ndarray, intrinsics, T_world_camera: np.ndarray, stride: int = 4,
-                             max_range_m: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+                             max_range_m: float = 8.0, neighbour_px: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """World points of every `stride`-th pixel of a depth image, with their surface normals
-    from the neighbouring pixels (the image is organised: no neighbour search needed).
-    Pixels at a depth edge (neighbours more than 10% of the depth apart) are left out."""
+    from the pixels `neighbour_px` away (default `stride`; the image is organised: no
+    neighbour search needed).
+    Pixels at a depth edge (neighbours more than 10% of the depth apart) are left out; near
+    neighbours keep the ground seen at a grazing angle from a low vehicle, whose depth grows
+    fast from row to row (with 6 px, nothing beyond 1.1 m of it was left at 0.4 m up)."""
     K = Intrinsics.parse(intrinsics)
     depth = np.asarray(depth_m, dtype=float)
     h, w = depth.shape
     rays = K.rays(w, h)
     z = np.where(np.isfinite(depth) & (depth > 0) & (depth <= max_range_m), depth, np.nan)
     pts = rays * z[..., None]  # camera frame, NaN where there is no return
-    s = stride
-    vs, us = np.arange(s, h - s, s), np.arange(s, w - s, s)
+    s = stride if neighbour_px is None else max(1, min(neighbour_px, stride))
+    vs, us = np.arange(stride, h - s, stride), np.arange(stride, w - s, stride)
     if not len(vs) or not len(us):
         return np.zeros((0, 3)), np.zeros((0, 3))
     c = pts[vs][:, us]
@@ -91,27 +94,30 @@ def _matches(pts, nrm, shift, centres, tree, max_match_m: float, ground_z_m: flo
 
 def align_translation(points_m: np.ndarray, normals: np.ndarray, map_centres_m: np.ndarray,
                       max_match_m: float = 0.3, iterations: int = 6, min_axis_share: float = 0.05,
-                      ground_z_m: float | None = None) -> Alignment | None:
+                      ground_z_m: float | None = None, free_axes=(True, True, True)) -> Alignment | None:
     """The translation that lays `points_m` (with their unit `normals`) onto the voxel centres
     `map_centres_m` (and onto the ground plane z = `ground_z_m`, if given: the world's ground
     is known, and a map keeps no voxels below its floor), by point-to-plane least squares over
     nearest neighbours within `max_match_m`, along only the directions the normals constrain
     (an eigen-direction of sum(n n^T) holding at least `min_axis_share` of the matched
-    points' weight). None when too little matches."""
+    points' weight), and only along the world axes `free_axes` lets move (the others stay 0).
+    None when too little matches."""
     pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
     nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
     centres = np.asarray(map_centres_m, dtype=float).reshape(-1, 3)
     if not len(pts) or (not len(centres) and ground_z_m is None):
         return None
     tree = cKDTree(centres) if len(centres) else None
+    free = np.asarray(free_axes, dtype=float)
     shift = np.zeros(3)
     axes = np.zeros((0, 3))
     for _ in range(iterations):
         n, r, ok = _matches(pts, nrm, shift, centres, tree, max_match_m, ground_z_m)
         if ok.sum() < MIN_MATCHES:
             return None
-        A = n.T @ n
-        b = n.T @ r
+        J = n * free  # how a shift along each free axis moves each point-to-plane residual
+        A = J.T @ J
+        b = J.T @ r
         eigval, eigvec = np.linalg.eigh(A)
         keep = eigval >= min_axis_share * len(n)
         axes = eigvec[:, keep].T
@@ -124,3 +130,45 @@ def align_translation(points_m: np.ndarray, normals: np.ndarray, map_centres_m: 
     if ok.sum() < MIN_MATCHES:
         return None
     return Alignment(shift, int(ok.sum()), float(ok.mean()), float(np.sqrt(np.mean(r * r))), axes)
+
+
+@dataclass(frozen=True)
+class GroundFit:
+    shift_z_m: float  # add to the frame's heights to lay its ground on the known ground plane
+    points: int  # frame points taken as ground
+    spread_m: float  # RMS of their heights about the fitted plane, after the shift
+
+
+def ground_height_shift(points_m: np.ndarray, normals: np.ndarray, ground_z_m: float, window_m: float = 1.0,
+                        bin_m: float = 0.05, min_points: int = 30) -> GroundFit | None:
+    """How far up or down a frame must move for its ground to lie on the known ground plane
+    z = `ground_z_m`: from its level points (normals within 25 deg of vertical) within
+    `window_m` of that plane, the lowest dense layer of heights (a histogram bin holding at
+    least a third of the densest one's points: nothing level lies below the ground, while a
+    box top or a step above it may hold more of the view), refined by the mean of the
+    heights near it.
+
+    Why not the voxel map: a frame laid onto floor voxels that an earlier, wandered estimate
+    put there keeps that error for good (replayed: 0.7 m of height error took 10 s to leave);
+    the ground itself does not move. None when the frame sees too little of it."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=float).reshape(-1, 3)
+    if not len(pts):
+        return None
+    dz = ground_z_m - pts[:, 2]
+    level = (np.abs(nrm[:, 2]) >= 0.9) & (np.abs(dz) <= window_m)
+    if level.sum() < min_points:
+        return None
+    d = dz[level]
+    edges = np.arange(-window_m, window_m + bin_m, bin_m)
+    counts, edges = np.histogram(d, bins=edges)
+    dense = np.flatnonzero(counts >= max(min_points, counts.max() / 3))
+    if not len(dense):
+        return None
+    peak = int(dense[-1])  # the largest dz: the lowest layer
+    centre = 0.5 * (edges[peak] + edges[peak + 1])
+    near = d[np.abs(d - centre) <= 2 * bin_m]
+    if len(near) < min_points:
+        return None
+    shift = float(np.mean(near))
+    return GroundFit(shift, int(len(near)), float(np.sqrt(np.mean((near - shift) ** 2))))

@@ -34,6 +34,9 @@ def register(sub) -> None:
     p.add_argument("--response", choices=("px4", "ideal"), default="px4",
                    help="the vehicle's control response: calibrated on PX4 SIH (default: gains, limits and the "
                         "estimate's wander), or the ideal one that follows setpoints within centimetres")
+    p.add_argument("--estimate-error", choices=("none", "px4"), default="none",
+                   help="'px4': the vehicle flies on a position estimate that stands off and wanders from its truth "
+                        "as PX4 SIH's EKF does (fitted on PX4 flights); the referee judges the truth")
     p.add_argument("--report", default=None, metavar="FILE", help="write the referee's JSON report here at exit")
     p.add_argument("--log", default=None, metavar="FILE", help="JSON-lines ground-truth log (10 Hz)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
@@ -48,7 +51,7 @@ def register(sub) -> None:
 
 # What only Trilha's own physics uses: given with --follow, it would do nothing, so it is refused.
 _PHYSICS_ONLY = ("mavlink", "gcs", "no_camera", "speed", "home", "log", "duration", "wait_for_sensors", "wind",
-                 "gusts", "position_noise")
+                 "gusts", "position_noise", "estimate_error")
 _PHYSICS_DEFAULTS: dict = {}
 
 
@@ -115,7 +118,7 @@ def run(args) -> int:
                         seed=args.seed, report=args.report, log=args.log, camera=not args.no_camera, renderer=args.renderer,
                         duration_s=args.duration, wait_for_sensors=args.wait_for_sensors,
                         wind_m_s=wind, gust_m_s=args.gusts, position_noise_m=args.position_noise,
-                        response=args.response)
+                        response=args.response, estimate_error=args.estimate_error)
     try:
         report = asyncio.run(Sitl(world, config).run())
     except OSError as exc:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -22,7 +22,7 @@ from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
 from sitl.server import handle_signals, write_report
-from sitl.truth import GroundTruth, TruthVehicle, camera_at_estimate
+from sitl.truth import GroundTruth, TruthTrack, TruthVehicle, capture_at_estimate
 from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
@@ -65,9 +65,7 @@ class Follower:
         self.truth_parser = mavlink.MAVLink(None)
         self.truth_parser.robust_parsing = True
         self._truth_wall: float | None = None
-        self._estimate_errors: list[float] = []
-        # world time s, truth xyz, estimate xyz, truth velocity xyz, estimate velocity xyz (world ENU)
-        self._truth_track: list[list[float]] = []
+        self.truth_track = TruthTrack()
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
         self.link: UdpLink | None = None
@@ -148,14 +146,7 @@ class Follower:
             if self.referee is None:
                 self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle))
             self.referee.check(self.vehicle.world_time_s)
-            self._truth_track.append([round(self.vehicle.world_time_s, 3),
-                                      *np.round(self.truth.state.position_m, 3).tolist(),
-                                      *np.round(self.vehicle.state.position_m, 3).tolist(),
-                                      *np.round(self.truth.state.velocity_m_s, 3).tolist(),
-                                      *np.round(self.vehicle.state.velocity_m_s, 3).tolist()])
-            if not self.vehicle.state.on_ground:
-                self._estimate_errors.append(float(np.linalg.norm(self.vehicle.state.position_m
-                                                                  - self.truth.state.position_m)))
+            self.truth_track.add(self.vehicle.world_time_s, self.truth.state, self.vehicle.state)
 
     def _truth_is_fresh(self) -> bool:
         return self._truth_wall is not None and time.monotonic() - self._truth_wall < TRUTH_FRESH_S
@@ -164,11 +155,7 @@ class Follower:
         if self.camera is None or self.sensor_server is None or not self.sensor_server.has_clients():
             return
         if self._truth_is_fresh():
-            # Seen from where the vehicle is, placed where it thinks it is.
-            depth, detections = self.camera.capture(self.truth.state, self.vehicle.world_time_s)
-            at_estimate = self.camera.pose(self.vehicle.state)
-            items = camera_at_estimate(depth.T_world_camera, at_estimate, detections.items)
-            captured = (replace(depth, T_world_camera=at_estimate), replace(detections, items=items))
+            captured = capture_at_estimate(self.camera, self.truth.state, self.vehicle.state, self.vehicle.world_time_s)
         else:
             captured = self.camera.capture(self.vehicle.state, self.vehicle.world_time_s)
         frame = self.vehicle.to_local(captured)
@@ -266,11 +253,8 @@ class Follower:
                 f"the estimate: no ground truth arrived at {self.config.truth}"
             if self.referee is not None:  # the collisions seen at the truth
                 out["events"] = self.vehicle.events + self.referee.ap.events
-            errors = np.asarray(self._estimate_errors)
-            out["estimate_error_m"] = None if not len(errors) else {
-                "p50": round(float(np.percentile(errors, 50)), 3), "p95": round(float(np.percentile(errors, 95)), 3),
-                "max": round(float(errors.max()), 3), "samples": int(len(errors))}
-            out["truth_track"] = self._truth_track
+            out["estimate_error_m"] = self.truth_track.error_summary()
+            out["truth_track"] = self.truth_track.rows
         return out
 
     def _write_report(self) -> dict:

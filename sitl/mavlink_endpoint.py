@@ -18,6 +18,7 @@ from mapping.frames import enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_to_
 from sitl.autopilot import (ACCEPTED, DENIED, HOLD, LAND, MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, OFFBOARD, POSCTL, RTL,
                             SUB_LAND, SUB_LOITER, SUB_RTL, SUB_TAKEOFF, TAKEOFF, UNSUPPORTED, Autopilot, Mode,
                             Sticks)
+from sitl.estimate_error import EstimateError
 from sitl.vehicle import Setpoint
 
 SYSTEM_ID, COMPONENT_ID = 1, 1
@@ -85,8 +86,11 @@ class MavlinkEndpoint:
 
     def __init__(self, autopilot: Autopilot, home_lat_lon_alt: tuple[float, float, float],
                  on_log: Callable[[str], None] | None = None, position_noise_m: float = 0.0,
-                 rng: np.random.Generator | None = None):
+                 rng: np.random.Generator | None = None, estimate_error: EstimateError | None = None):
         self.ap = autopilot
+        # The estimator between the controller and the world: reported = truth + error, and
+        # absolute position targets are flown at target - error (None: the truth is reported).
+        self.estimate_error = estimate_error
         self.position_noise_m = position_noise_m  # std dev of the reported position (seeded)
         self.rng = rng or np.random.default_rng(0)
         self.home = home_lat_lon_alt
@@ -276,7 +280,7 @@ class MavlinkEndpoint:
             up = alt if relative else alt - alt0
         yaw_deg = msg.param4
         yaw = yaw_ned_to_enu(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
-        return self.ap.reposition(np.array([east, north, up]), yaw)
+        return self.ap.reposition(np.array([east, north, up]) - self._estimate_offset(), yaw)  # NaN stays NaN
 
     def _setpoint(self, msg) -> None:
         if msg.target_system not in (0, SYSTEM_ID):
@@ -305,6 +309,8 @@ class MavlinkEndpoint:
         pos = vec(_IGNORE_POS, msg.x, msg.y, msg.z)
         if body and pos is not None:
             pos = pos + self.ap.state.position_m
+        elif pos is not None:
+            pos = pos - self._estimate_offset()
         sp = Setpoint(
             position_m=pos,
             velocity_m_s=vec(_IGNORE_VEL, msg.vx, msg.vy, msg.vz),
@@ -340,14 +346,17 @@ class MavlinkEndpoint:
         return [self._pack(self.mav.statustext_encode(severity, chunk, self._statustext_id, seq))
                 for seq, chunk in enumerate(chunks)]
 
+    def _estimate_offset(self) -> np.ndarray:
+        return self.estimate_error.offset_m if self.estimate_error is not None else np.zeros(3)
+
     def _reported_position(self) -> np.ndarray:
-        p = self.ap.state.position_m
+        p = self.ap.state.position_m + self._estimate_offset()
         if self.position_noise_m > 0:
             p = p + self.rng.standard_normal(3) * self.position_noise_m
         return p
 
-    def _global(self) -> tuple[int, int, int]:
-        lat, lon, alt = enu_to_geodetic(self._reported_position(), self.home)
+    def _global(self, reported_enu: np.ndarray) -> tuple[int, int, int]:
+        lat, lon, alt = enu_to_geodetic(reported_enu, self.home)
         return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
 
     def message(self, name: str) -> bytes:
@@ -372,10 +381,11 @@ class MavlinkEndpoint:
             pn, vn = enu_to_ned(self._reported_position()), enu_to_ned(ap.reported_velocity_m_s)
             return self._pack(m.local_position_ned_encode(t_ms, *pn, *vn))
         if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self._global()
+            reported = self._reported_position()
+            lat, lon, alt = self._global(reported)
             vn = enu_to_ned(ap.reported_velocity_m_s) * 100
             hdg = int(math.degrees(yaw_enu_to_ned(s.yaw_rad)) % 360 * 100)
-            return self._pack(m.global_position_int_encode(t_ms, lat, lon, alt, int(s.position_m[2] * 1000),
+            return self._pack(m.global_position_int_encode(t_ms, lat, lon, alt, int(reported[2] * 1000),
                                                            int(vn[0]), int(vn[1]), int(vn[2]), hdg))
         if name == "HOME_POSITION":
             lat0, lon0, alt0 = self.home

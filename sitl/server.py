@@ -19,8 +19,10 @@ import numpy as np
 
 from mapping.world import World
 from sitl.autopilot import Autopilot
+from sitl.estimate_error import ESTIMATE_ERRORS, EstimateError
 from sitl.mavlink_endpoint import MavlinkEndpoint
 from sitl.referee import Referee
+from sitl.truth import TruthTrack, capture_at_estimate
 from sitl.udp_link import UdpLink, parse_udp  # noqa: F401  (parse_udp: for the CLI)
 
 PHYSICS_DT_S = 0.004
@@ -46,6 +48,7 @@ class SitlConfig:
     gust_m_s: float = 0.0  # standard deviation of the gusts around it
     position_noise_m: float = 0.0  # std dev of the position the vehicle reports (seeded)
     response: str = "px4"  # the vehicle's control response: "px4" (calibrated on PX4 SIH) or "ideal"
+    estimate_error: str = "none"  # "px4": it flies on an estimate that wanders from its truth as PX4 SIH's does
 
 
 def handle_signals(stop: asyncio.Event, on_report=None) -> None:
@@ -93,9 +96,13 @@ class Sitl:
         from sitl.vehicle import RESPONSES
 
         self.autopilot = Autopilot(world.start, RESPONSES[config.response], rng=np.random.default_rng(config.seed + 7919))
+        error = ESTIMATE_ERRORS[config.estimate_error]
+        self.estimate_error = None if error.is_zero else EstimateError(error, np.random.default_rng(config.seed + 104729))
         self.endpoint = MavlinkEndpoint(self.autopilot, config.home, on_log=self._log_line,
-                                        position_noise_m=config.position_noise_m, rng=self.rng)
+                                        position_noise_m=config.position_noise_m, rng=self.rng,
+                                        estimate_error=self.estimate_error)
         self.referee = Referee(world, self.autopilot)
+        self.truth_track = TruthTrack()
         self.links: list[UdpLink] = []
         self.wind = Wind(np.array(config.wind_m_s, dtype=float), config.gust_m_s, self.rng)
         self.camera = None
@@ -179,12 +186,16 @@ class Sitl:
             budget_end = time.monotonic() + 0.02  # keep the sockets served
             while ap.time_s < target and time.monotonic() < budget_end:
                 ap.update(PHYSICS_DT_S, self.wind.sample(PHYSICS_DT_S))
+                if self.estimate_error is not None:
+                    self.estimate_error.step(PHYSICS_DT_S)
                 self.referee.check(ap.time_s)
                 self._broadcast(self.endpoint.pending(ap.time_s))
                 if ap.time_s >= next_log:
                     next_log = ap.time_s + 0.1
                     if log_file:
                         log_file.write(json.dumps(self.referee.log_record()) + "\n")
+                    if self.estimate_error is not None:
+                        self.truth_track.add(ap.time_s, ap.state, self._estimated_state())
                 if ap.time_s >= next_frame:
                     next_frame = ap.time_s + camera_period
                     await self._sensor_frame()
@@ -196,9 +207,19 @@ class Sitl:
     async def _sensor_frame(self) -> None:
         if self.camera is None or self.sensor_server is None or not self.sensor_server.has_clients():
             return
-        frame = self.camera.capture(self.autopilot.state, self.autopilot.time_s)
+        truth = self.autopilot.state
+        if self.estimate_error is None:
+            frame = self.camera.capture(truth, self.autopilot.time_s)
+        else:
+            frame = capture_at_estimate(self.camera, truth, self._estimated_state(), self.autopilot.time_s)
         self.frames_rendered += 1
         await self.sensor_server.publish(frame)
+
+    def _estimated_state(self):
+        """The vehicle as its estimator has it: the truth moved by the estimate's error."""
+        estimate = self.autopilot.state.copy()
+        estimate.position_m = estimate.position_m + self.estimate_error.offset_m
+        return estimate
 
     def report(self) -> dict:
         wall = max(time.monotonic() - self.wall_started, 1e-9)
@@ -207,4 +228,8 @@ class Sitl:
         out["depth_frames_sent"] = self.frames_rendered
         c = self.endpoint.counters
         out["mavlink"] = {"received": c.received, "bad_data": c.bad_data, "unknown": c.unknown, "ignored": c.ignored}
+        if self.estimate_error is not None:  # the referee judges the truth; the vehicle flew on the estimate
+            out["judged_at"] = "truth"
+            out["estimate_error_m"] = self.truth_track.error_summary()
+            out["truth_track"] = self.truth_track.rows
         return out

@@ -12,6 +12,7 @@ taken where the vehicle stood at boot, which is the follower's local origin in t
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -93,6 +94,38 @@ class TruthVehicle:
     def crash(self, text: str) -> None:
         self.crashed = True
         self.events.append(text)
+
+
+class TruthTrack:
+    """Truth beside estimate over a flight: the rows a report carries and the estimate's error."""
+
+    def __init__(self):
+        # world time s, truth xyz, estimate xyz, truth velocity xyz, estimate velocity xyz (world ENU)
+        self.rows: list[list[float]] = []
+        self._airborne_errors_m: list[float] = []
+
+    def add(self, time_s: float, truth: VehicleState, estimate: VehicleState) -> None:
+        self.rows.append([round(time_s, 3), *np.round(truth.position_m, 3).tolist(),
+                          *np.round(estimate.position_m, 3).tolist(), *np.round(truth.velocity_m_s, 3).tolist(),
+                          *np.round(estimate.velocity_m_s, 3).tolist()])
+        if not estimate.on_ground:
+            self._airborne_errors_m.append(float(np.linalg.norm(estimate.position_m - truth.position_m)))
+
+    def error_summary(self) -> dict | None:
+        """The estimate's distance from the truth while airborne: p50, p95, max (m)."""
+        errors = np.asarray(self._airborne_errors_m)
+        if not len(errors):
+            return None
+        return {"p50": round(float(np.percentile(errors, 50)), 3), "p95": round(float(np.percentile(errors, 95)), 3),
+                "max": round(float(errors.max()), 3), "samples": int(len(errors))}
+
+
+def capture_at_estimate(camera, truth_state: VehicleState, estimate_state: VehicleState, time_s: float):
+    """A depth frame and detections seen from where the vehicle is, placed where it thinks it is."""
+    depth, detections = camera.capture(truth_state, time_s)
+    at_estimate = camera.pose(estimate_state)
+    items = camera_at_estimate(depth.T_world_camera, at_estimate, detections.items)
+    return replace(depth, T_world_camera=at_estimate), replace(detections, items=items)
 
 
 def camera_at_estimate(T_truth: np.ndarray, T_estimate: np.ndarray, detections):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.drift import EstimateDrift, MapFrameLink
+from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from mapping.depth import Intrinsics, look_at, render_depth
 from mapping.sensor_wire import DepthFrame
 from mapping.voxel_map import VoxelMap
@@ -14,12 +14,12 @@ from tests.mapping.test_alignment import CLUTTER, _world
 K = Intrinsics.from_fov(160, 120, 87.0)
 
 
-def _fly(wander, frames: int = 90):
+def _fly(wander, frames: int = 90, config: DriftConfig | None = None):
     """Frames seen from the truth (a slow sweep past the clutter), placed by an estimate
     that is `wander(i)` off it; each aligned, then integrated as the companion does."""
     world = _world(CLUTTER)
     vmap = VoxelMap(world.bounds_min, world.bounds_max, 0.1)
-    drift = EstimateDrift()
+    drift = EstimateDrift(config or DriftConfig())
     errors = []
     for i in range(frames):
         eye = np.array([1.5 + 0.01 * i, 5.0 + 0.3 * np.sin(i / 15), 1.5])
@@ -34,11 +34,22 @@ def _fly(wander, frames: int = 90):
     return drift, np.array(errors)
 
 
+def test_a_height_that_wanders_is_held_on_the_ground_and_the_rest_left_alone():
+    off = np.array([0.4, -0.3, 0.6])
+    # The default follows the height only, onto the known ground: from the first frame, and
+    # whatever the estimate's height was then (the ground does not move with it).
+    drift, errors = _fly(lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0), frames=120)
+    assert drift.aligned > 30 and drift.rejected <= 3, drift.summary()
+    assert np.all(np.abs(errors[20:, 2]) < 0.05), (drift.summary(), errors[:, 2])
+    np.testing.assert_allclose(errors[-1, :2], off[:2])  # x and y: not followed
+
+
 def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
     off = np.array([0.4, -0.3, 0.25])
     # 0.55 m in 2 s, once the map has held its first frames for 2 s (a wander from the first
     # frame on is the map's frame: what the vehicle saw first is where it is, for it).
-    drift, errors = _fly(lambda i: off * np.clip((i - 40) / 30, 0.0, 1.0), frames=120)
+    drift, errors = _fly(lambda i: off * np.clip((i - 40) / 30, 0.0, 1.0), frames=120,
+                         config=DriftConfig(axes="xyz", gain=0.5, max_step_m=0.05))
     assert drift.aligned > 30 and drift.rejected <= 3
     # The map frame holds the vehicle where it is, within the voxels' half-size and the filter's
     # lag, where the estimate alone is 0.55 m off.
@@ -47,7 +58,15 @@ def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
 
 
 def test_an_estimate_that_holds_true_is_left_alone():
+    drift, errors = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(axes="xyz"))
+    # (Voxel centres hold surfaces on the voxel lattice half a voxel off: the offset may take in some of that.)
+    assert np.max(np.linalg.norm(errors, axis=1)) < 0.06, drift.summary()
     drift, errors = _fly(lambda i: np.zeros(3), frames=120)
+    assert np.max(np.abs(errors[:, 2])) < 0.02, drift.summary()
+
+
+def test_an_estimate_that_holds_true_is_left_alone_by_all_three_axes():
+    drift, errors = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(axes="xyz"))
     # (Voxel centres hold surfaces on the voxel lattice half a voxel off: the offset may take in some of that.)
     assert np.max(np.linalg.norm(errors, axis=1)) < 0.06, drift.summary()
 

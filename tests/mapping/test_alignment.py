@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapping.alignment import align_translation, frame_points_and_normals
+from mapping.alignment import align_translation, frame_points_and_normals, ground_height_shift
 from mapping.depth import Intrinsics, look_at, render_depth
 from mapping.voxel_map import VoxelMap
 from mapping.world import parse_world
@@ -81,3 +81,15 @@ def test_nothing_to_match_is_no_alignment():
     points, normals = _frame_off_by(world, [2.5, 5.0, 1.5], np.zeros(3))
     assert align_translation(points, normals, np.zeros((0, 3))) is None
     assert align_translation(points, normals, np.array([[100.0, 100.0, 100.0]])) is None
+
+
+def test_the_ground_is_the_lowest_level_layer_not_the_biggest():
+    rng = np.random.default_rng(3)
+    up = np.tile([0.0, 0.0, 1.0], (600, 1))
+    ground = np.c_[rng.uniform(0, 5, (200, 2)), 0.4 + rng.normal(0, 0.01, 200)]  # placed 0.4 m high
+    box_top = np.c_[rng.uniform(0, 5, (400, 2)), 0.9 + rng.normal(0, 0.01, 400)]  # more of the view
+    fit = ground_height_shift(np.r_[ground, box_top], up, ground_z_m=0.0, window_m=1.0)
+    assert abs(fit.shift_z_m + 0.4) < 0.01 and fit.points >= 190
+    walls = np.c_[rng.uniform(0, 5, (600, 2)), rng.uniform(-0.5, 0.5, 600)]
+    assert ground_height_shift(walls, np.tile([1.0, 0.0, 0.0], (600, 1)), ground_z_m=0.0) is None  # nothing level
+    assert ground_height_shift(box_top, up[:400], ground_z_m=0.0, window_m=0.35) is None  # out of the window
