@@ -165,12 +165,12 @@ class FlightConfig:
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
     # away from it, and replan. `guard = false` turns it off.
     guard: bool = True
-    # Lay every other depth frame onto the map (and the ground) and correct the autopilot's
-    # wandering position estimate by what that finds (`companion.drift`): the map, the plans
-    # and the vehicle then share one frame. Off by default: where the frames are placed right
-    # (rendered at the estimate) it still slipped 0.84 m on a thin scene (forest-3d, PX4), and
-    # a fresh-clone CI run had a PX4 indoor-unstructured-3d flight hit an obstacle with it on.
-    align_frames: bool = False
+    # Lay every other depth frame onto the ground and correct the autopilot's wandering height
+    # estimate by what that finds (`companion.drift`, `DriftConfig.axes = "z"`): the map, the
+    # plans and the vehicle then share one height, the ground's. (Following x and y on the
+    # map as well slipped 0.84 m on a thin scene, forest-3d on PX4, and replayed over PX4's
+    # estimate errors it made the horizontal wander worse: it is not done.)
+    align_frames: bool = True
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -1572,6 +1572,7 @@ class Flight:
         self.trajectory, self.trajectory_t0, self.hold_point = None, now, spot.point_m.copy()
         self._stream.publish(Reference(traj, now, yaw_deg=self._yaw))
         self._stream.start()
+        mapping = asyncio.create_task(self._map_while_descending())
         try:
             deadline = now + traj.duration_s + LANDING_SETTLE_S
             while self.clock.now() < deadline:
@@ -1583,7 +1584,23 @@ class Flight:
                     break
                 await self.clock.sleep(self._stream.period_s)
         finally:
+            mapping.cancel()
             self._stream.stop()
+
+    async def _map_while_descending(self) -> None:
+        """Go on placing depth frames while the controlled descent flies (the mapping job
+        ends with the mission): the estimate's height wanders on the way down as it did on
+        the way there, and the map's frame, by the ground, is what the descent's setpoints
+        are in. Frozen instead, the SITL on PX4's estimate error handed over to the
+        autopilot's landing 0.2-0.5 m lower than it meant, at the robot's radius off the floor."""
+        while True:
+            await self._frame_ready.wait()
+            self._frame_ready.clear()
+            pending, self._pending_frame = self._pending_frame, None
+            if pending is None:
+                continue
+            async with self._map_lock:
+                await asyncio.to_thread(self._integrate_and_check, pending[0], False)
 
     # --- the whole flight ------------------------------------------------------------
 

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 
@@ -75,3 +76,30 @@ def test_demo_refuses_a_bad_mission(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "waypoints[0]" in out.stderr and "speed_m_s" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_map_frame_holds_a_wandering_height_on_the_ground(tmp_path):
+    """The SITL vehicle flies on an estimate that stands off and wanders from its truth as
+    PX4 SIH's does (`--estimate-error px4`): the camera sees from the truth, the companion
+    places what it sees by the estimate, the referee judges the truth. The height of the
+    map's frame (estimate + offset) stays on the truth's, where the estimate's does not.
+    (Collisions are not asserted here: the horizontal wander is not corrected, see issue 17.)"""
+    report = tmp_path / "report.json"
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d",
+                          "--speed", "3", "--estimate-error", "px4", "--seed", "1", "--report", str(report), "--png", ""],
+                         capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert report.exists(), out.stderr[-3000:]
+    data = json.loads(report.read_text())
+    referee = json.loads((tmp_path / "report-referee.json").read_text())
+    assert referee["judged_at"] == "truth"
+    assert data["frame_alignment"]["aligned_frames"] > 100, data["frame_alignment"]
+    track = np.array(referee["truth_track"], dtype=float)
+    offsets = np.array(data["frame_offsets"], dtype=float)
+    airborne = track[track[:, 3] > 0.5]
+    t = airborne[:, 0]
+    height_error = airborne[:, 6] - airborne[:, 3]  # estimate less truth
+    offset_z = np.interp(t, offsets[:, 0], offsets[:, 3])
+    late = t > offsets[0, 0] + 2.0  # once the first offsets are in
+    assert np.median(np.abs(height_error[late])) > 0.15, "the estimate did not wander: nothing was tested"
+    assert np.median(np.abs(height_error[late] + offset_z[late])) < 0.1
+    assert np.percentile(np.abs(height_error[late] + offset_z[late]), 95) < 0.3
