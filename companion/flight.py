@@ -171,6 +171,9 @@ class FlightConfig:
     # map as well slipped 0.84 m on a thin scene, forest-3d on PX4, and replayed over PX4's
     # estimate errors it made the horizontal wander worse: it is not done.)
     align_frames: bool = True
+    # Kept from the operating area's sides and ceiling beyond the planning margin: they are
+    # known only through the position estimate (`within_area_margin`).
+    area_margin_m: float = 0.3
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -301,6 +304,33 @@ class PlannedPath(NamedTuple):
     turn_back_points: int = 0
 
 
+def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
+    """`config` with the operating area's sides and ceiling moved in by `area_margin_m` (the
+    floor stays: the camera sees the ground, and the height is corrected by it), but never
+    past a point of `keep_inside` (the waypoints, the vehicle's start) less the robot radius
+    and 0.2 m: a mission whose goal lies near a face can still reach it.
+
+    Why: no camera sees the area's faces; the vehicle knows where they are only as well as
+    it knows where it is, and PX4 SIH's estimate stands off its truth by 0.2-0.5 m across
+    (boot offset and wander), so plans that kept the tracking margin from a face took the
+    vehicle over it, by the truth (5 of 16 PX4 flights at 17e35d6, to -0.58 m; one at
+    dbfe507, 0.012 m short of it, in cruise)."""
+    margin = float(config.area_margin_m)
+    if margin <= 0:
+        return config
+    lo = np.asarray(config.bounds_min, dtype=float).copy()
+    hi = np.asarray(config.bounds_max, dtype=float).copy()
+    points = np.array([p for p in keep_inside if np.all(np.isfinite(p))], dtype=float).reshape(-1, 3)
+    spare = config.robot_radius_m + 0.2
+    for axis in range(3):
+        room_lo = (points[:, axis].min() - lo[axis] - spare) if len(points) else margin
+        room_hi = (hi[axis] - points[:, axis].max() - spare) if len(points) else margin
+        if axis < 2:
+            lo[axis] += float(np.clip(room_lo, 0.0, margin))
+        hi[axis] -= float(np.clip(room_hi, 0.0, margin))
+    return dataclasses.replace(config, bounds_min=tuple(lo), bounds_max=tuple(hi))
+
+
 class Flight:
     def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land",
                  prior_points: np.ndarray | None = None):
@@ -309,8 +339,9 @@ class Flight:
         `self.link` is `link` as the map's frame sees it (`companion.drift`)."""
         self.drift = EstimateDrift()
         self.link = MapFrameLink(link, self.drift)
-        self.config = config
         goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
+        config = within_area_margin(config, [*goals, np.asarray(getattr(link, "position_m", goals[0]), dtype=float)])
+        self.config = config
         self.waypoints = [g for g in goals]
         self.waypoint_index = 0
         self.goal = self.waypoints[0]

@@ -129,3 +129,17 @@ def test_the_guard_does_not_stop_a_steady_vehicle_where_nowhere_has_more_room():
     link.velocity_m_s = np.array([0.6, 0.0, 0.0])
     f._guard(1.2)
     assert f.log.guard_trips == 2
+
+
+def test_the_areas_sides_and_ceiling_are_kept_further_off_but_not_past_a_goal():
+    from companion.flight import FlightConfig, within_area_margin
+
+    c = FlightConfig(bounds_min=(0.0, 0.0, 0.0), bounds_max=(20.0, 10.0, 5.0), robot_radius_m=0.3, area_margin_m=0.3)
+    inner = within_area_margin(c, [np.array([2.0, 4.0, 0.1]), np.array([19.0, 9.0, 3.0])])
+    np.testing.assert_allclose(inner.bounds_min, [0.3, 0.3, 0.0])  # the floor stays
+    np.testing.assert_allclose(inner.bounds_max, [19.7, 9.7, 4.7])
+    near = within_area_margin(c, [np.array([2.0, 4.0, 0.1]), np.array([19.6, 9.0, 4.6])])
+    # a goal 0.4 m from the east face and the ceiling: they move in only as far as it allows
+    np.testing.assert_allclose(near.bounds_max, [20.0, 9.7, 5.0])
+    assert within_area_margin(FlightConfig(bounds_min=(0, 0, 0), bounds_max=(9, 9, 9), area_margin_m=0.0), []) \
+        .bounds_max == (9, 9, 9)
