@@ -54,6 +54,28 @@ class DriftConfig:
     # `match_m`, so that a box top or a step is not taken for the ground.
     ground_window_m: float = 1.0
     ground_lost_frames: int = 10
+    # With "z", across: each aligned frame is laid, in x and y only, onto the points of a
+    # keyframe (a frame of `keyframe_s` ago, as placed then), not onto the map: over that
+    # while the estimate moves 0.1-0.5 m across, and a frame's own surfaces pin the shift
+    # down to ~1 cm where they face two ways (replayed on PX4's estimate error). Measured
+    # change of the map frame's horizontal error within 5 s (p95), none -> keyframes:
+    # forest-3d 0.58 -> 0.19, indoor-simple-3d 0.52 -> 0.36, indoor-unstructured-3d 0.43 ->
+    # 0.35, indoor-dynamic-3d 0.52 -> 0.51 m (scripts/drift_replay.py). "none": not at all.
+    horizontal: str = "keyframes"
+    keyframe_s: float = 2.0
+    keyframe_stride_px: int = 2
+    keyframe_match_m: float = 0.3
+    keyframe_min_share: float = 0.3  # of the frame's points within the match distance of the keyframe's
+    keyframe_max_residual_m: float = 0.05
+    keyframe_max_shift_m: float = 0.3
+    # The horizontal offset is odometry: it would random-walk where the estimate's error does
+    # not (PX4's stays within ~0.5 m of its boot offset). It decays back to the estimate with
+    # this time constant, and never exceeds `max_horizontal_offset_m`.
+    horizontal_leak_s: float = 20.0
+    max_horizontal_offset_m: float = 0.8
+
+
+MIN_KEYFRAME_POINTS = 200
 
 
 @dataclass(frozen=True)
@@ -78,6 +100,11 @@ class EstimateDrift:
     _residual_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     _ground_seen_frame: int | None = None
     _ground_shift_m: float = 0.0
+    horizontal_frames: int = 0  # frames whose x-y shift was taken from a keyframe
+    _keyframe: np.ndarray | None = None  # (N, 3) points, placed in the map's frame
+    _keyframe_t: float = -np.inf
+    _keyframe_due: bool = True
+    _last_t: float | None = None
 
     def in_map(self, frame: DepthFrame) -> DepthFrame:
         """`frame` with its camera pose moved into the map's frame."""
@@ -99,7 +126,13 @@ class EstimateDrift:
             self._residual_m = found.residual_shift_m if found.accepted else np.zeros(3)
         T = np.array(frame.T_world_camera, dtype=float)
         T[:3, 3] += self.offset_m + self._residual_m
-        return replace(frame, T_world_camera=T)
+        placed = replace(frame, T_world_camera=T)
+        if self._keyframe_due and self.config.axes == "z" and self.config.horizontal == "keyframes":
+            self._keyframe, _ = frame_points_and_normals(placed.depth_m, placed.intrinsics, T,
+                                                         stride=self.config.keyframe_stride_px,
+                                                         max_range_m=placed.max_range_m)
+            self._keyframe_t, self._keyframe_due = float(frame.time_s), False
+        return placed
 
     def align(self, frame_in_map: DepthFrame, vmap, ground_z_m: float | None) -> "Measured | None":
         """Measure `frame_in_map` (already in the map's frame) against `vmap`, fold an accepted
@@ -125,6 +158,11 @@ class EstimateDrift:
             if measured is not None and measured.accepted:
                 self._ground_seen_frame = self._frames
                 self._ground_shift_m = abs(float(measured.alignment.shift_m[2]))
+            if c.horizontal == "keyframes":
+                # (normals from `stride_px` apart: the near ones the ground needs are too noisy here)
+                points, normals = frame_points_and_normals(frame_in_map.depth_m, frame_in_map.intrinsics, T,
+                                                           stride=c.stride_px, max_range_m=frame_in_map.max_range_m)
+                self._across(float(frame_in_map.time_s), points, normals, measured)
             return measured
         reach = float(np.max(np.linalg.norm(points - T[:3, 3], axis=1))) + c.match_m
         centres = vmap.occupied_centres_near(T[:3, 3], reach,
@@ -132,6 +170,34 @@ class EstimateDrift:
         found = align_translation(points, normals, centres, max_match_m=c.match_m, ground_z_m=ground_z_m,
                                   free_axes=tuple(axis in c.axes for axis in "xyz"))
         return self._fold(found)
+
+    def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None") -> None:
+        """Lay the frame onto the keyframe in x and y, take the shift into the offset whole
+        (the frame is then placed by it too), let the offset decay towards the estimate, and
+        ask for a new keyframe when this one is old or the view has moved off it."""
+        c = self.config
+        if self._last_t is not None and time_s > self._last_t and c.horizontal_leak_s > 0:
+            decay = np.exp(-(time_s - self._last_t) / c.horizontal_leak_s)
+            self.offset_m = np.array([self.offset_m[0] * decay, self.offset_m[1] * decay, self.offset_m[2]])
+        self._last_t = time_s
+        if self._keyframe is None or len(self._keyframe) < MIN_KEYFRAME_POINTS:
+            self._keyframe_due = True
+            return
+        z = float(measured.alignment.shift_m[2]) if measured is not None and measured.accepted else 0.0
+        found = align_translation(points + [0.0, 0.0, z], normals, self._keyframe, max_match_m=c.keyframe_match_m,
+                                  free_axes=(True, True, False))
+        share = found.matched_share if found is not None else 0.0
+        if found is not None and share >= c.keyframe_min_share and found.residual_m <= c.keyframe_max_residual_m \
+                and float(np.linalg.norm(found.shift_m)) <= c.keyframe_max_shift_m:
+            xy = self.offset_m[:2] + found.shift_m[:2]
+            size = float(np.linalg.norm(xy))
+            if size > c.max_horizontal_offset_m:
+                xy *= c.max_horizontal_offset_m / size
+            self.offset_m = np.array([xy[0], xy[1], self.offset_m[2]])
+            self.largest_m = max(self.largest_m, float(np.linalg.norm(self.offset_m)))
+            self.horizontal_frames += 1
+        if time_s - self._keyframe_t > c.keyframe_s or share < 0.5:
+            self._keyframe_due = True
 
     def _ground_lost(self) -> bool:
         """True until the offset has caught up with the ground (the last measured shift well
@@ -174,6 +240,7 @@ class EstimateDrift:
 
     def summary(self) -> dict:
         return {"aligned_frames": self.aligned, "rejected_frames": self.rejected,
+                "horizontal_frames": self.horizontal_frames,
                 "ms_per_aligned_frame": round(1000 * self.seconds / max(self.aligned + self.rejected, 1), 1),
                 "offset_m": np.round(self.offset_m, 3).tolist(), "largest_offset_m": round(self.largest_m, 3)}
 
