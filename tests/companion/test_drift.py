@@ -34,14 +34,24 @@ def _fly(wander, frames: int = 90, config: DriftConfig | None = None):
     return drift, np.array(errors)
 
 
-def test_a_height_that_wanders_is_held_on_the_ground_and_the_rest_left_alone():
+def test_a_height_that_wanders_is_held_on_the_ground_and_a_move_across_followed_by_keyframes():
     off = np.array([0.4, -0.3, 0.6])
-    # The default follows the height only, onto the known ground: from the first frame, and
-    # whatever the estimate's height was then (the ground does not move with it).
-    drift, errors = _fly(lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0), frames=120)
+    wander = lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0)  # noqa: E731
+    # The height follows the known ground: from the first frame, whatever the estimate's
+    # height was then (the ground does not move with it).
+    drift, errors = _fly(wander, frames=120)
     assert drift.aligned > 30 and drift.rejected <= 3, drift.summary()
     assert np.all(np.abs(errors[20:, 2]) < 0.05), (drift.summary(), errors[:, 2])
-    np.testing.assert_allclose(errors[-1, :2], off[:2])  # x and y: not followed
+    # Across, what the estimate said at first is the map's frame (nothing tells it otherwise,
+    # and the offset decays towards the estimate); the move after that is followed.
+    assert drift.horizontal_frames > 20, drift.summary()
+    moved = errors[-1, :2] - errors[39, :2]
+    estimate_moved = np.linalg.norm(0.7 * off[:2])  # 0.35 m
+    # (what is left: the decay towards the estimate, ~0.08 m over these 5 s, and y, which this
+    # scene pins down less well than x)
+    assert np.linalg.norm(moved) < 0.4 * estimate_moved, (drift.summary(), moved)
+    drift, errors = _fly(wander, frames=120, config=DriftConfig(horizontal="none"))
+    np.testing.assert_allclose(errors[-1, :2], off[:2])  # not followed at all
 
 
 def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
