@@ -12,17 +12,23 @@ from sitl.mavlink_endpoint import MavlinkEndpoint
 from sitl.vehicle import RESPONSES
 
 
-def test_the_wander_has_the_fitted_spread_and_correlation_time():
+def test_the_wander_spreads_and_moves_as_px4s_estimate_did():
     error = EstimateError(PX4_SIH_ESTIMATE, np.random.default_rng(1))
-    dt, samples = 0.1, []
-    for _ in range(60000):  # 100 min: many correlation times
+    dt, samples = 0.04, []
+    for _ in range(100000):  # 67 min: many correlation times
         error.step(dt)
         samples.append(error.wander_m.copy())
     w = np.array(samples)
-    np.testing.assert_allclose(w.std(axis=0), PX4_SIH_ESTIMATE.wander_std_m, rtol=0.15)
-    lag = int(round(PX4_SIH_ESTIMATE.wander_tau_s[2] / dt))
-    corr = np.corrcoef(w[lag:, 2], w[:-lag, 2])[0, 1]
-    assert abs(corr - np.exp(-1)) < 0.1, corr
+    # PX4 SIH, about the flight means (16 flights): std 0.17 / 0.19 / 0.36 m
+    np.testing.assert_allclose(w.std(axis=0), [0.18, 0.18, 0.38], rtol=0.2)
+
+    def change_p95(lag_s, axes):
+        k = int(round(lag_s / dt))
+        return float(np.percentile(np.linalg.norm(w[k:, axes] - w[:-k, axes], axis=1), 95))
+
+    # ... within 1 s: 0.18 across, 0.19 up; within 5 s: 0.43-0.63 across, 0.72 up (p95)
+    assert 0.13 < change_p95(1.0, [0, 1]) < 0.24 and 0.14 < change_p95(1.0, [2]) < 0.26
+    assert 0.40 < change_p95(5.0, [0, 1]) < 0.65 and 0.55 < change_p95(5.0, [2]) < 0.85
     assert ESTIMATE_ERRORS["none"].is_zero and not PX4_SIH_ESTIMATE.is_zero
 
 
