@@ -76,6 +76,7 @@ class DriftConfig:
 
 
 MIN_KEYFRAME_POINTS = 200
+MOVER_CLEARANCE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,7 @@ class EstimateDrift:
     _keyframe_t: float = -np.inf
     _keyframe_due: bool = True
     _last_t: float | None = None
+    _movers: list = field(default_factory=list)  # (centre, radius) of the movers, in the map's frame, this frame
 
     def in_map(self, frame: DepthFrame) -> DepthFrame:
         """`frame` with its camera pose moved into the map's frame."""
@@ -112,7 +114,7 @@ class EstimateDrift:
         T[:3, 3] += self.offset_m
         return replace(frame, T_world_camera=T)
 
-    def placed(self, frame: DepthFrame, vmap, ground_z_m: float | None) -> DepthFrame:
+    def placed(self, frame: DepthFrame, vmap, ground_z_m: float | None, movers=()) -> DepthFrame:
         """`frame` (as received, in the autopilot's frame) placed in the map's frame to be
         integrated: by the offset, and, when this frame was aligned, by all of its own shift.
         The offset follows the shift only in part (a low-pass, for the vehicle's position);
@@ -120,6 +122,7 @@ class EstimateDrift:
         and leave them where the estimate put them, and the map would wander with it
         (measured on a synthetic sweep: 0.2 m left of 0.55 m of wander)."""
         started = time.perf_counter()
+        self._movers = list(movers)
         found = self.align(self.in_map(frame), vmap, ground_z_m)
         self.seconds += time.perf_counter() - started
         if found is not None:  # (a frame not aligned keeps the last one's: it is one frame old)
@@ -128,9 +131,9 @@ class EstimateDrift:
         T[:3, 3] += self.offset_m + self._residual_m
         placed = replace(frame, T_world_camera=T)
         if self._keyframe_due and self.config.axes == "z" and self.config.horizontal == "keyframes":
-            self._keyframe, _ = frame_points_and_normals(placed.depth_m, placed.intrinsics, T,
-                                                         stride=self.config.keyframe_stride_px,
-                                                         max_range_m=placed.max_range_m)
+            points, _ = frame_points_and_normals(placed.depth_m, placed.intrinsics, T,
+                                                 stride=self.config.keyframe_stride_px, max_range_m=placed.max_range_m)
+            self._keyframe = points[self._still(points)]
             self._keyframe_t, self._keyframe_due = float(frame.time_s), False
         return placed
 
@@ -184,8 +187,9 @@ class EstimateDrift:
             self._keyframe_due = True
             return
         z = float(measured.alignment.shift_m[2]) if measured is not None and measured.accepted else 0.0
-        found = align_translation(points + [0.0, 0.0, z], normals, self._keyframe, max_match_m=c.keyframe_match_m,
-                                  free_axes=(True, True, False))
+        still = self._still(points)
+        found = align_translation(points[still] + [0.0, 0.0, z], normals[still], self._keyframe,
+                                  max_match_m=c.keyframe_match_m, free_axes=(True, True, False))
         share = found.matched_share if found is not None else 0.0
         if found is not None and share >= c.keyframe_min_share and found.residual_m <= c.keyframe_max_residual_m \
                 and float(np.linalg.norm(found.shift_m)) <= c.keyframe_max_shift_m:
@@ -198,6 +202,16 @@ class EstimateDrift:
             self.horizontal_frames += 1
         if time_s - self._keyframe_t > c.keyframe_s or share < 0.5:
             self._keyframe_due = True
+
+    def _still(self, points: np.ndarray) -> np.ndarray:
+        """Which points are not on or near a tracked moving obstacle (within its radius and
+        `MOVER_CLEARANCE_M`, across): a mover in the keyframe and in the frame would be read
+        as the vehicle's own move (replayed in indoor-dynamic-3d: 0.65 m across)."""
+        keep = np.ones(len(points), dtype=bool)
+        for centre, radius in self._movers:
+            c = np.asarray(centre, dtype=float)
+            keep &= np.hypot(points[:, 0] - c[0], points[:, 1] - c[1]) > float(radius) + MOVER_CLEARANCE_M
+        return keep
 
     def _ground_lost(self) -> bool:
         """True until the offset has caught up with the ground (the last measured shift well

@@ -454,7 +454,8 @@ class Flight:
         the map's frame, after laying it onto the map moved that frame on (`companion.drift`)."""
         if self.config.align_frames:
             before = self.drift.offset_m
-            frame = self.drift.placed(frame, self.map, ground_z_m=float(self.config.bounds_min[2]))
+            frame = self.drift.placed(frame, self.map, ground_z_m=float(self.config.bounds_min[2]),
+                                      movers=movers.now if movers is not None else ())
             if self.drift.offset_m is not before:
                 self.log.frame_offsets.append((frame.time_s, *map(float, np.round(self.drift.offset_m, 3))))
         else:
@@ -1631,7 +1632,8 @@ class Flight:
             if pending is None:
                 continue
             async with self._map_lock:
-                await asyncio.to_thread(self._integrate_and_check, pending[0], False)
+                await asyncio.to_thread(self._integrate_and_check, pending[0], False,
+                                        self.tracker.snapshot(self.clock.now()))
 
     # --- the whole flight ------------------------------------------------------------
 

@@ -100,3 +100,10 @@ def test_the_link_speaks_the_maps_frame_and_sends_in_the_autopilots():
     seen.position_m = np.array([0.5, -0.5, 0.1])  # a test moving the vehicle moves it in the map's frame
     np.testing.assert_allclose(link.position_m, [0.0, 0.0, 0.0])
     assert seen.sent is link.sent  # the rest is the link's own
+
+
+def test_points_on_a_moving_obstacle_are_not_used_across():
+    drift = EstimateDrift()
+    drift._movers = [(np.array([5.0, 5.0, 1.5]), 0.4)]
+    points = np.array([[5.0, 5.3, 1.5], [5.0, 5.85, 3.0], [5.0, 6.0, 1.5], [2.0, 2.0, 1.0]])
+    np.testing.assert_array_equal(drift._still(points), [False, False, True, True])
