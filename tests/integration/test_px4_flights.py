@@ -2,8 +2,10 @@
 
 Judged at PX4's estimate (the follower renders and referees there, as a vehicle whose
 estimate is right). Judged at SIH's ground truth (`trilha bench flights --autopilot px4`,
-its default `--judge truth`), where the estimate the companion flies on is 0.5-1 m (p95) off
-the truth, these flights do still collide: see docs/results/flights-px4-truth/ and issue 17.
+its default `--judge truth`), where the estimate the companion flies on is 0.8-1.2 m (p95)
+off the truth, 8 flights at a4497da hit no obstacle but 2 touched a face of the operating
+area, which no camera sees (docs/results/flights-px4-truth-keyframes-a4497da/, issue 17):
+not yet a gate.
 
 PX4 is started for each flight through its runner (`tests/integration/px4_runner.py` says
 how it is found, and what happens where there is none).
