@@ -174,6 +174,10 @@ class FlightConfig:
     # Kept from the operating area's sides and ceiling beyond the planning margin: they are
     # known only through the position estimate (`within_area_margin`).
     area_margin_m: float = 0.3
+    # The ground's height, onto which the height is corrected (`align_frames`); None: the
+    # area's floor, or the take-off spot where the vehicle stood clearly below that floor
+    # (a mission whose floor is a minimum height, `ground_height_m`).
+    ground_z_m: float | None = None
     # 0.25: voxel boxes near an edge seen at a grazing angle lie up to ~0.2 m off the surface
     # (measured: the guard saw 0.38 m where the referee's clearance from the centre was 0.22 m).
     guard_trip_margin_m: float = 0.25
@@ -304,6 +308,19 @@ class PlannedPath(NamedTuple):
     turn_back_points: int = 0
 
 
+def ground_height_m(config: FlightConfig, takeoff_z_m: float | None) -> float:
+    """Where the ground is, for the height correction: as configured; else the area's floor,
+    which in Trilha's worlds is the ground; but a vehicle that stood more than 0.6 m below
+    that floor before take-off (more than its estimate's error on the ground, ~0.4 m) was
+    given a floor above the ground, a minimum height, and stood on the ground itself."""
+    if config.ground_z_m is not None:
+        return float(config.ground_z_m)
+    floor = float(config.bounds_min[2])
+    if takeoff_z_m is not None and math.isfinite(takeoff_z_m) and takeoff_z_m < floor - 0.6:
+        return float(takeoff_z_m)
+    return floor
+
+
 def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
     """`config` with the operating area's sides and ceiling moved in by `area_margin_m` (the
     floor stays: the camera sees the ground, and the height is corrected by it), but never
@@ -398,6 +415,7 @@ class Flight:
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
+        self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
         self.log = FlightLog()
         if prior_points is not None and len(prior_points):
             marked = self.map.add_prior(prior_points)
@@ -454,7 +472,7 @@ class Flight:
         the map's frame, after laying it onto the map moved that frame on (`companion.drift`)."""
         if self.config.align_frames:
             before = self.drift.offset_m
-            frame = self.drift.placed(frame, self.map, ground_z_m=float(self.config.bounds_min[2]),
+            frame = self.drift.placed(frame, self.map, ground_z_m=self._ground_z_m,
                                       movers=movers.now if movers is not None else ())
             if self.drift.offset_m is not before:
                 self.log.frame_offsets.append((frame.time_s, *map(float, np.round(self.drift.offset_m, 3))))
@@ -1711,6 +1729,7 @@ class Flight:
                     raise ConnectionError("no depth frames on the sensor stream")
                 await asyncio.sleep(0.05)
             altitude = self.config.takeoff_altitude_m or max(float(self.link.position_m[2]), 1.0)
+            self._ground_z_m = ground_height_m(self.config, float(self.link.position_m[2]))
             self.log.takeoff_time_s = self.clock.now()
             await self.link.take_off(altitude, timeout_s=120)
             self._yaw = yaw_towards_deg(self.goal - self.link.position_m)

@@ -143,3 +143,14 @@ def test_the_areas_sides_and_ceiling_are_kept_further_off_but_not_past_a_goal():
     np.testing.assert_allclose(near.bounds_max, [20.0, 9.7, 5.0])
     assert within_area_margin(FlightConfig(bounds_min=(0, 0, 0), bounds_max=(9, 9, 9), area_margin_m=0.0), []) \
         .bounds_max == (9, 9, 9)
+
+
+def test_the_ground_is_the_floor_unless_the_vehicle_stood_well_below_it():
+    from companion.flight import FlightConfig, ground_height_m
+
+    c = FlightConfig(bounds_min=(0.0, 0.0, 1.0), bounds_max=(20.0, 10.0, 5.0))
+    assert ground_height_m(c, None) == 1.0
+    assert ground_height_m(c, 0.6) == 1.0  # on the floor, its estimate 0.4 m off
+    assert ground_height_m(c, 0.05) == 0.05  # a floor 1 m up: a minimum height; the ground is where it stood
+    assert ground_height_m(c, 3.0) == 1.0  # airborne at the start: the floor it was given
+    assert ground_height_m(FlightConfig(bounds_min=(0, 0, 1.0), bounds_max=(9, 9, 9), ground_z_m=-2.0), 0.05) == -2.0
