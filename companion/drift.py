@@ -60,8 +60,14 @@ class DriftConfig:
     # down to ~1 cm where they face two ways (replayed on PX4's estimate error). Measured
     # change of the map frame's horizontal error within 5 s (p95), none -> keyframes:
     # forest-3d 0.58 -> 0.19, indoor-simple-3d 0.52 -> 0.36, indoor-unstructured-3d 0.43 ->
-    # 0.35, indoor-dynamic-3d 0.52 -> 0.51 m (scripts/drift_replay.py). "none": not at all.
-    horizontal: str = "keyframes"
+    # 0.35, indoor-dynamic-3d 0.52 -> 0.51 m (scripts/drift_replay.py). "none" (the default):
+    # not at all. Off by default: on Trilha's SITL with an exact estimate, seen through the
+    # follower, it once took 0.38 m across from frames near a column at 0.9 m up (the ground's
+    # points pass the gates wherever the frame lies) and the vehicle then hit a wall: a
+    # fresh-clone CI run failed, and 1 of 4 runs of that test again. Judged at the truth on
+    # PX4 it was what stopped the obstacle hits (0 in 8 flights at a4497da; without it 2 of 2
+    # indoor-unstructured-3d flights hit one).
+    horizontal: str = "none"
     keyframe_s: float = 2.0
     keyframe_stride_px: int = 2
     keyframe_match_m: float = 0.3

@@ -39,7 +39,7 @@ def test_a_height_that_wanders_is_held_on_the_ground_and_a_move_across_followed_
     wander = lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0)  # noqa: E731
     # The height follows the known ground: from the first frame, whatever the estimate's
     # height was then (the ground does not move with it).
-    drift, errors = _fly(wander, frames=120)
+    drift, errors = _fly(wander, frames=120, config=DriftConfig(horizontal="keyframes"))
     assert drift.aligned > 30 and drift.rejected <= 3, drift.summary()
     assert np.all(np.abs(errors[20:, 2]) < 0.05), (drift.summary(), errors[:, 2])
     # Across, what the estimate said at first is the map's frame (nothing tells it otherwise,
@@ -50,8 +50,8 @@ def test_a_height_that_wanders_is_held_on_the_ground_and_a_move_across_followed_
     # (what is left: the decay towards the estimate, ~0.08 m over these 5 s, and y, which this
     # scene pins down less well than x)
     assert np.linalg.norm(moved) < 0.4 * estimate_moved, (drift.summary(), moved)
-    drift, errors = _fly(wander, frames=120, config=DriftConfig(horizontal="none"))
-    np.testing.assert_allclose(errors[-1, :2], off[:2])  # not followed at all
+    drift, errors = _fly(wander, frames=120)
+    np.testing.assert_allclose(errors[-1, :2], off[:2])  # by default: not followed at all
 
 
 def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
