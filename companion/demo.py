@@ -324,6 +324,14 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
     return out
 
 
+def _phase_medians(log) -> dict | None:
+    phases = getattr(log, "plan_phases_s", None) if log else None
+    if not phases:
+        return None
+    route, search, after = (float(np.median(col)) for col in zip(*phases))
+    return {"route_check": round(route, 4), "search": round(search, 4), "after": round(after, 4)}
+
+
 def replans_per_window(times_s, window_s: float = 60.0) -> int:
     """The most replans in any `window_s` of the flight."""
     times = np.sort(np.asarray(times_s, dtype=float))
@@ -378,6 +386,8 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "plan_time_mean_s": round(float(np.mean(plan_times)), 4) if plan_times else None,
         "plan_time_std_s": round(float(np.std(plan_times)), 4) if plan_times else None,
         "median_plan_time_s": float(np.median(plan_times)) if plan_times else 0.0,
+        # median seconds per plan: the margin ladder's route check, grid and search, what follows
+        "plan_phases_median_s": _phase_medians(log),
         "replans": log.replans if log else 0,
         "replan_times_s": log.replan_times_s if log else [],
         "replans_per_minute_max": replans_per_window(log.replan_times_s if log else []),

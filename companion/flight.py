@@ -42,6 +42,7 @@ from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import MOVING_ABOVE_M_S, SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
+from mapping.clearance_cache import ClearanceCache, compile_kernels
 from mapping.connectivity import joined, nearest_free_cell
 from mapping.raster import cell_window, free_at_radii, unseen_shadows
 from mapping.sensor_wire import DepthFrame
@@ -292,6 +293,9 @@ class FlightLog:
     landing_spot_m: list | None = None  # where the controlled descent went down, and ...
     landing_clearance_m: float | None = None  # ... its column's clearance from the robot's centre
     margins_m: list[float] = field(default_factory=list)  # the tracking margin each plan was made with
+    # Per plan, wall seconds in: the route check of the margin ladder, the planning grid and
+    # search (`_plan_sync`, every rung tried), and what follows (push clear, speed cap, timing).
+    plan_phases_s: list[tuple[float, float, float]] = field(default_factory=list)
     slowed_for_unseen_s: float = 0.0  # vehicle time lost slowing into space the camera had not seen
     helper_cpu_s: float | None = None  # the outlier filter's helper process, as it reported when closed
     helper_max_rss_mb: float | None = None
@@ -411,6 +415,7 @@ class Flight:
         self._held_stalled = False  # ... and whether that hold was a stall (not a wait for a mover)
         self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
         self._shadowed_grid = None  # (snapshot, movers, start, grid): `_planning_grid`'s last, for one planning cycle
+        self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self._disarmed_since: float | None = None
@@ -691,7 +696,7 @@ class Flight:
         def make(g, at):
             return problem_from_grid(g, at, self.goal, radius, c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
-                                     extra_cost=blind_cost)
+                                     extra_cost=blind_cost, clearance_cache=self._clearance_cache)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
         if len(evade):
@@ -822,7 +827,8 @@ class Flight:
             rung = [t for t in tries if t[1] == shadowed]
             cells = [grid.cell_of(p) for p in (start, self.goal)]
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
-            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung])):
+            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung],
+                                                                cache=self._clearance_cache)):
                 if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap):
                     routed.append(attempt)
             if routed:
@@ -908,6 +914,7 @@ class Flight:
                 shadowed = self._shadows_apply()
                 margins = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
                 tries = [(m, shadowed) for m in margins] + ([(least, False)] if shadowed else [])
+                t_route = time.perf_counter()
                 if len(tries) > 1 and not len(evade):
                     routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,
                                                      movers, view)
@@ -915,6 +922,7 @@ class Flight:
                         self.log.events.append(f"t={now:.1f}s: the map shows no route with {_try_text(tries[0], shadowed)}: "
                                                f"planning with {_try_text(routed[0], shadowed)}")
                     tries = routed
+                t_search = time.perf_counter()
                 for i, (tried, shadow) in enumerate(tries):
                     try:
                         planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
@@ -947,7 +955,8 @@ class Flight:
                 await self.clock.sleep(0.5)
                 self._need_plan.set()
                 continue
-            self.log.plan_times_s.append(time.perf_counter() - t0)
+            t_after = time.perf_counter()
+            self.log.plan_times_s.append(t_after - t0)
             self.log.margins_m.append(round(planned_margin_m, 3))
             failures_in_a_row = self._plan_failures_in_a_row = 0
             late = held or self.clock.now() > now + lead_s  # the vehicle is held at the splice point
@@ -963,6 +972,7 @@ class Flight:
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed, speed_cap=cap)
+            self.log.plan_phases_s.append((t_search - t_route, t_after - t_search, time.perf_counter() - t_after))
             self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
             if not self.log.first_path_m:
                 self.log.first_path_m = np.round(path, 3).tolist()
@@ -1529,7 +1539,7 @@ class Flight:
         # tracking error's margin closed a 1.6 m window and gave a reachable goal up; the
         # configured least margin (0.1 m) gave a reachable generated window world up
         # (`trilha bench stress`, window seed 4, at bcf1423).
-        free = ~inflate(grid, c.robot_radius_m).occupied
+        free = ~inflate(grid, c.robot_radius_m, cache=self._clearance_cache).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
@@ -1665,6 +1675,7 @@ class Flight:
         request here too.
         """
         c = self.config
+        compile_kernels()
         lo = np.asarray(c.bounds_min, dtype=float)
         size = np.minimum(np.asarray(c.bounds_max, dtype=float) - lo, 3.0)
         scratch = VoxelMap(lo, lo + size, c.resolution_m, outlier_filter=self.map.outlier_filter)

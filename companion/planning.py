@@ -22,11 +22,13 @@ def problem_from_grid(
     name: str = "",
     extra_cost: np.ndarray | None = None,
     walls: bool = True,
+    clearance_cache=None,
 ) -> Problem:
     """`extra_cost`: more cost per metre per cell (such as `unseen_climb_cost`), added to
     the risk zone's. `walls`: the grid's faces (the operating area's floor, ceiling and
-    sides) are obstacles, inflated like the rest (`mapping.raster.bounds_clearance`)."""
-    layers = planning_layers(grid, robot_radius_m, risk_zone_m, walls=walls)
+    sides) are obstacles, inflated like the rest (`mapping.raster.bounds_clearance`).
+    `clearance_cache`: a `mapping.clearance_cache.ClearanceCache` kept between plans."""
+    layers = planning_layers(grid, robot_radius_m, risk_zone_m, walls=walls, cache=clearance_cache)
     risk = layers.risk_cost if risk_zone_m > 0 else None
     if extra_cost is not None:
         risk = extra_cost if risk is None else risk + extra_cost

@@ -53,3 +53,23 @@ def stamp_clearance(occupied, offsets, gaps, out):
                     g = gaps[k]
                     if g < out[xx, yy, zz]:
                         out[xx, yy, zz] = g
+
+
+@njit(cache=True, nogil=True)
+def stamp_cells(cells, offsets, gaps, out):
+    """Lower `out` round each of `cells` (int64, (n, 3)) as `stamp_clearance` does round an
+    occupied cell: the cells added to a map since `out` was stamped."""
+    nx, ny, nz = out.shape
+    for i in range(cells.shape[0]):
+        x, y, z = cells[i, 0], cells[i, 1], cells[i, 2]
+        out[x, y, z] = 0.0
+        for k in range(offsets.shape[0]):
+            xx = x + offsets[k, 0]
+            yy = y + offsets[k, 1]
+            zz = z + offsets[k, 2]
+            if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+                continue
+            g = gaps[k]
+            if g < out[xx, yy, zz]:
+                out[xx, yy, zz] = g
+

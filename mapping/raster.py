@@ -139,22 +139,30 @@ def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weig
     return cost
 
 
-def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True) -> OccupancyGrid:
+def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True, cache=None) -> OccupancyGrid:
     """Configuration-space grid: True where the robot's centre may not be (within the
-    robot radius of an occupied cell or, with `walls`, of the grid's faces)."""
-    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=robot_radius_m + 1e-6)
+    robot radius of an occupied cell or, with `walls`, of the grid's faces). `cache`: as
+    for `planning_layers`."""
+    if cache is not None:
+        clearance = cache.clearance(grid.occupied, grid.resolution_m, robot_radius_m + 1e-6, origin_m=grid.origin_m)
+    else:
+        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=robot_radius_m + 1e-6)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
-def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True) -> list[np.ndarray]:
+def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None) -> list[np.ndarray]:
     """Per radius, where the robot's centre may be (`~inflate(grid, radius).occupied`), from
-    one clearance computation: a planner's ladder of margins asks this of one map."""
+    one clearance computation: a planner's ladder of margins asks this of one map.
+    `cache`: as for `planning_layers`."""
     radii = [float(r) for r in radii_m]
     if not radii:
         return []
-    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max(radii) + 1e-6)
+    if cache is not None:
+        clearance = cache.clearance(grid.occupied, grid.resolution_m, max(radii) + 1e-6, origin_m=grid.origin_m)
+    else:
+        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max(radii) + 1e-6)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
@@ -237,11 +245,17 @@ def planning_layers(
     risk_zone_m: float = 0.0,
     risk_weight: float = DEFAULT_RISK_WEIGHT,
     walls: bool = True,
+    cache=None,
 ) -> PlanningLayers:
     """Inflate an occupancy grid and build its risk layer from one clearance computation.
-    `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`)."""
-    clearance = clearance_lower_bound(grid.occupied, grid.resolution_m,
-                                      max_m=robot_radius_m + max(risk_zone_m, 0.0) + 1e-6)
+    `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`).
+    `cache`: a `mapping.clearance_cache.ClearanceCache` that keeps the clearance between
+    calls on the same grid and updates it where the occupancy changed (same values)."""
+    max_m = robot_radius_m + max(risk_zone_m, 0.0) + 1e-6
+    if cache is not None:
+        clearance = cache.clearance(grid.occupied, grid.resolution_m, max_m, origin_m=grid.origin_m)
+    else:
+        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max_m)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
