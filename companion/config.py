@@ -31,6 +31,7 @@ AT_MOST = {"tracking_correction_gain": 3.0, "tracking_correction_integral_gain":
            "guard_lookahead_s": 3.0, "unseen_shadow_m": 1.0}  # beyond these the outer loop oscillates or nothing fits the margin
 SHARES = {"low_battery"}  # 0..1
 EXTRA_FIELDS = {"prior_map": str}  # not FlightConfig fields: read by the service
+CHOICES = {"horizontal_correction": ("auto", "keyframes", "none")}
 
 
 class ConfigError(ValueError):
@@ -87,6 +88,9 @@ def check_config(data, source: str = "config", planners: list[str] | None = None
         if kind is str:
             if not isinstance(value, str):
                 problems.append((key, f"must be a string, got {value!r}"))
+                continue
+            if key in CHOICES and value not in CHOICES[key]:
+                problems.append((key, f"must be one of {', '.join(CHOICES[key])}, got {value!r}"))
                 continue
             if key == "fallback_planner" and value and planners is not None and value not in planners:
                 problems.append((key, f"unknown planner {value!r} (available: {', '.join(planners)})"))

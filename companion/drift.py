@@ -60,14 +60,26 @@ class DriftConfig:
     # down to ~1 cm where they face two ways (replayed on PX4's estimate error). Measured
     # change of the map frame's horizontal error within 5 s (p95), none -> keyframes:
     # forest-3d 0.58 -> 0.19, indoor-simple-3d 0.52 -> 0.36, indoor-unstructured-3d 0.43 ->
-    # 0.35, indoor-dynamic-3d 0.52 -> 0.51 m (scripts/drift_replay.py). "none" (the default):
-    # not at all. Off by default: on Trilha's SITL with an exact estimate, seen through the
+    # 0.35, indoor-dynamic-3d 0.52 -> 0.51 m (scripts/drift_replay.py). "none": not at
+    # all. Never on from the start: on Trilha's SITL with an exact estimate, seen through the
     # follower, it once took 0.38 m across from frames near a column at 0.9 m up (the ground's
     # points pass the gates wherever the frame lies) and the vehicle then hit a wall: a
     # fresh-clone CI run failed, and 1 of 4 runs of that test again. Judged at the truth on
     # PX4 it was what stopped the obstacle hits (0 in 8 flights at a4497da; without it 2 of 2
     # indoor-unstructured-3d flights hit one).
+    #
+    # "auto": keyframes once the ground has shown that the estimate wanders (the height
+    # offset beyond `auto_height_wander_m` for `auto_frames` aligned frames), not before. An
+    # estimate that holds its height holds its position too on the autopilots measured, and
+    # there keyframes only add error: replayed with the estimate set to PX4's truth they
+    # took 0.18 m across (5 s change p95 0.09 m), where on PX4's own estimate they cut that
+    # change from 0.53 to 0.28 m (indoor-unstructured-3d, scripts/drift_replay.py). A
+    # vehicle whose height is exact (a rangefinder) but whose position drifts (optical
+    # flow) is not caught by this. Not the default: flown on PX4 and judged at the truth,
+    # keyframes had 2 face touches in 8 flights (a4497da), "none" none in 8 (6a4ff2e).
     horizontal: str = "none"
+    auto_height_wander_m: float = 0.15
+    auto_frames: int = 10
     keyframe_s: float = 2.0
     keyframe_stride_px: int = 2
     keyframe_match_m: float = 0.3
@@ -113,6 +125,8 @@ class EstimateDrift:
     _keyframe_due: bool = True
     _last_t: float | None = None
     _movers: list = field(default_factory=list)  # (centre, radius) of the movers, in the map's frame, this frame
+    _wandered_frames: int = 0  # aligned frames with the height offset beyond `auto_height_wander_m`
+    across_since_s: float | None = None  # when keyframes began to correct across (None: not)
 
     def in_map(self, frame: DepthFrame) -> DepthFrame:
         """`frame` with its camera pose moved into the map's frame."""
@@ -136,7 +150,7 @@ class EstimateDrift:
         T = np.array(frame.T_world_camera, dtype=float)
         T[:3, 3] += self.offset_m + self._residual_m
         placed = replace(frame, T_world_camera=T)
-        if self._keyframe_due and self.config.axes == "z" and self.config.horizontal == "keyframes":
+        if self._keyframe_due and self._across_on():
             points, _ = frame_points_and_normals(placed.depth_m, placed.intrinsics, T,
                                                  stride=self.config.keyframe_stride_px, max_range_m=placed.max_range_m)
             self._keyframe = points[self._still(points)]
@@ -167,7 +181,8 @@ class EstimateDrift:
             if measured is not None and measured.accepted:
                 self._ground_seen_frame = self._frames
                 self._ground_shift_m = abs(float(measured.alignment.shift_m[2]))
-            if c.horizontal == "keyframes":
+            self._watch_wander(float(frame_in_map.time_s), measured)
+            if self._across_on():
                 # (normals from `stride_px` apart: the near ones the ground needs are too noisy here)
                 points, normals = frame_points_and_normals(frame_in_map.depth_m, frame_in_map.intrinsics, T,
                                                            stride=c.stride_px, max_range_m=frame_in_map.max_range_m)
@@ -179,6 +194,25 @@ class EstimateDrift:
         found = align_translation(points, normals, centres, max_match_m=c.match_m, ground_z_m=ground_z_m,
                                   free_axes=tuple(axis in c.axes for axis in "xyz"))
         return self._fold(found)
+
+    def _across_on(self) -> bool:
+        """Whether frames are laid onto keyframes across (`DriftConfig.horizontal`)."""
+        c = self.config
+        if c.axes != "z":
+            return False
+        return c.horizontal == "keyframes" or (c.horizontal == "auto" and self.across_since_s is not None)
+
+    def _watch_wander(self, time_s: float, measured: "Measured | None") -> None:
+        """With "auto", count the aligned frames whose height offset shows the estimate
+        wandering; enough of them turn keyframes on for the rest of the flight."""
+        c = self.config
+        if c.horizontal != "auto" or self.across_since_s is not None or measured is None or not measured.accepted:
+            return
+        if abs(float(self.offset_m[2])) > c.auto_height_wander_m:
+            self._wandered_frames += 1
+            if self._wandered_frames >= c.auto_frames:
+                self.across_since_s = time_s
+                self._keyframe_due = True
 
     def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None") -> None:
         """Lay the frame onto the keyframe in x and y, take the shift into the offset whole
@@ -261,6 +295,7 @@ class EstimateDrift:
     def summary(self) -> dict:
         return {"aligned_frames": self.aligned, "rejected_frames": self.rejected,
                 "horizontal_frames": self.horizontal_frames,
+                "across_since_s": None if self.across_since_s is None else round(self.across_since_s, 2),
                 "ms_per_aligned_frame": round(1000 * self.seconds / max(self.aligned + self.rejected, 1), 1),
                 "offset_m": np.round(self.offset_m, 3).tolist(), "largest_offset_m": round(self.largest_m, 3)}
 

@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 
 from companion import guard, landing
 from companion.clearance_push import push_clear
-from companion.drift import EstimateDrift, MapFrameLink
+from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import (MOVER_HALF_HEIGHT_M, mover_lane_cost, nearest_free, problem_from_grid,
                                 unseen_climb_cost, with_moving_obstacles)
@@ -172,6 +172,11 @@ class FlightConfig:
     # map as well slipped 0.84 m on a thin scene, forest-3d on PX4, and replayed over PX4's
     # estimate errors it made the horizontal wander worse: it is not done.)
     align_frames: bool = True
+    # Across (x-y), with `align_frames`: "none" (the default) never, "keyframes" lays frames
+    # onto recent keyframes from the start, "auto" once the ground has shown the estimate
+    # wandering in height (PX4 SIH's does; an exact one never does); see
+    # `companion.drift.DriftConfig.horizontal` for what each measured.
+    horizontal_correction: str = "none"
     # Kept from the operating area's sides and ceiling beyond the planning margin: they are
     # known only through the position estimate (`within_area_margin`).
     area_margin_m: float = 0.3
@@ -358,7 +363,7 @@ class Flight:
         """`goal_enu` is one point (3,) or the mission's waypoints in order (N, 3); `prior_points`
         are obstacle points known before the flight (a prior map), which the sensors may correct.
         `self.link` is `link` as the map's frame sees it (`companion.drift`)."""
-        self.drift = EstimateDrift()
+        self.drift = EstimateDrift(DriftConfig(horizontal=config.horizontal_correction))
         self.link = MapFrameLink(link, self.drift)
         goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
         config = within_area_margin(config, [*goals, np.asarray(getattr(link, "position_m", goals[0]), dtype=float)])

@@ -9,6 +9,7 @@ map's frame has the vehicle, less the truth, its spread per axis and its change 
 
 Usage: .venv/bin/python scripts/drift_replay.py REPORT-referee.json WORLD [--seconds S]
        [--variant NAME=JSON ...]   (e.g. --variant xyz='{"axes": "xyz"}'; "none" = no correction)
+       [--exact]   (the estimate set to the truth: what a correction takes is then all false)
 """
 
 from __future__ import annotations
@@ -69,9 +70,15 @@ def main() -> None:
     ap.add_argument("report")
     ap.add_argument("world")
     ap.add_argument("--seconds", type=float, default=None)
+    ap.add_argument("--exact", action="store_true",
+                    help="replay with the estimate set to the truth: any offset taken is a false correction")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON")
     args = ap.parse_args()
     report = json.load(open(args.report))
+    if args.exact:
+        track = np.array(report["truth_track"], dtype=float)
+        track[:, 4:7] = track[:, 1:4]
+        report = dict(report, truth_track=track.tolist())
     world = resolve_world(args.world)
     variants = {"none": None, "default": {}}
     for item in args.variant:

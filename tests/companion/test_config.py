@@ -94,3 +94,10 @@ def test_unseen_shadows_may_be_turned_off_but_not_made_negative_or_huge(tmp_path
         path.write_text(f"unseen_shadow_m = {bad}\n")
         with pytest.raises(ConfigError, match=words):
             load_config(path)
+
+
+def test_the_horizontal_correction_is_one_of_its_modes():
+    assert check_config({"horizontal_correction": "keyframes"}) == {"horizontal_correction": "keyframes"}
+    with pytest.raises(ConfigError) as err:
+        check_config({"horizontal_correction": "icp"}, "c.toml")
+    assert err.value.problems == [("horizontal_correction", "must be one of auto, keyframes, none, got 'icp'")]

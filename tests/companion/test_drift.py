@@ -51,7 +51,31 @@ def test_a_height_that_wanders_is_held_on_the_ground_and_a_move_across_followed_
     # scene pins down less well than x)
     assert np.linalg.norm(moved) < 0.4 * estimate_moved, (drift.summary(), moved)
     drift, errors = _fly(wander, frames=120)
-    np.testing.assert_allclose(errors[-1, :2], off[:2])  # by default: not followed at all
+    np.testing.assert_allclose(errors[-1, :2], off[:2])  # by default ("none"): not followed at all
+
+
+def test_auto_keyframes_begin_when_the_ground_shows_the_estimate_wandering():
+    off = np.array([0.4, -0.3, 0.6])
+    wander = lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0)  # noqa: E731
+    drift, errors = _fly(wander, frames=120, config=DriftConfig(horizontal="auto"))
+    # 0.18 m up from the first frame on: over 0.15 m for 10 aligned frames (every other one)
+    assert drift.across_since_s is not None and drift.across_since_s < 2.0, drift.summary()
+    assert drift.horizontal_frames > 20, drift.summary()
+    moved = errors[-1, :2] - errors[39, :2]
+    assert np.linalg.norm(moved) < 0.5 * np.linalg.norm(0.7 * off[:2]), (drift.summary(), moved)
+
+
+def test_auto_leaves_an_estimate_that_holds_its_height_uncorrected_across():
+    # Exact: nothing to correct, and keyframes would only add error.
+    drift, errors = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(horizontal="auto"))
+    assert drift.across_since_s is None and drift.horizontal_frames == 0, drift.summary()
+    assert np.max(np.abs(errors)) < 0.02, drift.summary()
+    # A drift across with an exact height is not seen as wander (set "keyframes" for it).
+    off = np.array([0.3, 0.2, 0.0])
+    drift, errors = _fly(lambda i: off * np.clip((i - 40) / 30, 0.0, 1.0), frames=120,
+                         config=DriftConfig(horizontal="auto"))
+    assert drift.across_since_s is None, drift.summary()
+    np.testing.assert_allclose(errors[-1, :2], off[:2])
 
 
 def test_an_estimate_that_wanders_off_is_followed_back_onto_the_map():
