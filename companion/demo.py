@@ -402,6 +402,7 @@ def _report(world, log, referee: dict, error: str | None, wall_s: float, usage: 
         "failsafes": log.failsafes if log else [],
         "waits_for_moving_obstacles": log.waits if log else 0,
         "detours_around_moving_obstacles": log.detours if log else 0,
+        "looks_along_mover_lanes": log.lane_looks if log else 0,
         "waited_s": round(log.waited_s, 2) if log else 0.0,
         **timing,
         **(usage or {}),

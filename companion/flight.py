@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion import guard, landing
+from companion import guard, landing, lane_look
 from companion.clearance_push import push_clear
 from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
@@ -237,6 +237,10 @@ class FlightConfig:
     mover_lane_cost_per_m: float = 1.0  # planning cost where movers have been (`mover_lane_cost`)
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
+    # Stop and look along the lane of a mover out of view before crossing it (`companion.lane_look`),
+    # for movers seen within `lane_memory_s`.
+    look_along_lanes: bool = True
+    lane_memory_s: float = 60.0
     seed: int = 0  # planners' seeds are seed * 1000 + the plan's number, so runs reproduce
     # Open3D's outlier filter holds the GIL (3-20 ms a frame): run it in a helper process so
     # the setpoint thread is not kept waiting (companion.outlier_process).
@@ -279,6 +283,7 @@ class FlightLog:
     waits: int = 0
     waited_s: float = 0.0
     detours: int = 0  # side-steps and replans around moving obstacles
+    lane_looks: int = 0  # stops to look along the lane of a mover out of view (counted in waits' time)
     unreachable: bool = False
     unreachable_reason: str | None = None  # "sealed" (the known map shows no route) or "time_limit"
     ended: str | None = None  # how a mission ended that could not end as asked (a crash, a refused landing)
@@ -377,6 +382,8 @@ class Flight:
         self.tracker = ObstacleTracker()
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
+        self._look = None  # [lane, began_s, yaw schedule or None]: a look along a lane before crossing it
+        self._lanes_cleared: dict[int, float] = {}  # lane id -> until when a look lets the vehicle cross it
         self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
         self._detour_pending = False  # asked for until the planning job has answered it
         self._last_tick: float | None = None
@@ -1095,6 +1102,50 @@ class Flight:
             self._need_plan.set()
         return True  # hold the trajectory (`_held`)
 
+    def _look_along_lane(self, now: float) -> Reference | None:
+        """Brake short of a lost mover's lane that the trajectory is about to enter, turn to
+        look along it both ways (`companion.lane_look`), then go on; None when there is
+        nothing to look at (or it is done). A mover seen again meanwhile is the give-way
+        logic's (`_give_way`), which runs first."""
+        c = self.config
+        if not c.look_along_lanes:
+            return None
+        r, margin = c.robot_radius_m, self._moving_margin(now)
+        if self._look is None:
+            lanes = self.tracker.lost_lanes(now, c.lane_memory_s)
+            if not lanes:
+                return None
+            look_ahead_s = self._lane_look_ahead_s()
+            tau = now - self.trajectory_t0
+            ahead = np.array([self.trajectory.sample(tau + dt).position_m
+                              for dt in np.arange(0.0, look_ahead_s + 1e-9, 0.1)])
+            lane = lane_look.lane_ahead(ahead, self.link.position_m, lanes, r, margin, self._lanes_cleared, now)
+            if lane is None:
+                return None
+            self._look = [lane, now, None]
+            self.log.lane_looks += 1
+            self.log.events.append(f"t={now:.1f}s: the path enters the lane of moving obstacle {lane.id}, out of "
+                                   f"view for {now - lane.last_seen_s:.1f}s: stopping to look along it")
+        lane, began, schedule = self._look
+        held = self._held(now, braking=True, stalled=False)
+        if held.frozen_at_s is None:
+            return held  # braking
+        if schedule is None:
+            schedule = self._look[2] = lane_look.look_schedule(now, self._yaw, lane)
+        if now >= schedule[-1][0]:
+            self._lanes_cleared[lane.id] = now + lane_look.cleared_for_s(lane, r, margin, c.speed_m_s,
+                                                                          self._lane_look_ahead_s())
+            self.log.waited_s += now - began
+            self.log.events.append(f"t={now:.1f}s: looked along the lane of moving obstacle {lane.id}: crossing")
+            self._look = None
+            return None
+        return dataclasses.replace(held, yaw_track=schedule)
+
+    def _lane_look_ahead_s(self) -> float:
+        """How far ahead (s) a lane is looked for: time to brake to a stop, and a second more."""
+        c = self.config
+        return c.speed_m_s / c.accel_m_s2 + 1.5
+
     def _end_wait(self, now: float) -> None:
         if self._waiting_since is not None:
             self.log.waited_s += now - self._waiting_since
@@ -1203,6 +1254,9 @@ class Flight:
             return Reference(hold_point_m=p, yaw_deg=self._yaw)
         if self._give_way(now):
             return self._held(now, braking=True, stalled=False)
+        look = self._look_along_lane(now)
+        if look is not None:
+            return look
         self._end_hold()
         self._rate, self._rate_since = self._runway_rate(now), now
         reference = Reference(self.trajectory, self.trajectory_t0, yaw_deg=self._yaw,

@@ -48,6 +48,16 @@ class Reference:
     # `rate` (the vehicle flies into space it has not seen yet).
     rate: float = 1.0
     anchor_s: float | None = None
+    # Held (frozen or at a hold point): the yaw to turn through, ((vehicle time s, yaw deg),
+    # ...) in order, interpolated the short way round between them (a look along a lane).
+    yaw_track: tuple = ()
+
+    def _held_yaw(self, now_s: float) -> float:
+        if not self.yaw_track:
+            return self.yaw_deg
+        times = np.array([t for t, _ in self.yaw_track], dtype=float)
+        yaws = np.unwrap(np.radians([y for _, y in self.yaw_track]))
+        return float((np.degrees(np.interp(now_s, times, yaws)) + 180.0) % 360.0 - 180.0)
 
     def trajectory_time(self, now_s: float) -> float:
         if self.anchor_s is None or self.rate == 1.0:
@@ -61,9 +71,9 @@ class Reference:
     def setpoint_with_acceleration(self, now_s: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """The setpoint and its acceleration feed-forward (m/s^2, ENU; zero while holding)."""
         if self.trajectory is None:
-            return self.hold_point_m, _ZERO, self.yaw_deg, _ZERO
+            return self.hold_point_m, _ZERO, self._held_yaw(now_s), _ZERO
         if self.frozen_at_s is not None:
-            return self.trajectory.sample(self.frozen_at_s).position_m, _ZERO, self.yaw_deg, _ZERO
+            return self.trajectory.sample(self.frozen_at_s).position_m, _ZERO, self._held_yaw(now_s), _ZERO
         tau = self.trajectory_time(now_s)
         sample = self.trajectory.sample(tau)
         velocity = sample.velocity_m_s * self.rate

@@ -52,6 +52,30 @@ class Track:
         return p_last + self.velocity_m_s * (time_s - t_last)
 
 
+@dataclass(frozen=True)
+class Lane:
+    """The line a mover moved along when it was last tracked: where it may come back along
+    once it is out of view (a camera that looks ahead does not see it return from the side)."""
+
+    id: int
+    point_m: np.ndarray  # where it was last seen
+    direction: np.ndarray  # unit, horizontal
+    radius_m: float
+    speed_m_s: float
+    z_range_m: tuple[float, float]  # the heights its centre was seen at
+    last_seen_s: float
+
+    def distance_m(self, points_m: np.ndarray) -> np.ndarray:
+        """Horizontal distance of each point from the lane's line."""
+        rel = np.asarray(points_m, dtype=float)[:, :2] - self.point_m[:2]
+        return np.abs(rel[:, 0] * self.direction[1] - rel[:, 1] * self.direction[0])
+
+    def heading_deg(self, sign: float = 1.0) -> float:
+        """ENU heading of looking along the lane (`sign` -1: the other way)."""
+        return float(np.degrees(np.arctan2(sign * self.direction[1], sign * self.direction[0])))
+
+
+LANE_MIN_SPEED_M_S = 0.1  # slower than this a mover has no lane (it is standing, or moves up and down)
 TRAIL_SPACING_M = 0.25
 MAX_TRAIL_POINTS = 4000
 BACKFILL_S = 2.0  # how far back along its velocity a new track's trail reaches (see _backfill)
@@ -73,6 +97,7 @@ class ObstacleTracker:
         # left there are not walls (the camera may never look back to clear them). Each
         # point is [position, map frame]: until which map frame the mover was there.
         self.trails: dict[int, tuple[float, list[list]]] = {}
+        self.lanes: dict[int, Lane] = {}  # each mover's line of motion when it was last tracked
 
     def update(self, time_s: float, detections, map_frame: int = 0) -> None:
         """Add detections made at `time_s`; `map_frame` is the last map frame that may show
@@ -90,8 +115,33 @@ class ObstacleTracker:
                 trail.append([p, int(map_frame)])
             if len(track.history) == 3 and trail:
                 self._backfill(track, trail)
+            self._remember_lane(track)
         for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
             del self.tracks[ident]  # out of view for a while: no longer predicted
+
+    def _remember_lane(self, track: Track) -> None:
+        if len(track.history) < 3:
+            return
+        v = track.velocity_m_s
+        speed = float(np.hypot(v[0], v[1]))
+        if speed < LANE_MIN_SPEED_M_S:
+            return
+        t, p = track.history[-1]
+        heights = [float(h[1][2]) for h in track.history]
+        old = self.lanes.get(track.id)
+        if old is not None:
+            heights += list(old.z_range_m)
+        self.lanes[track.id] = Lane(track.id, p.copy(), np.array([v[0], v[1]]) / speed, track.radius_m, speed,
+                                    (min(heights), max(heights)), float(t))
+
+    def lost_lanes(self, now_s: float, memory_s: float, unseen_s: float = 0.5) -> list[Lane]:
+        """The lanes of movers seen within `memory_s` but not for `unseen_s`: out of view."""
+        return [lane for lane in self.lanes.values()
+                if unseen_s < now_s - self._last_seen_s(lane) <= memory_s]
+
+    def _last_seen_s(self, lane: Lane) -> float:
+        track = self.tracks.get(lane.id)
+        return max(lane.last_seen_s, track.history[-1][0]) if track is not None else lane.last_seen_s
 
     def _backfill(self, track: Track, trail: list) -> None:
         """Once a track's velocity is known, add where it came from to its trail.
