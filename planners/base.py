@@ -111,14 +111,29 @@ class Planner(ABC):
             raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle; rejected",
                                 raw_collided=True)
         path = postprocess.refine(problem, raw, self.corner_radius_m) if self.smooth else raw
-        if not problem.path_free(path):  # refine falls back to free polylines; this is the guard
-            raise PlanningError(PlanStatus.NO_PATH, f"{self.name}: smoothed path crosses an obstacle; rejected")
+        fallback = None
+        if not problem.path_free(path):
+            # refine keeps to free polylines, but a curve it judged free by its segment risks
+            # was once not, by this check: every plan of a flight's first 13 s failed so on
+            # PX4 (indoor-dynamic-3d), the vehicle hovering meanwhile. The steps before the
+            # curve, then the raw path (checked free above), are flown instead.
+            shortcut = postprocess.shortcut(problem, raw)
+            for fallback, candidate in (("tightened", postprocess.tighten(problem, shortcut)),
+                                        ("shortcut", shortcut), ("raw", raw)):
+                if problem.path_free(candidate):
+                    path = candidate
+                    break
+            else:
+                raise PlanningError(PlanStatus.NO_PATH, f"{self.name}: smoothed path crosses an obstacle; rejected")
+        info = dict(getattr(self, "last_info", {}))
+        if fallback is not None:
+            info["smoothing_fell_back_to"] = fallback
         return PlanResult(
             planner=self.name,
             path=path,
             raw_path=raw,
             plan_time_s=deadline.elapsed_s,
             iterations=iterations,
-            smoothed=self.smooth,
-            info=dict(getattr(self, "last_info", {})),
+            smoothed=self.smooth and fallback is None,
+            info=info,
         )

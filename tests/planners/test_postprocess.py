@@ -261,3 +261,15 @@ def test_a_corner_tightened_to_sharp_is_flown_through_exactly_and_the_others_sta
     assert np.linalg.norm(curve - wps[1], axis=1).min() > 0.1  # round the other
     np.testing.assert_allclose(curve[[0, -1]], wps[[0, -1]])
     assert np.linalg.norm(np.diff(curve, axis=0), axis=1).max() <= 0.05 + 1e-9
+
+
+def test_a_smoothed_curve_that_is_not_free_falls_back_to_the_free_steps_before_it(monkeypatch):
+    """Should smoothing ever hand back a curve the final check finds blocked, the plan
+    flies the tightened polyline (free by construction) instead of failing."""
+    p = _wall_room()
+    through_the_wall = np.array([p.start, [3.0, 1.0, 0.5], p.goal])
+    monkeypatch.setattr(postprocess, "refine", lambda problem, raw, corner: through_the_wall)
+    result = create("astar").plan(p)
+    assert p.path_free(result.path)
+    assert result.info["smoothing_fell_back_to"] == "tightened" and not result.smoothed
+    np.testing.assert_allclose(result.path[[0, -1]], [p.start, p.goal])
