@@ -18,6 +18,7 @@ test: setup
 bench: setup
 	$(VENV)/bin/trilha bench planners --runs 5
 	$(VENV)/bin/trilha bench mapping
+	$(VENV)/bin/trilha bench inflation
 	$(VENV)/bin/trilha bench sitl
 
 clean:

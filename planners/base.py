@@ -108,8 +108,12 @@ class Planner(ABC):
             raw = np.vstack([problem.start, raw, problem.goal])
         if not problem.path_free(raw):
             # counted apart from "found nothing": the dissertation's collision-prevention column
-            raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle; rejected",
-                                raw_collided=True)
+            blocked = next((i for i in range(len(raw) - 1) if not problem.segment_free(raw[i], raw[i + 1])), None)
+            where = "" if blocked is None else \
+                f" (segment {blocked} of {len(raw) - 1}: {np.round(raw[blocked], 3).tolist()} -> " \
+                f"{np.round(raw[blocked + 1], 3).tolist()})"
+            raise PlanningError(PlanStatus.NO_PATH, f"{self.name} produced a path that crosses an obstacle{where}; "
+                                                    f"rejected", raw_collided=True)
         path = postprocess.refine(problem, raw, self.corner_radius_m) if self.smooth else raw
         fallback = None
         if not problem.path_free(path):
