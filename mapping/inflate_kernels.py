@@ -44,32 +44,30 @@ def stamp_clearance(occupied, offsets, gaps, out):
                         and occupied[x + 1, y, z] and occupied[x, y - 1, z] and occupied[x, y + 1, z]
                         and occupied[x, y, z - 1] and occupied[x, y, z + 1]):
                     continue
-                for k in range(offsets.shape[0]):
-                    xx = x + offsets[k, 0]
-                    yy = y + offsets[k, 1]
-                    zz = z + offsets[k, 2]
-                    if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
-                        continue
-                    g = gaps[k]
-                    if g < out[xx, yy, zz]:
-                        out[xx, yy, zz] = g
+                _stamp_ball(x, y, z, offsets, gaps, out)
+
+
+@njit(cache=True, nogil=True)
+def _stamp_ball(x, y, z, offsets, gaps, out):
+    """Lower `out` to each offset's gap round the occupied cell (x, y, z)."""
+    nx, ny, nz = out.shape
+    for k in range(offsets.shape[0]):
+        xx = x + offsets[k, 0]
+        yy = y + offsets[k, 1]
+        zz = z + offsets[k, 2]
+        if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+            continue
+        g = gaps[k]
+        if g < out[xx, yy, zz]:
+            out[xx, yy, zz] = g
 
 
 @njit(cache=True, nogil=True)
 def stamp_cells(cells, offsets, gaps, out):
     """Lower `out` round each of `cells` (int64, (n, 3)) as `stamp_clearance` does round an
     occupied cell: the cells added to a map since `out` was stamped."""
-    nx, ny, nz = out.shape
     for i in range(cells.shape[0]):
         x, y, z = cells[i, 0], cells[i, 1], cells[i, 2]
         out[x, y, z] = 0.0
-        for k in range(offsets.shape[0]):
-            xx = x + offsets[k, 0]
-            yy = y + offsets[k, 1]
-            zz = z + offsets[k, 2]
-            if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
-                continue
-            g = gaps[k]
-            if g < out[xx, yy, zz]:
-                out[xx, yy, zz] = g
+        _stamp_ball(x, y, z, offsets, gaps, out)
 
