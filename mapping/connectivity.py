@@ -2,12 +2,20 @@
 
 One place for the question that world generation ("does the promised route exist?"),
 Q-learning ("does this coarse grid keep a way open?") and a flight ("is the goal sealed
-off?", "which margin leaves a route?") all ask. scipy's `ndimage.label` does the work.
+off?", "which margin leaves a route?") all ask.
+
+`joined` searches from one cell towards the other, nearest-first by the distance left
+(a compiled greedy search): where a route exists it stops on reaching the other cell,
+usually after a small part of the grid, where labelling every component (scipy's
+`ndimage.label`, as before) visits all of it. On PX4 in forest-3d (2.25 M cells) the
+margin ladder's route check, one labelling per rung, was 0.6-0.7 s of a 0.7-0.8 s plan.
+Where there is none it visits the whole component, as labelling does.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 
@@ -43,5 +51,63 @@ def joined(free: np.ndarray, a_cell, b_cell, diagonal: bool = True, snap_a_cells
     b = tuple(int(i) for i in np.clip(np.asarray(b_cell, dtype=int), 0, np.array(free.shape) - 1))
     if a is None or not free[b]:
         return False
-    labels, _ = ndimage.label(free, structure=neighbours(free.ndim, diagonal))
-    return bool(labels[a] == labels[b])
+    grid = np.ascontiguousarray(free if free.ndim == 3 else free[..., None], dtype=np.bool_)
+    a3, b3 = (tuple(a) + (0,))[:3], (tuple(b) + (0,))[:3]
+    return bool(_reach(grid, np.array(a3, dtype=np.int64), np.array(b3, dtype=np.int64), diagonal))
+
+
+@njit(cache=True, nogil=True)
+def _reach(free, a, b, diagonal):
+    """Whether `b` is reachable from `a` over free cells (face or all neighbours), searched
+    nearest-first by Manhattan distance to `b` from a bucket queue; each cell queued once."""
+    nx, ny, nz = free.shape
+    n = nx * ny * nz
+    seen = np.zeros(n, dtype=np.uint8)
+    follow = np.empty(n, dtype=np.int64)  # the next cell in the same bucket
+    top = nx + ny + nz
+    head = np.full(top + 1, -1, dtype=np.int64)
+    start = (a[0] * ny + a[1]) * nz + a[2]
+    goal = (b[0] * ny + b[1]) * nz + b[2]
+    d = abs(a[0] - b[0]) + abs(a[1] - b[1]) + abs(a[2] - b[2])
+    seen[start] = 1
+    follow[start] = -1
+    head[d] = start
+    lowest = d
+    while True:
+        while lowest <= top and head[lowest] == -1:
+            lowest += 1
+        if lowest > top:
+            return False
+        c = head[lowest]
+        head[lowest] = follow[c]
+        if c == goal:
+            return True
+        x = c // (ny * nz)
+        y = (c // nz) % ny
+        z = c % nz
+        for dx in range(-1, 2):
+            xx = x + dx
+            if xx < 0 or xx >= nx:
+                continue
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= ny:
+                    continue
+                for dz in range(-1, 2):
+                    zz = z + dz
+                    if zz < 0 or zz >= nz:
+                        continue
+                    steps = abs(dx) + abs(dy) + abs(dz)
+                    if steps == 0 or (not diagonal and steps > 1):
+                        continue
+                    if not free[xx, yy, zz]:
+                        continue
+                    k = (xx * ny + yy) * nz + zz
+                    if seen[k]:
+                        continue
+                    seen[k] = 1
+                    dk = abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2])
+                    follow[k] = head[dk]
+                    head[dk] = k
+                    if dk < lowest:
+                        lowest = dk

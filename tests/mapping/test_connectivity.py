@@ -1,6 +1,7 @@
 """Connected free space: one answer for world generation and a flight's planning."""
 
 import numpy as np
+import pytest
 
 from mapping.connectivity import joined, nearest_free_cell
 from mapping.raster import OccupancyGrid, free_at_radii, inflate
@@ -42,3 +43,26 @@ def test_free_at_radii_matches_inflating_at_each_radius():
     radii = [0.35, 0.2, 0.5]
     for radius, free in zip(radii, free_at_radii(grid, radii)):
         assert np.array_equal(free, ~inflate(grid, radius).occupied)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_joined_agrees_with_labelling_the_components(seed):
+    """The greedy search answers as connected-component labelling does, over face and over
+    all neighbours, in 3D and 2D, joined or not."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    answers = set()
+    for trial in range(60):
+        shape = (30, 24, 12) if trial % 3 else (40, 30)
+        free = rng.random(shape) > rng.uniform(0.2, 0.6)
+        cells = np.argwhere(free)
+        a, b = (tuple(int(i) for i in cells[rng.integers(len(cells))]) for _ in range(2))
+        for diagonal in (False, True):
+            structure = np.ones((3,) * free.ndim, dtype=bool) if diagonal else \
+                ndimage.generate_binary_structure(free.ndim, 1)
+            labels, _ = ndimage.label(free, structure=structure)
+            want = bool(labels[a] == labels[b])
+            assert joined(free, a, b, diagonal=diagonal) == want, (trial, diagonal)
+            answers.add(want)
+    assert answers == {True, False}  # both kinds of answer were asked for
