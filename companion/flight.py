@@ -237,9 +237,13 @@ class FlightConfig:
     mover_lane_cost_per_m: float = 1.0  # planning cost where movers have been (`mover_lane_cost`)
     dynamic_margin_m: float = 0.3  # clearance kept from predicted moving obstacles, beyond both radii
     max_wait_s: float = 10.0  # waiting for a moving obstacle longer than this replans instead
-    # Stop and look along the lane of a mover out of view before crossing it (`companion.lane_look`),
-    # for movers seen within `lane_memory_s`.
-    look_along_lanes: bool = True
+    # Movers out of view (`companion.lane_look`): stop and look along the lane of a mover seen
+    # within `lane_memory_s` before crossing it; a wait whose mover left the view is not
+    # "passed"; moving off a hold, the vehicle counts as anywhere between where it is and
+    # where its trajectory, resumed within the acceleration limit, would be. Off by default:
+    # over 10 generated movers worlds (SITL x2) its variants were 7-9/10 clean, where the
+    # flight without it was 9/10 (issue 18's closing note).
+    look_along_lanes: bool = False
     lane_memory_s: float = 60.0
     seed: int = 0  # planners' seeds are seed * 1000 + the plan's number, so runs reproduce
     # Open3D's outlier filter holds the GIL (3-20 ms a frame): run it in a helper process so
@@ -1072,11 +1076,24 @@ class Flight:
         if self._detour_pending:  # a detour is being planned: hold meanwhile
             return True
         r, margin = self.config.robot_radius_m, self._moving_margin(now)
-        track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, r, margin)
+        # A held trajectory resumes from its held rate within the acceleration limit.
+        held = self._held_trajectory is self.trajectory and self.config.look_along_lanes
+        resume = self._held_rate if held else 1.0
+        ramp_s = (1.0 - resume) * self.config.speed_m_s / self.config.accel_m_s2 if held else 0.0
+        track = self.tracker.conflict(self.trajectory, self.trajectory_t0, now, r, margin,
+                                      resume_from_rate=resume, ramp_s=ramp_s, anywhere_up_to=held)
         if track is None:
             if self._waiting_since is not None:
                 self.log.waited_s += now - self._waiting_since
-                self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing")
+                if self._waiting_for in self.tracker.tracks or not self.config.look_along_lanes:
+                    self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing")
+                else:
+                    # Out of view is not passed: it went where the camera does not look, and
+                    # may be coming still. Its lane is looked along again before crossing.
+                    self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} went out of view")
+                    self._lanes_cleared.pop(self._waiting_for, None)
+                    if self._look is not None and self._look[0].id == self._waiting_for:
+                        self._look = None
                 self._waiting_since = None
             return False
         # Waiting is only worth it if the obstacle will not come to where the vehicle waits
@@ -1132,7 +1149,17 @@ class Flight:
             return held  # braking
         if schedule is None:
             schedule = self._look[2] = lane_look.look_schedule(now, self._yaw, lane)
-        if now >= schedule[-1][0]:
+        seen = self.tracker.lanes.get(lane.id)
+        track = self.tracker.tracks.get(lane.id)
+        # In view and tracked well enough for the give-way logic to judge it (a velocity).
+        in_view = track is not None and len(track.history) >= 3 and now - track.history[-1][0] <= 0.5
+        if not in_view and seen is not None and seen.last_seen_s > schedule[0][0]:
+            # It was seen during the look (and given way to) and is out of view again: look
+            # again from here rather than cross on the look from before.
+            self._look = [seen, now, None]
+            schedule = self._look[2] = lane_look.look_schedule(now, self._yaw, seen)
+            lane = seen
+        if in_view or now >= schedule[-1][0]:  # (in view, the give-way logic has it)
             self._lanes_cleared[lane.id] = now + lane_look.cleared_for_s(lane, r, margin, c.speed_m_s,
                                                                           self._lane_look_ahead_s())
             self.log.waited_s += now - began

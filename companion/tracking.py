@@ -198,15 +198,42 @@ class ObstacleTracker:
         return [(np.array([t.predict(x) for x in times]), t.radius_m) for t in self.trusted()]
 
     def conflict(self, trajectory: Trajectory, trajectory_t0: float, now_s: float, robot_radius_m: float,
-                 margin_m: float, lookahead_s: float = 4.0, step_s: float = 0.1) -> Track | None:
-        """The first track predicted to come too close to the vehicle within `lookahead_s`."""
+                 margin_m: float, lookahead_s: float = 4.0, step_s: float = 0.1,
+                 resume_from_rate: float = 1.0, ramp_s: float = 0.0, anywhere_up_to: bool = False) -> Track | None:
+        """The first track predicted to come too close to the vehicle within `lookahead_s`.
+
+        `resume_from_rate`, `ramp_s`: a held trajectory resumes at that share of its speed and
+        takes `ramp_s` to be back at full speed (the flight's acceleration limit), so the
+        vehicle is where that slower start takes it, not where the trajectory's own clock
+        would: taken at full speed at once, a wait ended as "passed" with the mover still
+        coming, and the vehicle, crawling off, met it (2 generated movers worlds).
+        `anywhere_up_to`: the vehicle counts as anywhere along the trajectory from where it
+        is to where it would be at each time, for deciding to move off a hold: it has
+        started slower than any trajectory clock says (1 m in 2.8 s, into a mover, after a
+        wait ended as "passed" on the ramp alone)."""
         if not self.tracks:
             return None
         times = np.arange(now_s, now_s + lookahead_s, step_s)
-        vehicle = np.array([trajectory.sample(t - trajectory_t0).position_m for t in times])
+        dt = times - now_s
+        r0 = float(np.clip(resume_from_rate, 0.0, 1.0))
+        if r0 < 1.0 and ramp_s > 0:
+            ramp = np.minimum(dt, ramp_s)
+            tau = r0 * ramp + (1.0 - r0) * ramp ** 2 / (2.0 * ramp_s) + np.maximum(dt - ramp_s, 0.0)
+        else:
+            tau = dt
+        base = now_s - trajectory_t0
+        vehicle = np.array([trajectory.sample(base + x).position_m for x in tau])
         for track in self.trusted():
             obstacle = np.array([track.predict(t) for t in times])
-            gap = np.linalg.norm(vehicle - obstacle, axis=1) - track.radius_m - robot_radius_m
+            if anywhere_up_to:
+                # The vehicle may be anywhere from where it is to where it would be by then
+                # (a slower start, a rate held down for unseen space): the nearest of those.
+                d = np.linalg.norm(vehicle[None, :, :] - obstacle[:, None, :], axis=2)
+                reach = np.arange(len(times))[None, :] <= np.arange(len(times))[:, None]
+                near = np.where(reach, d, np.inf).min(axis=1)
+            else:
+                near = np.linalg.norm(vehicle - obstacle, axis=1)
+            gap = near - track.radius_m - robot_radius_m
             if (gap < margin_m).any():
                 return track
         return None

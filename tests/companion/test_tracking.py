@@ -182,3 +182,39 @@ def test_a_plan_crosses_a_movers_lane_rather_than_following_it():
 
     assert in_lane_m(plain) > 6.0  # without the lane: straight along it
     assert in_lane_m(path) < 0.5 * in_lane_m(plain), (in_lane_m(path), in_lane_m(plain))
+
+
+def test_a_held_trajectory_is_predicted_to_resume_within_the_acceleration_limit():
+    """A mover comes across 2 m ahead. A trajectory taken to go on at full speed at once
+    passes before it; one resuming from a stop, as the flight resumes a hold, does not."""
+    from companion.tracking import ObstacleTracker
+    from mapping.sensor_wire import Detection
+    from planners.trajectory import time_parametrise
+
+    traj = time_parametrise(np.array([[0.0, 0.0, 1.0], [8.0, 0.0, 1.0]]), 1.0, 1.5, 1.5)
+    tracker = ObstacleTracker()
+    for i in range(5):
+        tracker.update(i / 10, [Detection(1, np.array([2.0, -3.0 + 0.6 * i / 10, 1.0]), 0.5)])
+    assert tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3) is None
+    track = tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3, resume_from_rate=0.0, ramp_s=1 / 1.5)
+    assert track is not None and track.id == 1
+
+
+def test_moving_off_a_hold_waits_for_a_mover_that_would_meet_a_slow_start():
+    """Resuming, the vehicle may be anywhere between where it is and where the trajectory
+    says: a mover crossing 1 m ahead in 3.5 s is a conflict for a vehicle held there, even
+    though the trajectory, on its clock, would be past by then."""
+    from companion.tracking import ObstacleTracker
+    from mapping.sensor_wire import Detection
+    from planners.trajectory import time_parametrise
+
+    traj = time_parametrise(np.array([[0.0, 0.0, 1.0], [8.0, 0.0, 1.0]]), 1.0, 1.5, 1.5)
+    tracker = ObstacleTracker()
+    for i in range(5):
+        tracker.update(i / 10, [Detection(1, np.array([1.0, -2.8 + 0.8 * i / 10, 1.0]), 0.5)])
+    kwargs = dict(resume_from_rate=1.0, ramp_s=0.0)
+    assert tracker.conflict(traj, -3.0, 0.4, 0.3, 0.3, **kwargs) is None  # the trajectory is 3.4 s in: past
+    assert tracker.conflict(traj, -3.0, 0.4, 0.3, 0.3, anywhere_up_to=True, **kwargs) is None  # it is past
+    assert tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3, **kwargs) is None  # held at x = 0: on its clock, past
+    held = tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3, anywhere_up_to=True, **kwargs)
+    assert held is not None
