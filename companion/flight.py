@@ -866,7 +866,7 @@ class Flight:
                 raise
             if first.exhaustive:
                 raise  # an exhaustive search found none: a random one would spend its whole budget for nothing
-            self.log.failsafes.append(f"planner {planner_name} failed ({first.status.value}); tried {fallback}")
+            self.log.failsafes.append(f"planner {planner_name} failed ({first.status.value}: {first}); tried {fallback}")
             return create(fallback).plan(problem).path
 
     async def _planning_job(self) -> None:
