@@ -106,6 +106,20 @@ class Planner(ABC):
             # Grid planners end at cell centres; the line from the one before the last to the
             # goal itself may cross a cell that the line to the goal's centre does not.
             raw = np.vstack([problem.start, raw, problem.goal])
+        if not problem.path_free(raw) and len(raw) > 3:
+            # A start or goal on a cell boundary (round numbers: 19.0 m at 0.1 m cells is
+            # 186.99999 cells from a 0.3 m origin) lies in its cell's corner, and the exact
+            # walk from the cell's centre to it touches the neighbours: end at the centre
+            # instead, within a cell of the point (measured: every A* plan to
+            # indoor-unstructured-3d's goal (19, 9, 3) rejected, the fallback flying instead).
+            trimmed = raw
+            if not problem.segment_free(trimmed[-2], trimmed[-1]):
+                trimmed = trimmed[:-1]
+            if not problem.segment_free(trimmed[0], trimmed[1]):
+                trimmed = trimmed[1:]
+            if problem.path_free(trimmed) and np.linalg.norm(trimmed[-1] - problem.goal) <= problem.resolution_m \
+                    and np.linalg.norm(trimmed[0] - problem.start) <= problem.resolution_m:
+                raw = trimmed
         if not problem.path_free(raw):
             # counted apart from "found nothing": the dissertation's collision-prevention column
             blocked = next((i for i in range(len(raw) - 1) if not problem.segment_free(raw[i], raw[i + 1])), None)

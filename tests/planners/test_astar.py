@@ -119,3 +119,24 @@ def test_planners_blind_to_costs_avoid_the_zone_when_they_can(planner):
         {"type": "box", "min": [14, 17], "max": [16, 22]}]}, "sealed-top")
     forced = create(planner).plan(problem_from_world(sealed, risk_zone_m=1.0, time_limit_s=4.0))
     assert sealed.clearance(forced.path).min() > sealed.robot_radius_m
+
+
+def test_a_goal_on_a_cell_corner_beside_blocked_cells_is_reached_from_its_cell():
+    """Round numbers from a shifted origin land a goal in its cell's corner (1.0 m from a
+    0.3 m origin at 0.1 m is 6.99999 cells); the exact walk from the cell's centre to it
+    touches the blocked neighbours across the corner. The plan ends at the centre instead,
+    within a cell of the goal, rather than being rejected."""
+    import numpy as np
+
+    from planners import Problem, create
+
+    occ = np.zeros((12, 12, 14), dtype=bool)
+    goal = np.array([1.0, 1.0, 1.0])
+    cell = np.floor((goal - [0.3, 0.3, 0.0]) / 0.1).astype(int)
+    block = occ[cell[0]:cell[0] + 2, cell[1]:cell[1] + 2, cell[2] - 1:cell[2] + 1]
+    block[:] = True
+    block[0, 0, 1] = False  # the goal's own cell
+    p = Problem(occ, np.array([0.3, 0.3, 0.0]), 0.1, start=np.array([0.45, 0.45, 0.55]), goal=goal)
+    result = create("astar").plan(p)
+    assert p.path_free(result.path)
+    assert np.linalg.norm(result.path[-1] - goal) <= 0.1
