@@ -126,6 +126,14 @@ def clearance_lower_bound(occupied: np.ndarray, resolution_m: float, max_m: floa
     return ndimage.distance_transform_edt(~grown) * resolution_m
 
 
+def _clearance(grid: OccupancyGrid, max_m: float, cache=None) -> np.ndarray:
+    """`clearance_lower_bound` of the grid up to `max_m`, from `cache` (a
+    `mapping.clearance_cache.ClearanceCache`) when one is kept."""
+    if cache is not None:
+        return cache.clearance(grid.occupied, grid.resolution_m, max_m, origin_m=grid.origin_m)
+    return clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max_m)
+
+
 def _blocked(clearance: np.ndarray, occupied: np.ndarray, robot_radius_m: float) -> np.ndarray:
     return (clearance <= robot_radius_m + 1e-9) | occupied
 
@@ -143,10 +151,7 @@ def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True, cach
     """Configuration-space grid: True where the robot's centre may not be (within the
     robot radius of an occupied cell or, with `walls`, of the grid's faces). `cache`: as
     for `planning_layers`."""
-    if cache is not None:
-        clearance = cache.clearance(grid.occupied, grid.resolution_m, robot_radius_m + 1e-6, origin_m=grid.origin_m)
-    else:
-        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=robot_radius_m + 1e-6)
+    clearance = _clearance(grid, robot_radius_m + 1e-6, cache)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
@@ -159,10 +164,7 @@ def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None) 
     radii = [float(r) for r in radii_m]
     if not radii:
         return []
-    if cache is not None:
-        clearance = cache.clearance(grid.occupied, grid.resolution_m, max(radii) + 1e-6, origin_m=grid.origin_m)
-    else:
-        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max(radii) + 1e-6)
+    clearance = _clearance(grid, max(radii) + 1e-6, cache)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
@@ -251,11 +253,7 @@ def planning_layers(
     `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`).
     `cache`: a `mapping.clearance_cache.ClearanceCache` that keeps the clearance between
     calls on the same grid and updates it where the occupancy changed (same values)."""
-    max_m = robot_radius_m + max(risk_zone_m, 0.0) + 1e-6
-    if cache is not None:
-        clearance = cache.clearance(grid.occupied, grid.resolution_m, max_m, origin_m=grid.origin_m)
-    else:
-        clearance = clearance_lower_bound(grid.occupied, grid.resolution_m, max_m=max_m)
+    clearance = _clearance(grid, robot_radius_m + max(risk_zone_m, 0.0) + 1e-6, cache)
     if walls:
         clearance = with_walls(clearance, grid.resolution_m)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
