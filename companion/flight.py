@@ -637,6 +637,58 @@ class Flight:
         return with_moving_obstacles(grid, clear=movers.now, trail=movers.trail,
                                      last_hit=(view or self.map).last_hit_frames())
 
+    # --- the area and the goal in the map's frame ---------------------------------------
+
+    def _across_offset_m(self) -> np.ndarray:
+        """The correction across (x, y; z 0) by which the map's frame stands off the
+        autopilot's: what keyframes took in (`companion.drift`), zero without them."""
+        offset = np.asarray(self.drift.offset_m, dtype=float)  # (one read: the mapping job replaces it)
+        return np.array([offset[0], offset[1], 0.0])
+
+    def _area_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """The operating area in the map's frame now (low, high corners), for plans, the guard
+        and the landing: its sides moved by the correction across, as far as the map's grid
+        goes (the floor and ceiling stay: the height is corrected on the ground).
+
+        Why: the sides, like the waypoints, are known only in the autopilot's frame; a
+        vehicle that holds them in the map's frame while keyframes move that frame off the
+        estimate brings its estimate nearer the sides by the correction (PX4 SIH, judged at
+        the truth: 3 of 4 indoor-unstructured-3d flights touched a side at a goal 1 m from
+        two of them, at cb0ffe9; none did without keyframes)."""
+        offset = self._across_offset_m()
+        lo, hi = np.asarray(self.config.bounds_min, dtype=float), np.asarray(self.config.bounds_max, dtype=float)
+        return np.maximum(lo, lo + offset), np.minimum(hi, hi + offset)
+
+    def _walls_inset_m(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """How far inside the map's grid the area's faces are now (`_area_m`), for
+        `mapping.raster.with_walls`; None where they are the grid's."""
+        offset = self._across_offset_m()
+        if not offset.any():
+            return None
+        return np.maximum(offset, 0.0), np.maximum(-offset, 0.0)
+
+    def _goal_m(self) -> np.ndarray:
+        """The waypoint being flown to, in the map's frame: carried by the correction across,
+        as the sides are (`_area_m`), but never nearer the area's faces than the robot radius
+        and 0.2 m, unless the waypoint itself is."""
+        lo, hi = self._area_m()
+        spare = self.config.robot_radius_m + 0.2
+        carried = self.goal + self._across_offset_m()
+        return np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
+
+    def _at_goal(self, position_m: np.ndarray) -> bool:
+        """Within the goal tolerance of the waypoint (`_goal_m`), or of where the trajectory
+        flown to it ends when the waypoint moved with the correction since it was planned (a
+        keyframe shifts it by up to 0.3 m at once; the vehicle would wait for a replan)."""
+        tolerance = self.config.goal_tolerance_m
+        goal = self._goal_m()
+        if np.linalg.norm(position_m - goal) < tolerance:
+            return True
+        if self.trajectory is None or not self._across_offset_m().any():
+            return False
+        end = self.trajectory.positions_m[-1]
+        return bool(np.linalg.norm(position_m - end) < tolerance and np.linalg.norm(end - goal) < 2 * tolerance)
+
     # --- planning --------------------------------------------------------------------
 
     def _planning_radius_m(self) -> float:
@@ -708,11 +760,13 @@ class Flight:
             blind_cost = unknown if blind_cost is None else blind_cost + unknown
 
         radius = self._planning_radius_m() if margin_m is None else c.robot_radius_m + margin_m
+        goal, inset = self._goal_m(), self._walls_inset_m()
 
         def make(g, at):
-            return problem_from_grid(g, at, self.goal, radius, c.risk_zone_m,
+            return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
-                                     extra_cost=blind_cost, clearance_cache=self._clearance_cache)
+                                     extra_cost=blind_cost, clearance_cache=self._clearance_cache,
+                                     walls_inset_m=inset)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
         if len(evade):
@@ -745,7 +799,7 @@ class Flight:
         """Distances to what is mapped near `path` and to the bounds' faces."""
         lo, hi = path.min(axis=0) - reach_m, path.max(axis=0) + reach_m
         centres = self.map.occupied_centres_near((lo + hi) / 2, float((hi - lo).max()) / 2)
-        return guard.Clearance(centres, self.map.resolution_m, self.config.bounds_min, self.config.bounds_max)
+        return guard.Clearance(centres, self.map.resolution_m, *self._area_m())
 
     def _pushed_clear(self, path: np.ndarray, keep_points: int, now: float) -> np.ndarray:
         """The path (after its first `keep_points`, a turn back's run-out) pushed out to the
@@ -833,6 +887,7 @@ class Flight:
         c = self.config
         view = view or self.map
         snap = int(math.ceil(_start_step_m(swept) / view.resolution_m))  # as `_plan_sync` steps out
+        goal, inset = self._goal_m(), self._walls_inset_m()
         routed: list[tuple[float, bool]] = []
         # Grid by grid in the order tried (with unseen shadows, then without), and only as
         # far as a route is found: each grid is a clearance computation and labellings.
@@ -841,10 +896,10 @@ class Flight:
             if swept:
                 grid = with_moving_obstacles(grid, swept)
             rung = [t for t in tries if t[1] == shadowed]
-            cells = [grid.cell_of(p) for p in (start, self.goal)]
+            cells = [grid.cell_of(p) for p in (start, goal)]
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
             for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung],
-                                                                cache=self._clearance_cache)):
+                                                                cache=self._clearance_cache, walls_inset_m=inset)):
                 if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap):
                     routed.append(attempt)
             if routed:
@@ -1422,7 +1477,7 @@ class Flight:
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
         centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach), now)
-        walls = guard.bounds_centres(position, reach, c.bounds_min, c.bounds_max, self.map.resolution_m)
+        walls = guard.bounds_centres(position, reach, *self._area_m(), self.map.resolution_m)
         if len(walls):  # the floor and the area's other faces are obstacles the camera may never see
             centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls])
         # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
@@ -1505,7 +1560,7 @@ class Flight:
                 self._guard(now)
                 pos = self.link.position_m
                 if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
-                        and np.linalg.norm(pos - self.goal) < self.config.goal_tolerance_m:
+                        and self._at_goal(pos):
                     if self.waypoint_index + 1 < len(self.waypoints):
                         self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
                         self.waypoint_index += 1
@@ -1625,10 +1680,10 @@ class Flight:
         # tracking error's margin closed a 1.6 m window and gave a reachable goal up; the
         # configured least margin (0.1 m) gave a reachable generated window world up
         # (`trilha bench stress`, window seed 4, at bcf1423).
-        free = ~inflate(grid, c.robot_radius_m, cache=self._clearance_cache).occupied
+        free = ~inflate(grid, c.robot_radius_m, cache=self._clearance_cache, walls_inset_m=self._walls_inset_m()).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
-        cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self.goal)]
+        cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self._goal_m())]
         if not free[cells[1]]:
             return "the goal is inside what the map shows, or within the robot radius of it"
         if nearest_free_cell(free, cells[0], SNAP_START_CELLS) is None:
@@ -1700,7 +1755,7 @@ class Flight:
         reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
-                                       margin, c.bounds_min, c.bounds_max, c.landing_handover_m, c.landing_search_m)
+                                       margin, *self._area_m(), c.landing_handover_m, c.landing_search_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
             if math.isfinite(spot.clearance_m) else None

@@ -23,12 +23,15 @@ def problem_from_grid(
     extra_cost: np.ndarray | None = None,
     walls: bool = True,
     clearance_cache=None,
+    walls_inset_m=None,
 ) -> Problem:
     """`extra_cost`: more cost per metre per cell (such as `unseen_climb_cost`), added to
     the risk zone's. `walls`: the grid's faces (the operating area's floor, ceiling and
-    sides) are obstacles, inflated like the rest (`mapping.raster.bounds_clearance`).
+    sides) are obstacles, inflated like the rest (`mapping.raster.bounds_clearance`), or
+    faces `walls_inset_m` = (low, high) inside them (`mapping.raster.with_walls`).
     `clearance_cache`: a `mapping.clearance_cache.ClearanceCache` kept between plans."""
-    layers = planning_layers(grid, robot_radius_m, risk_zone_m, walls=walls, cache=clearance_cache)
+    layers = planning_layers(grid, robot_radius_m, risk_zone_m, walls=walls, cache=clearance_cache,
+                             walls_inset_m=walls_inset_m)
     risk = layers.risk_cost if risk_zone_m > 0 else None
     if extra_cost is not None:
         risk = extra_cost if risk is None else risk + extra_cost

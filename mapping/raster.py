@@ -147,26 +147,28 @@ def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weig
     return cost
 
 
-def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True, cache=None) -> OccupancyGrid:
+def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True, cache=None,
+            walls_inset_m=None) -> OccupancyGrid:
     """Configuration-space grid: True where the robot's centre may not be (within the
-    robot radius of an occupied cell or, with `walls`, of the grid's faces). `cache`: as
-    for `planning_layers`."""
+    robot radius of an occupied cell or, with `walls`, of the grid's faces). `cache` and
+    `walls_inset_m`: as for `planning_layers`."""
     clearance = _clearance(grid, robot_radius_m + 1e-6, cache)
     if walls:
-        clearance = with_walls(clearance, grid.resolution_m)
+        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
-def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None) -> list[np.ndarray]:
+def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None,
+                  walls_inset_m=None) -> list[np.ndarray]:
     """Per radius, where the robot's centre may be (`~inflate(grid, radius).occupied`), from
     one clearance computation: a planner's ladder of margins asks this of one map.
-    `cache`: as for `planning_layers`."""
+    `cache` and `walls_inset_m`: as for `planning_layers`."""
     radii = [float(r) for r in radii_m]
     if not radii:
         return []
     clearance = _clearance(grid, max(radii) + 1e-6, cache)
     if walls:
-        clearance = with_walls(clearance, grid.resolution_m)
+        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
 
 
@@ -230,11 +232,17 @@ def bounds_clearance(shape: tuple[int, ...], resolution_m: float) -> np.ndarray:
     return with_walls(np.full(shape, np.inf), resolution_m)
 
 
-def with_walls(clearance: np.ndarray, resolution_m: float) -> np.ndarray:
-    """`clearance` (changed in place and returned) no more than the distance to the grid's faces."""
+def with_walls(clearance: np.ndarray, resolution_m: float, inset_m=None) -> np.ndarray:
+    """`clearance` (changed in place and returned) no more than the distance to the grid's
+    faces, or, with `inset_m` = (low, high) (metres per axis, >= 0), to faces that far inside
+    the grid's: an operating area whose place in the grid moves (`companion.drift`: sides
+    known in the autopilot's frame, held in the map's)."""
+    lo_in = np.zeros(clearance.ndim) if inset_m is None else np.maximum(np.asarray(inset_m[0], dtype=float), 0.0)
+    hi_in = np.zeros(clearance.ndim) if inset_m is None else np.maximum(np.asarray(inset_m[1], dtype=float), 0.0)
     for axis, n in enumerate(clearance.shape):
         index = np.arange(n)
-        gap = np.minimum(index, n - 1 - index) * resolution_m
+        gap = np.minimum(index * resolution_m - lo_in[axis], (n - 1 - index) * resolution_m - hi_in[axis])
+        gap = np.maximum(gap, 0.0)
         view = [None] * clearance.ndim
         view[axis] = slice(None)
         np.minimum(clearance, gap[tuple(view)], out=clearance)
@@ -248,14 +256,16 @@ def planning_layers(
     risk_weight: float = DEFAULT_RISK_WEIGHT,
     walls: bool = True,
     cache=None,
+    walls_inset_m=None,
 ) -> PlanningLayers:
     """Inflate an occupancy grid and build its risk layer from one clearance computation.
-    `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`).
+    `walls`: the grid's faces (floor, ceiling, sides) count as obstacles (`bounds_clearance`),
+    `walls_inset_m` = (low, high) inside them (`with_walls`).
     `cache`: a `mapping.clearance_cache.ClearanceCache` that keeps the clearance between
     calls on the same grid and updates it where the occupancy changed (same values)."""
     clearance = _clearance(grid, robot_radius_m + max(risk_zone_m, 0.0) + 1e-6, cache)
     if walls:
-        clearance = with_walls(clearance, grid.resolution_m)
+        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
     cost = _risk(clearance, robot_radius_m, risk_zone_m, risk_weight)
     return PlanningLayers(OccupancyGrid(blocked, grid.origin_m, grid.resolution_m), cost)

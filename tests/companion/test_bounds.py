@@ -154,3 +154,31 @@ def test_the_ground_is_the_floor_unless_the_vehicle_stood_well_below_it():
     assert ground_height_m(c, 0.05) == 0.05  # a floor 1 m up: a minimum height; the ground is where it stood
     assert ground_height_m(c, 3.0) == 1.0  # airborne at the start: the floor it was given
     assert ground_height_m(FlightConfig(bounds_min=(0, 0, 1.0), bounds_max=(9, 9, 9), ground_z_m=-2.0), 0.05) == -2.0
+
+
+def test_the_sides_and_the_goal_move_with_the_correction_across_and_plans_keep_off_them():
+    """The area's sides and the waypoints are known in the autopilot's frame: when keyframes
+    move the map's frame off it (`companion.drift`), plans, the guard and the goal follow, so
+    that the estimate keeps to the sides as it does with no correction."""
+    f, link = make_flight()
+    goal = np.array(f.goal)
+    np.testing.assert_allclose(f._goal_m(), goal)  # no correction: the waypoint as given
+    assert f._walls_inset_m() is None
+    f.drift.offset_m = np.array([-0.4, 0.3, 0.05])  # (the height's share is the ground's: not carried)
+    lo, hi = f._area_m()
+    np.testing.assert_allclose(lo, [0.0, 0.3, 0.0])  # moved in where the correction moves a side in ...
+    np.testing.assert_allclose(hi, [9.6, 5.0, 3.0])  # ... and out no further than the map's grid
+    carried = f._goal_m()
+    np.testing.assert_allclose(carried, goal + [-0.4, 0.3, 0.0])
+    planned = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar")
+    need = f.config.robot_radius_m + f._margin_m
+    np.testing.assert_allclose(planned.path[-1], carried, atol=0.1)
+    assert planned.path[:, 1].min() >= 0.3 + need - 1e-6, "a plan ran within the margin of the moved south side"
+    # at the carried goal, the autopilot's own estimate is at the waypoint it was given
+    link.position_m = carried - f.drift.offset_m + [0.0, 0.0, 0.05]
+    np.testing.assert_allclose(link.position_m[:2], goal[:2])
+    assert f._at_goal(f.link.position_m)
+    # a waypoint near a face is not carried past it: the goal stays the robot radius and
+    # 0.2 m inside the moved area, or where it was if that is nearer
+    f.drift.offset_m = np.array([0.9, -0.9, 0.0])
+    np.testing.assert_allclose(f._goal_m(), [9.5, 0.5, 1.0])  # (carried: 9.9, 0.1; the area: x to 10, y from 0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapping import inflate, parse_world, planning_layers, rasterise, risk_cost
-from mapping.raster import unseen_shadows
+from mapping import OccupancyGrid, inflate, parse_world, planning_layers, rasterise, risk_cost
+from mapping.raster import free_at_radii, unseen_shadows
 from tests.conftest import world
 
 
@@ -82,6 +82,26 @@ def test_the_bounds_are_walls_inflated_like_obstacles():
     layers = planning_layers(grid, 0.3, risk_zone_m=0.5)
     np.testing.assert_array_equal(layers.blocked.occupied, blocked)
     assert layers.risk_cost[20, 15, 5] > 0 and layers.risk_cost[20, 15, 10] == 0  # z 0.55 costs, z 1.05 not
+
+
+def test_faces_set_inside_the_grid_block_as_far_in_as_they_are_set():
+    grid = OccupancyGrid(np.zeros((40, 30, 20), dtype=bool), np.zeros(3), 0.1)
+    plain = inflate(grid, 0.3).occupied
+    # the low x face 0.25 m in, the high y face 0.4 m in; the rest are the grid's own
+    inset = (np.array([0.25, 0.0, 0.0]), np.array([0.0, 0.4, 0.0]))
+    moved = inflate(grid, 0.3, walls_inset_m=inset).occupied
+    xs = (np.nonzero(~moved[:, 15, 10])[0] + 0.5) * 0.1
+    ys = (np.nonzero(~moved[20, :, 10])[0] + 0.5) * 0.1
+    # free where every point of the cell is more than 0.3 m from the face: a lower edge past 0.55 m
+    assert xs.min() == pytest.approx(0.65) and xs.max() == pytest.approx(3.55)
+    assert ys.min() == pytest.approx(0.45) and ys.max() == pytest.approx(3.0 - 0.4 - 0.45)
+    assert (moved | ~plain).all() and moved.sum() > plain.sum()  # more is blocked, nothing less
+    zero = (np.zeros(3), np.zeros(3))
+    np.testing.assert_array_equal(inflate(grid, 0.3, walls_inset_m=zero).occupied, plain)
+    free = free_at_radii(grid, [0.3], walls_inset_m=inset)[0]
+    np.testing.assert_array_equal(free, ~moved)
+    layers = planning_layers(grid, 0.3, walls_inset_m=inset)
+    np.testing.assert_array_equal(layers.blocked.occupied, moved)
 
 
 def test_risk_zone_costs_more_near_obstacles_and_nothing_far():
