@@ -390,6 +390,7 @@ class Flight:
         self._lanes_cleared: dict[int, float] = {}  # lane id -> until when a look lets the vehicle cross it
         self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
         self._detour_pending = False  # asked for until the planning job has answered it
+        self._moved_goal_asked_for = None  # the trajectory a replan to a moved waypoint was asked for
         self._last_tick: float | None = None
         self._rate, self._rate_since, self._rate_trajectory = 1.0, None, None  # see _runway_rate
         self._rate_smoothed = 1.0
@@ -677,17 +678,35 @@ class Flight:
         return np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
 
     def _at_goal(self, position_m: np.ndarray) -> bool:
-        """Within the goal tolerance of the waypoint (`_goal_m`), or of where the trajectory
-        flown to it ends when the waypoint moved with the correction since it was planned (a
-        keyframe shifts it by up to 0.3 m at once; the vehicle would wait for a replan)."""
-        tolerance = self.config.goal_tolerance_m
-        goal = self._goal_m()
-        if np.linalg.norm(position_m - goal) < tolerance:
-            return True
-        if self.trajectory is None or not self._across_offset_m().any():
+        """Within the goal tolerance of the waypoint (`_goal_m`)."""
+        return bool(np.linalg.norm(position_m - self._goal_m()) < self.config.goal_tolerance_m)
+
+    def _goal_moved_off_the_end(self) -> bool:
+        """Whether the trajectory flown ends off the waypoint by more than half the goal
+        tolerance: the waypoint moved with the correction across since it was planned (a
+        keyframe shifts it by up to 0.3 m at once), and a vehicle at the end would wait
+        there for the no-progress watch."""
+        if self.trajectory is None:
             return False
-        end = self.trajectory.positions_m[-1]
-        return bool(np.linalg.norm(position_m - end) < tolerance and np.linalg.norm(end - goal) < 2 * tolerance)
+        miss = np.linalg.norm(self.trajectory.positions_m[-1] - self._goal_m())
+        return bool(miss > 0.5 * self.config.goal_tolerance_m + self._goal_snap_cells() * self.config.resolution_m)
+
+    def _goal_snap_cells(self) -> int:
+        """How many cells a plan may end off a waypoint whose own cell is blocked at the
+        margin tried: with half a cell's diagonal, within the goal tolerance less 0.1 m (1 cell
+        by default), so that the vehicle, holding there, has reached the waypoint.
+
+        Why: a waypoint near the area's faces (indoor-unstructured-3d's goal lies 1 m from
+        two, less the area margin) was blocked at every margin the PX4 vehicle's tracking
+        error asked for, and the vehicle held at its start for 15 s until the measured error
+        shrank (PX4 SIH, at 81ffdfb)."""
+        c = self.config
+        room = c.goal_tolerance_m - 0.1 - c.resolution_m * math.sqrt(3) / 2
+        return max(int(math.floor(room / c.resolution_m + 1e-9)), 0)
+
+    def _snapped_goal_cell(self, free: np.ndarray, goal_cell) -> tuple[int, ...] | None:
+        """The waypoint's cell, or the free one nearest it within `_goal_snap_cells`."""
+        return nearest_free_cell(free, goal_cell, self._goal_snap_cells(), ball=True)
 
     # --- planning --------------------------------------------------------------------
 
@@ -769,6 +788,11 @@ class Flight:
                                      walls_inset_m=inset)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
+        if not problem.points_free(goal)[0]:  # end within the goal tolerance rather than not at all
+            cell = self._snapped_goal_cell(~problem.occupied, problem.cell_index(goal))
+            if cell is not None:
+                goal = problem.origin_m + (np.asarray(cell) + 0.5) * problem.resolution_m
+                problem = dataclasses.replace(problem, goal=goal)
         if len(evade):
             static = make(grid, start)
             for target in evade:
@@ -900,7 +924,8 @@ class Flight:
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
             for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung],
                                                                 cache=self._clearance_cache, walls_inset_m=inset)):
-                if joined(free, cells[0], cells[1], diagonal=False, snap_a_cells=snap):
+                end = self._snapped_goal_cell(free, cells[1])
+                if end is not None and joined(free, cells[0], end, diagonal=False, snap_a_cells=snap):
                     routed.append(attempt)
             if routed:
                 break
@@ -1573,6 +1598,11 @@ class Flight:
                         self.log.reached_goal = True
                         self.log.goal_time_s = now
                         self._done.set()
+                elif self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
+                        and self._moved_goal_asked_for is not self.trajectory and self._goal_moved_off_the_end():
+                    self._moved_goal_asked_for = self.trajectory  # (once per trajectory)
+                    self.log.events.append(f"t={now:.1f}s: the waypoint moved with the correction across: replanning")
+                    self._need_plan.set()
                 if not self._done.is_set():
                     self._watch_progress(now, pos)
                 self._watch_time_limit(now)
@@ -1684,7 +1714,8 @@ class Flight:
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self._goal_m())]
-        if not free[cells[1]]:
+        cells[1] = self._snapped_goal_cell(free, cells[1])
+        if cells[1] is None:
             return "the goal is inside what the map shows, or within the robot radius of it"
         if nearest_free_cell(free, cells[0], SNAP_START_CELLS) is None:
             return "the vehicle is boxed in by what the map shows"

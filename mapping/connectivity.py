@@ -29,8 +29,9 @@ def neighbours(ndim: int, diagonal: bool) -> np.ndarray:
     return ndimage.generate_binary_structure(ndim, 1)
 
 
-def nearest_free_cell(free: np.ndarray, cell, within_cells: int) -> tuple[int, ...] | None:
-    """The free cell nearest `cell` (itself when free) within a cube of `within_cells`, or None."""
+def nearest_free_cell(free: np.ndarray, cell, within_cells: int, ball: bool = False) -> tuple[int, ...] | None:
+    """The free cell nearest `cell` (itself when free) within a cube of `within_cells` (with
+    `ball`, within that many cells' distance), or None."""
     cell = np.clip(np.asarray(cell, dtype=int), 0, np.array(free.shape) - 1)
     if free[tuple(cell)]:
         return tuple(int(i) for i in cell)
@@ -39,8 +40,11 @@ def nearest_free_cell(free: np.ndarray, cell, within_cells: int) -> tuple[int, .
     near = np.argwhere(window)
     if not len(near):
         return None
-    best = near[np.argmin(np.linalg.norm(near + lo - cell, axis=1))] + lo
-    return tuple(int(i) for i in best)
+    distance = np.linalg.norm(near + lo - cell, axis=1)
+    nearest = int(np.argmin(distance))
+    if ball and distance[nearest] > within_cells + 1e-9:
+        return None
+    return tuple(int(i) for i in near[nearest] + lo)
 
 
 def joined(free: np.ndarray, a_cell, b_cell, diagonal: bool = True, snap_a_cells: int = 0) -> bool:

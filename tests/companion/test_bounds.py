@@ -5,8 +5,10 @@ camera never saw them."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion import guard
+from planners.trajectory import time_parametrise
 from tests.companion.test_failsafes import make_flight
 
 
@@ -182,3 +184,38 @@ def test_the_sides_and_the_goal_move_with_the_correction_across_and_plans_keep_o
     # 0.2 m inside the moved area, or where it was if that is nearer
     f.drift.offset_m = np.array([0.9, -0.9, 0.0])
     np.testing.assert_allclose(f._goal_m(), [9.5, 0.5, 1.0])  # (carried: 9.9, 0.1; the area: x to 10, y from 0)
+
+
+def test_a_waypoint_too_near_a_face_for_the_margin_is_reached_within_its_tolerance():
+    """A plan whose waypoint's cell the margin blocks ends at the nearest free cell within the
+    goal tolerance (less 0.1 m and half a cell's diagonal: one cell), and the vehicle there
+    has reached the waypoint; further off, no plan."""
+    from planners import PlanningError
+
+    f, link = make_flight()
+    f.goal = np.array([9.0, 4.35, 1.0])  # 0.65 m from the north face: its cell is 0.6 m off, too near
+    planned = f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar", margin_m=0.3)
+    end = planned.path[-1]
+    assert 0.05 < np.linalg.norm(end - f.goal) < f.config.goal_tolerance_m - 0.1
+    assert 5.0 - end[1] > f.config.robot_radius_m + 0.3  # kept the margin from the face
+    f.trajectory = time_parametrise(planned.path, speed_m_s=1.0)
+    link.position_m = end.copy()
+    assert f._at_goal(f.link.position_m) and not f._goal_moved_off_the_end()
+    link.position_m = end + [0.0, -0.2, 0.0]
+    assert not f._at_goal(f.link.position_m)
+    f.drift.offset_m = np.array([-0.3, 0.0, 0.0])  # a keyframe moved the waypoint after the plan
+    assert f._goal_moved_off_the_end()
+    f.drift.offset_m = np.zeros(3)
+    f.goal = np.array([9.0, 4.45, 1.0])  # 0.55 m from the face: nothing free within a cell of it
+    with pytest.raises(PlanningError):
+        f._plan_sync(np.array([1.0, 1.0, 1.0]), "astar", margin_m=0.3)
+
+
+def test_the_nearest_free_cell_within_a_ball():
+    from mapping.connectivity import nearest_free_cell
+
+    free = np.zeros((9, 9, 9), dtype=bool)
+    free[6, 6, 4] = True  # 2.83 cells from the centre: in the cube of 3, outside the ball of 2
+    assert nearest_free_cell(free, (4, 4, 4), 3) == (6, 6, 4)
+    assert nearest_free_cell(free, (4, 4, 4), 2, ball=True) is None
+    assert nearest_free_cell(free, (4, 4, 4), 3, ball=True) == (6, 6, 4)
