@@ -115,6 +115,7 @@ def _start_step_m(swept) -> float:
 
 SNAP_START_CELLS = 10  # a start whose own cell inflation covers may step this many cells to a free one
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
+HOLD_PUSH_MAX_M = 0.5  # the most a hold moves out from what is mapped near it (`Flight._roomy_hold`)
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
 GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
@@ -670,10 +671,13 @@ class Flight:
 
     def _goal_m(self) -> np.ndarray:
         """The waypoint being flown to, in the map's frame: carried by the correction across,
-        as the sides are (`_area_m`), but never nearer the area's faces than the robot radius
-        and 0.2 m, unless the waypoint itself is."""
+        as the sides are (`_area_m`), but never nearer the area's faces than the robot radius,
+        the largest tracking margin and a cell, unless the waypoint itself is."""
+        c = self.config
         lo, hi = self._area_m()
-        spare = self.config.robot_radius_m + 0.2
+        # (not nearer a face than every margin a plan may keep: a goal carried to within 0.5 m
+        # of one was blocked at each margin the PX4 vehicle's tracking asked for, at 81ffdfb)
+        spare = c.robot_radius_m + max(c.max_tracking_margin_m, c.tracking_margin_m) + c.resolution_m
         carried = self.goal + self._across_offset_m()
         return np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
 
@@ -1125,10 +1129,35 @@ class Flight:
             self._rate_bound_until = None
 
     def _hold_here(self) -> None:
-        """Hold where the vehicle is (or at the guard's hold point while that stands)."""
+        """Hold where the vehicle is, moved out from what is mapped near it where there is
+        room (`_roomy_hold`), or at the guard's hold point while that stands."""
         self.trajectory = None
-        self.hold_point = self.link.position_m.copy() if self._guard_hold is None else self._guard_hold.copy()
+        self.hold_point = self._roomy_hold(self.link.position_m.copy()) if self._guard_hold is None \
+            else self._guard_hold.copy()
         self._publish()
+
+    def _roomy_hold(self, position: np.ndarray) -> np.ndarray:
+        """`position` pushed out, by at most `HOLD_PUSH_MAX_M`, to the robot radius plus the
+        measured tracking margin plus `PUSH_EXTRA_M` from mapped obstacles and the area's
+        faces, as paths are pushed (`_pushed_clear`).
+
+        Why: a vehicle waits where it is for a plan, sometimes for seconds, and its estimate
+        wanders meanwhile: PX4 SIH held 0.4-0.5 m (beyond its radius) from a column for 10 s
+        while the map's frame moved 0.66 m against the truth, and hit it (indoor-unstructured-3d,
+        judged at the truth, at 81ffdfb)."""
+        c = self.config
+        if not np.all(np.isfinite(position)):
+            return position
+        want = c.robot_radius_m + self._measured_margin_m(self.clock.now()) + PUSH_EXTRA_M
+        reach = want + HOLD_PUSH_MAX_M + self.map.resolution_m
+        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach), self.clock.now())
+        walls = guard.bounds_centres(position, reach, *self._area_m(), self.map.resolution_m)
+        centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls.reshape(-1, 3)])
+        held = guard.pushed_out(position, centres, self.map.resolution_m, want, max_move_m=HOLD_PUSH_MAX_M)
+        if np.linalg.norm(held - position) > 0.05:
+            self.log.events.append(f"t={self.clock.now():.1f}s: holding {np.linalg.norm(held - position):.2f} m "
+                                   f"further from what is mapped, at {np.round(held, 2).tolist()}")
+        return held
 
     # --- setpoints -------------------------------------------------------------------
 

@@ -123,26 +123,39 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     clearance, here_m = float(dist.min()), float(dist[0])
     if clearance >= radius_m + trip_margin_m:
         return GuardVerdict(clearance, None, here_m)
+    point = pushed_out(position_m, centres, resolution_m, radius_m + hold_margin_m, velocity_m_s=velocity_m_s,
+                       brake_m_s2=brake_m_s2)
+    return GuardVerdict(clearance, point, here_m)
+
+
+def pushed_out(position_m, centres: np.ndarray, resolution_m: float, want_m: float, max_move_m: float = 1.0,
+               velocity_m_s=None, brake_m_s2: float = 1.5) -> np.ndarray:
+    """`position_m` pushed out to `want_m` from the voxels (`centres`, boxes of
+    `resolution_m`) near it, and on by the distance needed to stop (at `brake_m_s2`) from
+    `velocity_m_s` toward them, at most `max_move_m` in all; where it is when that has no
+    more room: a hold point."""
     here = np.asarray(position_m, dtype=float)
+    if not len(centres):
+        return here.copy()
+    half = resolution_m / 2
     point = here.copy()
-    want = radius_m + hold_margin_m
     candidates = [here.copy()]
     for _ in range(6):  # push away from the nearest box, then from whatever is nearest after that
         d, out = box_distances(point[None, :], centres, half)
-        if d[0] >= want:
+        if d[0] >= want_m:
             break
         away = out[0] / d[0] if d[0] > 1e-6 else np.array([0.0, 0.0, 1.0])
-        point = point + away * (want - d[0] + 0.02)
+        point = point + away * (want_m - d[0] + 0.02)
         candidates.append(point.copy())
     d, out = box_distances(point[None, :], centres, half)
-    if d[0] > 1e-6:
+    if d[0] > 1e-6 and velocity_m_s is not None:
         away = out[0] / d[0]
         closing = max(0.0, -float(np.asarray(velocity_m_s, dtype=float) @ away))
         candidates.append(point + away * closing ** 2 / (2 * brake_m_s2))
-    candidates = [here + (c - here) / max(1.0, float(np.linalg.norm(c - here))) for c in candidates]  # 1 m at most
+    candidates = [here + (c - here) / max(1.0, float(np.linalg.norm(c - here)) / max_move_m) for c in candidates]
     # The one with the most room, up to what is wanted (later ones, pushed further, win ties):
     # a push away from one wall must not end at another (measured: a hold 0.29 m from a side
     # of the area, pushed there from an obstacle across a narrow gap).
-    room = np.minimum(box_distances(np.array(candidates), centres, half)[0], want)
+    room = np.minimum(box_distances(np.array(candidates), centres, half)[0], want_m)
     best = int(len(room) - 1 - np.argmax(room[::-1]))
-    return GuardVerdict(clearance, candidates[best], here_m)
+    return candidates[best]

@@ -180,10 +180,10 @@ def test_the_sides_and_the_goal_move_with_the_correction_across_and_plans_keep_o
     link.position_m = carried - f.drift.offset_m + [0.0, 0.0, 0.05]
     np.testing.assert_allclose(link.position_m[:2], goal[:2])
     assert f._at_goal(f.link.position_m)
-    # a waypoint near a face is not carried past it: the goal stays the robot radius and
-    # 0.2 m inside the moved area, or where it was if that is nearer
+    # a waypoint is not carried nearer a face than the robot radius, the largest tracking
+    # margin and a cell (0.9 m), or than it was if it was nearer
     f.drift.offset_m = np.array([0.9, -0.9, 0.0])
-    np.testing.assert_allclose(f._goal_m(), [9.5, 0.5, 1.0])  # (carried: 9.9, 0.1; the area: x to 10, y from 0)
+    np.testing.assert_allclose(f._goal_m(), [9.1, 0.9, 1.0])  # (carried: 9.9, 0.1; the area: x to 10, y from 0)
 
 
 def test_a_waypoint_too_near_a_face_for_the_margin_is_reached_within_its_tolerance():
@@ -219,3 +219,22 @@ def test_the_nearest_free_cell_within_a_ball():
     assert nearest_free_cell(free, (4, 4, 4), 3) == (6, 6, 4)
     assert nearest_free_cell(free, (4, 4, 4), 2, ball=True) is None
     assert nearest_free_cell(free, (4, 4, 4), 3, ball=True) == (6, 6, 4)
+
+
+def test_a_vehicle_that_must_wait_waits_out_from_what_is_near_it():
+    """A hold (a plan failed, the replan rate bound) is moved out from mapped obstacles to the
+    margin paths are pushed to, by at most 0.5 m, and not into another wall or a face."""
+    f, link = make_flight()
+    y, z = np.meshgrid(np.arange(0.05, 5.0, 0.1), np.arange(0.05, 3.0, 0.1), indexing="ij")
+    f.map.add_prior(np.column_stack([np.full(y.size, 5.05), y.ravel(), z.ravel()]))  # a wall across at x = 5
+    link.position_m = np.array([4.6, 2.5, 1.5])  # 0.4 m from the wall's face: 0.1 m beyond the robot
+    f._hold_here()
+    held = f.hold_point  # out to 0.3 + 0.1 (the margin, unmeasured) + 0.2 m, 0.2 m back
+    assert 4.6 - 0.5 - 1e-9 <= held[0] < 4.6 - 0.15
+    np.testing.assert_allclose(held[1:], [2.5, 1.5], atol=1e-6)
+    link.position_m = np.array([2.0, 2.5, 1.5])  # far from everything: held where it is
+    f._hold_here()
+    np.testing.assert_allclose(f.hold_point, [2.0, 2.5, 1.5])
+    link.position_m = np.array([4.6, 0.45, 1.5])  # in a corner of the wall and the south face
+    f._hold_here()
+    assert f.hold_point[0] < 4.6 and f.hold_point[1] > 0.45  # out from both
