@@ -19,6 +19,13 @@ import numpy as np
 from companion import guard
 
 SEARCH_STEP_M = 0.25  # the spacing of the candidate spots
+# The way across to a spot keeps this much beyond the robot radius (or the landing margin,
+# if less): a vehicle whose estimate wanders flew 2.5 m across to a spot past a block with
+# the bare radius asked of the way, and hit the block (Trilha's SITL on PX4's estimate error).
+ACROSS_MARGIN_M = 0.2
+# Where no spot has the room wanted, the roomiest wins less this much room per metre across:
+# a move across is itself flown near what is mapped.
+ROOM_PER_METRE_MOVED_M = 0.05
 
 
 class LandingSpot(NamedTuple):
@@ -32,7 +39,9 @@ def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radi
     """The nearest spot within `search_m` (horizontally) of `position_m` whose column, from
     the vehicle's altitude to the ground, clears the robot radius plus `margin_m`, and
     whose way across at the current altitude clears the robot radius; where none does, the
-    one with the most room. Returns it at `handover_m` above the floor.
+    one with the most room, less `ROOM_PER_METRE_MOVED_M` per metre across. The way across
+    keeps `ACROSS_MARGIN_M` (or `margin_m`, if less) beyond the radius, or comes no nearer
+    anything than the vehicle already is. Returns it at `handover_m` above the floor.
 
     Voxels on the floor itself (the ground the camera saw) do not count: that is where it
     lands. Space under the vehicle that the camera never saw counts as free: a level
@@ -61,13 +70,16 @@ def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radi
     columns = np.column_stack([np.repeat(xy, len(heights), axis=0), np.tile(heights, len(xy))])
     column_room = clearance(columns).reshape(len(xy), len(heights)).min(axis=1)
     across_room = np.array([_segment_room(clearance, p, np.array([x, y, p[2]]), resolution_m) for x, y in xy])
-    reachable = across_room >= robot_radius_m
+    # (a way from where the vehicle already is nearer than that need only not come nearer)
+    here_room = float(clearance(p[None, :])[0])
+    reachable = across_room >= min(robot_radius_m + min(ACROSS_MARGIN_M, margin_m), here_room - 1e-6)
     want = robot_radius_m + margin_m
     good = np.flatnonzero(reachable & (column_room >= want))
     if len(good):
         best = int(good[0])  # the nearest (the candidates are sorted by distance)
     else:
-        room = np.where(reachable, column_room, -np.inf)
+        moved = np.hypot(offsets[:, 0], offsets[:, 1])
+        room = np.where(reachable, column_room - ROOM_PER_METRE_MOVED_M * moved, -np.inf)
         best = int(np.argmax(room)) if np.isfinite(room).any() else 0
     x, y = xy[best]
     return LandingSpot(np.array([x, y, floor + handover_m]), float(column_room[best]),

@@ -44,3 +44,17 @@ def test_a_spot_behind_a_wall_is_not_chosen_and_none_clear_gives_the_roomiest():
     spot = choose_spot([5.0, 5.0, 2.0], walls, RES, 0.3, 1.0, [0, 0, 0], [10, 10, 4], handover_m=0.8)
     assert 4.5 < spot.point_m[0] < 5.6  # not on the far side of a wall
     assert abs(spot.point_m[0] - 5.05) <= 0.15 and spot.clearance_m < 1.3
+
+
+def test_no_long_way_across_for_a_little_more_room():
+    """Between two long walls 1.3 m apart (0.35 m of room each side beyond the robot), no
+    spot keeps the wanted 0.6 m: it lands where it is, not metres along for the same room;
+    nor 2 m along a corridor for 0.1 m more."""
+    walls = np.vstack([_block([4.0, 0.0, 0.0], [4.5, 10.0, 4.0]), _block([5.8, 0.0, 0.0], [6.3, 10.0, 4.0])])
+    spot = choose_spot([5.15, 5.0, 2.0], walls, RES, 0.3, 0.6, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert spot.moved_m <= 0.25 + 1e-9
+    # a corridor that widens 2 m on (0.6 m of room here, 0.7 m there): not worth the way
+    corridor = np.vstack([_block([4.0, 0.0, 0.0], [4.5, 10.0, 4.0]), _block([5.7, 3.5, 0.0], [6.2, 6.5, 4.0]),
+                          _block([5.9, 6.5, 0.0], [6.4, 10.0, 4.0])])
+    spot = choose_spot([5.1, 5.0, 2.0], corridor, RES, 0.3, 0.6, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert spot.moved_m < 1.0
