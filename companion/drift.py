@@ -75,9 +75,12 @@ class DriftConfig:
     # took 0.18 m across (5 s change p95 0.09 m), where on PX4's own estimate they cut that
     # change from 0.53 to 0.28 m (indoor-unstructured-3d, scripts/drift_replay.py). A
     # vehicle whose height is exact (a rangefinder) but whose position drifts (optical
-    # flow) is not caught by this. Not the default: flown on PX4 and judged at the truth,
-    # keyframes had 2 face touches in 8 flights (a4497da), "none" none in 8 (6a4ff2e).
-    horizontal: str = "none"
+    # flow) is not caught by this. The default: flown on PX4 SIH and judged at the truth,
+    # forest-3d was clean in 8 of 8 flights with it (cb0ffe9, 81ffdfb) and hit a trunk in 3
+    # of 10 without (cda7745). Its face touches at a goal near two sides (3 of 4 at cb0ffe9)
+    # came from holding the sides in the map's frame; the flight now moves them with the
+    # correction (`companion.flight.Flight._area_m`).
+    horizontal: str = "auto"
     auto_height_wander_m: float = 0.15
     auto_frames: int = 10
     keyframe_s: float = 2.0

@@ -173,11 +173,12 @@ class FlightConfig:
     # map as well slipped 0.84 m on a thin scene, forest-3d on PX4, and replayed over PX4's
     # estimate errors it made the horizontal wander worse: it is not done.)
     align_frames: bool = True
-    # Across (x-y), with `align_frames`: "none" (the default) never, "keyframes" lays frames
-    # onto recent keyframes from the start, "auto" once the ground has shown the estimate
-    # wandering in height (PX4 SIH's does; an exact one never does); see
-    # `companion.drift.DriftConfig.horizontal` for what each measured.
-    horizontal_correction: str = "none"
+    # Across (x-y), with `align_frames`: "auto" (the default) lays frames onto recent
+    # keyframes once the ground has shown the estimate wandering in height (PX4 SIH's does;
+    # an exact one never does), "keyframes" from the start, "none" never; see
+    # `companion.drift.DriftConfig.horizontal` for what each measured. With keyframes the
+    # area's sides and the waypoints move with the correction (`Flight._area_m`).
+    horizontal_correction: str = "auto"
     # Kept from the operating area's sides and ceiling beyond the planning margin: they are
     # known only through the position estimate (`within_area_margin`).
     area_margin_m: float = 0.3

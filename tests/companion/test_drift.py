@@ -50,8 +50,8 @@ def test_a_height_that_wanders_is_held_on_the_ground_and_a_move_across_followed_
     # (what is left: the decay towards the estimate, ~0.08 m over these 5 s, and y, which this
     # scene pins down less well than x)
     assert np.linalg.norm(moved) < 0.4 * estimate_moved, (drift.summary(), moved)
-    drift, errors = _fly(wander, frames=120)
-    np.testing.assert_allclose(errors[-1, :2], off[:2])  # by default ("none"): not followed at all
+    drift, errors = _fly(wander, frames=120, config=DriftConfig(horizontal="none"))
+    np.testing.assert_allclose(errors[-1, :2], off[:2])  # with "none": not followed at all
 
 
 def test_auto_keyframes_begin_when_the_ground_shows_the_estimate_wandering():
