@@ -58,3 +58,16 @@ def test_no_long_way_across_for_a_little_more_room():
                           _block([5.9, 6.5, 0.0], [6.4, 10.0, 4.0])])
     spot = choose_spot([5.1, 5.0, 2.0], corridor, RES, 0.3, 0.6, [0, 0, 0], [10, 10, 4], handover_m=0.8)
     assert spot.moved_m < 1.0
+
+
+def test_the_way_across_keeps_a_margin_beyond_the_robot():
+    """In a corridor, over a low block: the nearest clear column (east) is reached only
+    through a 0.8 m gap between two pillars, about 0.1 m beyond the robot radius, not the 0.2 m
+    the way across keeps; the one further west, over the block, is taken instead."""
+    scene = np.vstack([
+        _block([0.0, 3.0, 0.0], [10.0, 3.5, 4.0]), _block([0.0, 6.5, 0.0], [10.0, 7.0, 4.0]),  # the corridor
+        _block([4.0, 4.2, 0.0], [5.4, 5.8, 1.0]),  # a low block under the vehicle
+        _block([5.6, 3.5, 0.0], [5.8, 4.55, 4.0]), _block([5.6, 5.45, 0.0], [5.8, 6.5, 4.0]),  # the pillars
+    ])
+    spot = choose_spot([5.0, 5.0, 2.0], scene, RES, 0.3, 0.4, [0, 0, 0], [10, 10, 4], handover_m=0.8)
+    assert spot.point_m[0] < 4.0 and spot.clearance_m >= 0.7 - 1e-9
