@@ -1149,11 +1149,9 @@ class Flight:
         c = self.config
         if not np.all(np.isfinite(position)):
             return position
-        want = c.robot_radius_m + self._measured_margin_m(self.clock.now()) + PUSH_EXTRA_M
-        reach = want + HOLD_PUSH_MAX_M + self.map.resolution_m
-        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach), self.clock.now())
-        walls = guard.bounds_centres(position, reach, *self._area_m(), self.map.resolution_m)
-        centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls.reshape(-1, 3)])
+        now = self.clock.now()
+        want = c.robot_radius_m + self._measured_margin_m(now) + PUSH_EXTRA_M
+        centres = self._obstacle_centres_near(position, want + HOLD_PUSH_MAX_M + self.map.resolution_m, now)
         held = guard.pushed_out(position, centres, self.map.resolution_m, want, max_move_m=HOLD_PUSH_MAX_M)
         if np.linalg.norm(held - position) > 0.05:
             self.log.events.append(f"t={self.clock.now():.1f}s: holding {np.linalg.norm(held - position):.2f} m "
@@ -1531,10 +1529,7 @@ class Flight:
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             return
         reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
-        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach), now)
-        walls = guard.bounds_centres(position, reach, *self._area_m(), self.map.resolution_m)
-        if len(walls):  # the floor and the area's other faces are obstacles the camera may never see
-            centres = np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), walls])
+        centres = self._obstacle_centres_near(position, reach, now)
         # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
         # 34 trips in one PX4 flight planned with 0.2 m), and hold out beyond that margin, as
         # far as paths are pushed (a vehicle held at the margin's edge sat 0.26 m nearer the
@@ -1556,6 +1551,14 @@ class Flight:
         self.hold_point = verdict.escape_point_m
         self._publish()
         self._need_plan.set()
+
+    def _obstacle_centres_near(self, position: np.ndarray, reach_m: float, now: float) -> np.ndarray:
+        """(N, 3) centres of what the vehicle must keep off within `reach_m` of `position`: the
+        mapped voxels, less movers' trails, and the area's faces as voxels (the floor and the
+        sides are obstacles the camera may never see). For the guard and for holds."""
+        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach_m), now)
+        walls = guard.bounds_centres(position, reach_m, *self._area_m(), self.map.resolution_m)
+        return np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), np.asarray(walls, dtype=float).reshape(-1, 3)])
 
     def _hold_is_useless(self, position, verdict: guard.GuardVerdict) -> bool:
         """A trip whose hold would be where the vehicle already is, while it is not closing on
