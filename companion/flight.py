@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from companion import guard, landing, lane_look
+from companion import gap_look, guard, landing, lane_look
 from companion.clearance_push import push_clear
 from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
@@ -114,6 +114,7 @@ def _start_step_m(swept) -> float:
 
 
 SNAP_START_CELLS = 10  # a start whose own cell inflation covers may step this many cells to a free one
+GAP_LOOK_FLIGHT_S = 60.0  # a look's viewpoint not reached by then is given up (vehicle s)
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 HOLD_PUSH_MAX_M = 0.5  # the most a hold moves out from what is mapped near it (`Flight._roomy_hold`)
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
@@ -290,6 +291,7 @@ class FlightLog:
     waited_s: float = 0.0
     detours: int = 0  # side-steps and replans around moving obstacles
     lane_looks: int = 0  # stops to look along the lane of a mover out of view (counted in waits' time)
+    gap_looks: int = 0  # flights to look at where the route narrows through unseen space (`companion.gap_look`)
     unreachable: bool = False
     unreachable_reason: str | None = None  # "sealed" (the known map shows no route) or "time_limit"
     ended: str | None = None  # how a mission ended that could not end as asked (a crash, a refused landing)
@@ -393,6 +395,13 @@ class Flight:
         self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
         self._detour_pending = False  # asked for until the planning job has answered it
         self._moved_goal_asked_for = None  # the trajectory a replan to a moved waypoint was asked for
+        self._gap_look: gap_look.GapLook | None = None  # a look being flown to ("fly") or held ("look")
+        self._gap_look_phase: str | None = None
+        self._gap_look_trajectory: Trajectory | None = None  # the trajectory that flies to it
+        self._gap_look_until = 0.0  # vehicle time the look ends
+        self._gap_looks_tried: list[gap_look.GapLook] = []  # for this waypoint
+        self._hold_yaw_track: tuple = ()  # a hold point's yaw schedule (a look)
+        self._gap_look_why_not = ""  # why the last search found nothing to look at (said once)
         self._last_tick: float | None = None
         self._rate, self._rate_since, self._rate_trajectory = 1.0, None, None  # see _runway_rate
         self._rate_smoothed = 1.0
@@ -751,7 +760,8 @@ class Flight:
 
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
-                   view=None, margin_m: float | None = None, shadowed: bool = True) -> "PlannedPath":
+                   view=None, margin_m: float | None = None, shadowed: bool = True,
+                   goal_m: np.ndarray | None = None) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -770,6 +780,7 @@ class Flight:
         `view`: what to read the map from (a `MapSnapshot`, so that frames integrate meanwhile).
         `margin_m`: the tracking margin to plan with (default: the flown trajectory's).
         `shadowed`: unseen space beside mapped obstacles counts as occupied (`unseen_shadow_m`).
+        `goal_m`: where to plan to instead of the waypoint (a gap look's viewpoint).
         """
         c = self.config
         view = view or self.map
@@ -784,7 +795,7 @@ class Flight:
             blind_cost = unknown if blind_cost is None else blind_cost + unknown
 
         radius = self._planning_radius_m() if margin_m is None else c.robot_radius_m + margin_m
-        goal, inset = self._goal_m(), self._walls_inset_m()
+        goal, inset = (self._goal_m() if goal_m is None else goal_m), self._walls_inset_m()
 
         def make(g, at):
             return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
@@ -904,7 +915,8 @@ class Flight:
         return pts[:end + 1]
 
     def _margins_with_a_route(self, start: np.ndarray, tries: list[tuple[float, bool]], swept=(),
-                              movers: Movers | None = None, view=None) -> list[tuple[float, bool]]:
+                              movers: Movers | None = None, view=None,
+                              goal_m: np.ndarray | None = None) -> list[tuple[float, bool]]:
         """Those of `tries` (tracking margin, with unseen shadows or not) at which the map,
         as the planner will see it, joins `start` to the goal over face neighbours, in their
         order; the last one alone when none does, for the planner to fail on and the caller
@@ -916,7 +928,7 @@ class Flight:
         c = self.config
         view = view or self.map
         snap = int(math.ceil(_start_step_m(swept) / view.resolution_m))  # as `_plan_sync` steps out
-        goal, inset = self._goal_m(), self._walls_inset_m()
+        goal, inset = (self._goal_m() if goal_m is None else goal_m), self._walls_inset_m()
         routed: list[tuple[float, bool]] = []
         # Grid by grid in the order tried (with unseen shadows, then without), and only as
         # far as a route is found: each grid is a clearance computation and labellings.
@@ -1001,6 +1013,8 @@ class Flight:
                     evade = evasion_targets(track, start, now + lead_s, clearance)
             t0 = time.perf_counter()
             margin = self._measured_margin_m(now)
+            target = self._gap_look.view_m if self._gap_look is not None and self._gap_look_phase == "fly" else None
+            view, least = None, self._least_margin_m(now)
             try:
                 # Plan on a snapshot: frames go on being integrated and checked meanwhile. Planning
                 # under the map's lock held them back, and the map then lagged 1 s behind after
@@ -1018,7 +1032,7 @@ class Flight:
                 t_route = time.perf_counter()
                 if len(tries) > 1 and not len(evade):
                     routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,
-                                                     movers, view)
+                                                     movers, view, target)
                     if routed[0] != tries[0]:
                         self.log.events.append(f"t={now:.1f}s: the map shows no route with {_try_text(tries[0], shadowed)}: "
                                                f"planning with {_try_text(routed[0], shadowed)}")
@@ -1027,7 +1041,7 @@ class Flight:
                 for i, (tried, shadow) in enumerate(tries):
                     try:
                         planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                          movers, heading, runout, view, tried, shadow)
+                                                          movers, heading, runout, view, tried, shadow, target)
                         planned_margin_m = tried
                         break
                     except PlanningError as exc:
@@ -1037,10 +1051,17 @@ class Flight:
                                                f"({exc.status.value}): planning with {_try_text(tries[i + 1], shadowed)}")
             except PlanningError as exc:
                 self.log.plan_failures += 1
-                self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
                 self._hold_here()
                 self._replan_asked = None
                 self._detour_pending = False
+                if target is not None:  # the way to a look closed meanwhile: it is not flown
+                    self.log.events.append(f"t={now:.1f}s: no plan to the look's viewpoint ({exc}): not looking")
+                    if self._gap_look is not None:
+                        self._gap_looks_tried.append(self._gap_look)
+                    self._gap_look = self._gap_look_phase = None
+                    self._need_plan.set()
+                    continue
+                self.log.events.append(f"t={now:.1f}s: plan failed ({exc}); holding")
                 failures_in_a_row += 1
                 self._plan_failures_in_a_row = failures_in_a_row
                 sealed = self._sealed_off(start) if failures_in_a_row in (1, 3) or \
@@ -1049,6 +1070,21 @@ class Flight:
                     self._give_up_unreachable(now, f"{sealed} ({failures_in_a_row} plans failed, last: "
                                                    f"{exc.status.value})", reason="sealed")
                     return
+                if failures_in_a_row >= 2 and view is not None and not len(evade) and not swept:
+                    look, why_not = await asyncio.to_thread(self._find_gap_look, start, least, view, movers)
+                    if look is None and why_not != self._gap_look_why_not:
+                        self.log.events.append(f"t={now:.1f}s: nothing to go and look at: {why_not}")
+                    self._gap_look_why_not = why_not
+                    if look is not None:
+                        self._gap_look, self._gap_look_phase, self._gap_look_trajectory = look, "fly", None
+                        self._gap_look_until = now + GAP_LOOK_FLIGHT_S
+                        self.log.gap_looks += 1
+                        self.log.events.append(
+                            f"t={now:.1f}s: no plan fits, but the route may run through unseen space at "
+                            f"{np.round(look.look_at_m, 2).tolist()}: flying to "
+                            f"{np.round(look.view_m, 2).tolist()} to look at it")
+                        self._need_plan.set()
+                        continue
                 if failures_in_a_row % self.config.max_plan_failures == 0:
                     self.log.events.append(f"t={now:.1f}s: {failures_in_a_row} plans failed in a row, but the known "
                                            f"map shows a route: planning on, preferring known-free space")
@@ -1096,6 +1132,9 @@ class Flight:
             self._guard_hold = None
             self._replan_asked = None
             self._detour_pending = False
+            self._hold_yaw_track = ()
+            if target is not None and self._gap_look is not None:
+                self._gap_look_trajectory = self.trajectory
             self._trajectory_answers_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
@@ -1386,7 +1425,7 @@ class Flight:
             self._last_tick = None
             self._end_hold()
             p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
-            return Reference(hold_point_m=p, yaw_deg=self._yaw)
+            return Reference(hold_point_m=p, yaw_deg=self._yaw, yaw_track=self._hold_yaw_track)
         if self._give_way(now):
             return self._held(now, braking=True, stalled=False)
         look = self._look_along_lane(now)
@@ -1617,12 +1656,17 @@ class Flight:
                 now = self.clock.now()
                 self._guard(now)
                 pos = self.link.position_m
-                if self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
+                if self._gap_look is not None:
+                    self._watch_gap_look(now)
+                if self._gap_look is not None:
+                    pass  # (flying to a look, or looking: not the waypoint's end)
+                elif self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
                         and self._at_goal(pos):
                     if self.waypoint_index + 1 < len(self.waypoints):
                         self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
                         self.waypoint_index += 1
                         self.goal = self.waypoints[self.waypoint_index]
+                        self._gap_looks_tried = []
                         self.hold_point = self.trajectory.positions_m[-1].copy()
                         self.trajectory = None
                         self._publish()
@@ -1704,7 +1748,7 @@ class Flight:
         if moved:
             self._stuck_replans = 0
         on_purpose = self.paused or self._sensor_lost or self._map_lagging or self._waiting_since is not None \
-            or self._plan_failures_in_a_row > 0 or self._rate_bound_until is not None
+            or self._plan_failures_in_a_row > 0 or self._rate_bound_until is not None or self._gap_look is not None
         if self._progress_at is None or moved or on_purpose:
             self._progress_at = (now, np.array(position, dtype=float))
             return
@@ -1730,6 +1774,53 @@ class Flight:
         self._replan_asked, self._detour_pending, self._moving_plan = None, False, None
         self._rate_smoothed = 1.0
         self._replan_from_here()
+
+    def _find_gap_look(self, start: np.ndarray, least_margin_m: float, view,
+                       movers) -> tuple[gap_look.GapLook | None, str]:
+        """Where to look from at the unseen cells that keep the bare robot's route open, when no
+        plan fits at the least margin (`companion.gap_look`); None and why when there is nothing
+        to look at."""
+        c = self.config
+        if not self._recent_frames:
+            return None, "no depth frame yet"
+        cone = gap_look.ViewCone.of_frame(self._recent_frames[-1])
+        grid = self._without_movers(view.occupied_grid(), movers, view)
+        bare, flyable = free_at_radii(grid, [c.robot_radius_m, c.robot_radius_m + least_margin_m],
+                                      cache=self._clearance_cache, walls_inset_m=self._walls_inset_m())
+        goal_cell = self._snapped_goal_cell(bare, np.clip(grid.cell_of(self._goal_m()), 0, np.array(grid.shape) - 1))
+        if goal_cell is None:
+            return None, "the goal has no room for the bare robot"
+        return gap_look.find_gap_look(bare, flyable, view.known_grid(), grid.occupied, grid.origin_m,
+                                      grid.resolution_m, start, goal_cell, self.link.position_m, cone,
+                                      self._gap_looks_tried, start_snap_cells=SNAP_START_CELLS)
+
+    def _watch_gap_look(self, now: float) -> None:
+        """At the end of the flight to a look's viewpoint, hold there turning to face the spot
+        (`gap_look.look_schedule`); when the look is done, plan to the waypoint again."""
+        look = self._gap_look
+        if self._gap_look_phase == "fly" and now > self._gap_look_until:
+            self.log.events.append(f"t={now:.1f}s: the look at {np.round(look.look_at_m, 2).tolist()} was not "
+                                   f"reached in {GAP_LOOK_FLIGHT_S:.0f} s: planning to the waypoint again")
+            self._gap_looks_tried.append(look)
+            self._gap_look = self._gap_look_phase = self._gap_look_trajectory = None
+            self._need_plan.set()
+        elif self._gap_look_phase == "fly":
+            if self.trajectory is None or self.trajectory is not self._gap_look_trajectory \
+                    or now - self.trajectory_t0 < self.trajectory.duration_s:
+                return
+            self.hold_point = self.trajectory.positions_m[-1].copy()
+            self.trajectory = None
+            self._hold_yaw_track = gap_look.look_schedule(now, self._yaw, look)
+            self._gap_look_phase, self._gap_look_until = "look", self._hold_yaw_track[-1][0]
+            self._publish()
+        elif now >= self._gap_look_until:
+            self._yaw = float(self._hold_yaw_track[-1][1]) if self._hold_yaw_track else self._yaw
+            self._hold_yaw_track = ()
+            self._gap_looks_tried.append(look)
+            self._gap_look = self._gap_look_phase = self._gap_look_trajectory = None
+            self.log.events.append(f"t={now:.1f}s: looked at {np.round(look.look_at_m, 2).tolist()}: "
+                                   f"planning to the waypoint again")
+            self._need_plan.set()
 
     def _sealed_off(self, start: np.ndarray) -> str | None:
         """Why the known map shows no route from `start` to the goal, or None when it shows

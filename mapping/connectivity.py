@@ -57,11 +57,17 @@ def joined(free: np.ndarray, a_cell, b_cell, diagonal: bool = True, snap_a_cells
         return False
     grid = np.ascontiguousarray(free if free.ndim == 3 else free[..., None], dtype=np.bool_)
     a3, b3 = (tuple(a) + (0,))[:3], (tuple(b) + (0,))[:3]
-    return bool(_reach(grid, np.array(a3, dtype=np.int64), np.array(b3, dtype=np.int64), diagonal))
+    return bool(_reach(grid, np.array(a3, dtype=np.int64), np.array(b3, dtype=np.int64), _moves(diagonal)))
+
+
+def _moves(diagonal: bool) -> np.ndarray:
+    """The 3D neighbour offsets (26, or the 6 face ones), for the compiled searches."""
+    offsets = np.argwhere(neighbours(3, diagonal)) - 1
+    return np.ascontiguousarray(offsets[np.abs(offsets).sum(axis=1) > 0], dtype=np.int64)
 
 
 @njit(cache=True, nogil=True)
-def _reach(free, a, b, diagonal):
+def _reach(free, a, b, moves):
     """Whether `b` is reachable from `a` over free cells (face or all neighbours), searched
     nearest-first by Manhattan distance to `b` from a bucket queue; each cell queued once."""
     nx, ny, nz = free.shape
@@ -89,29 +95,78 @@ def _reach(free, a, b, diagonal):
         x = c // (ny * nz)
         y = (c // nz) % ny
         z = c % nz
-        for dx in range(-1, 2):
-            xx = x + dx
-            if xx < 0 or xx >= nx:
+        for m in range(moves.shape[0]):
+            xx, yy, zz = x + moves[m, 0], y + moves[m, 1], z + moves[m, 2]
+            if xx < 0 or xx >= nx or yy < 0 or yy >= ny or zz < 0 or zz >= nz or not free[xx, yy, zz]:
                 continue
-            for dy in range(-1, 2):
-                yy = y + dy
-                if yy < 0 or yy >= ny:
-                    continue
-                for dz in range(-1, 2):
-                    zz = z + dz
-                    if zz < 0 or zz >= nz:
-                        continue
-                    steps = abs(dx) + abs(dy) + abs(dz)
-                    if steps == 0 or (not diagonal and steps > 1):
-                        continue
-                    if not free[xx, yy, zz]:
-                        continue
-                    k = (xx * ny + yy) * nz + zz
-                    if seen[k]:
-                        continue
-                    seen[k] = 1
-                    dk = abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2])
-                    follow[k] = head[dk]
-                    head[dk] = k
-                    if dk < lowest:
-                        lowest = dk
+            k = (xx * ny + yy) * nz + zz
+            if seen[k]:
+                continue
+            seen[k] = 1
+            dk = abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2])
+            follow[k] = head[dk]
+            head[dk] = k
+            if dk < lowest:
+                lowest = dk
+
+
+def steps_from(free: np.ndarray, cell, diagonal: bool = True) -> np.ndarray:
+    """Breadth-first steps over free cells from `cell` to every cell (int32; -1 where no
+    free way reaches, or `cell` is not free). Descending it from any reached cell walks a
+    shortest way (in steps) back to `cell`: a route, for whoever wants to know where it runs."""
+    grid = np.ascontiguousarray(free if free.ndim == 3 else free[..., None], dtype=np.bool_)
+    c = np.clip(np.asarray(cell, dtype=np.int64), 0, np.array(free.shape) - 1)
+    c3 = np.array((tuple(int(i) for i in c) + (0,))[:3], dtype=np.int64)
+    steps = np.full(grid.shape, -1, dtype=np.int32)
+    if grid[tuple(c3)]:
+        _breadth_first(grid, c3, _moves(diagonal), steps)
+    return steps if free.ndim == 3 else steps[..., 0]
+
+
+@njit(cache=True, nogil=True)
+def _breadth_first(free, a, moves, steps):
+    nx, ny, nz = free.shape
+    queue = np.empty(nx * ny * nz, dtype=np.int64)
+    queue[0] = (a[0] * ny + a[1]) * nz + a[2]
+    steps[a[0], a[1], a[2]] = 0
+    read, write = 0, 1
+    while read < write:
+        c = queue[read]
+        read += 1
+        x = c // (ny * nz)
+        y = (c // nz) % ny
+        z = c % nz
+        here = steps[x, y, z]
+        for m in range(moves.shape[0]):
+            xx, yy, zz = x + moves[m, 0], y + moves[m, 1], z + moves[m, 2]
+            if xx < 0 or xx >= nx or yy < 0 or yy >= ny or zz < 0 or zz >= nz:
+                continue
+            if not free[xx, yy, zz] or steps[xx, yy, zz] >= 0:
+                continue
+            steps[xx, yy, zz] = here + 1
+            queue[write] = (xx * ny + yy) * nz + zz
+            write += 1
+
+
+def descent(steps: np.ndarray, cell, max_cells: int) -> np.ndarray:
+    """Cells from `cell` down `steps` (`steps_from`) towards its source, up to `max_cells`
+    of them (cell first; empty when `cell` is unreached): the way a route runs from there."""
+    here = np.array(cell, dtype=np.int64)
+    if steps[tuple(here)] < 0:
+        return np.empty((0, steps.ndim), dtype=np.int64)
+    shape = np.array(steps.shape)
+    offsets = np.array([o for o in np.ndindex(*(3,) * steps.ndim)], dtype=np.int64) - 1
+    offsets = offsets[np.abs(offsets).sum(axis=1) > 0]
+    way = [here.copy()]
+    while len(way) < max_cells and steps[tuple(here)] > 0:
+        near = here + offsets
+        inside = ((near >= 0) & (near < shape)).all(axis=1)
+        near = near[inside]
+        values = steps[tuple(near.T)]
+        down = near[values == steps[tuple(here)] - 1]
+        if not len(down):
+            break
+        # Of the cells one step nearer, the straightest (fewest axes moved).
+        here = down[int(np.argmin(np.abs(down - here).sum(axis=1)))]
+        way.append(here.copy())
+    return np.array(way, dtype=np.int64)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mapping.connectivity import joined, nearest_free_cell
+from mapping.connectivity import descent, joined, nearest_free_cell, steps_from
 from mapping.raster import OccupancyGrid, free_at_radii, inflate
 
 
@@ -66,3 +66,17 @@ def test_joined_agrees_with_labelling_the_components(seed):
             assert joined(free, a, b, diagonal=diagonal) == want, (trial, diagonal)
             answers.add(want)
     assert answers == {True, False}  # both kinds of answer were asked for
+
+
+def test_steps_from_count_breadth_first_and_descent_walks_back_to_the_source():
+    free = np.ones((12, 8, 1), dtype=bool)
+    free[5, :7, 0] = False  # a wall with a gap at its far end (y = 7)
+    steps = steps_from(free, (1, 1, 0))
+    assert steps[1, 1, 0] == 0 and steps[5, 3, 0] == -1
+    assert steps[5, 7, 0] == 6  # (1,1) to (5,7): six diagonal-or-straight steps
+    way = descent(steps, (9, 1, 0), max_cells=100)
+    assert tuple(way[0]) == (9, 1, 0) and tuple(way[-1]) == (1, 1, 0)
+    assert len(way) == steps[9, 1, 0] + 1
+    assert all(free[tuple(c)] for c in way) and any(tuple(c) == (5, 7, 0) for c in way)  # through the gap
+    assert (np.abs(np.diff(way, axis=0)).max(axis=1) == 1).all()
+    assert (steps_from(free, (5, 0, 0)) == -1).all()  # from a blocked cell: nothing reached
