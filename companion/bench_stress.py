@@ -31,11 +31,15 @@ def register_into(bsub) -> None:
     s = bsub.add_parser("stress", help="generated worlds of every family (trilha world generate) flown seed after "
                                        "seed: collisions, reachable goals given up, sealed goals, replan storms")
     s.add_argument("--families", default="all", help=f"comma-separated, or all ({', '.join(FAMILIES)})")
-    s.add_argument("--seeds", type=int, default=10, metavar="N", help="seeds 0..N-1 per family")
+    s.add_argument("--seeds", type=int, default=10, metavar="N", help="N seeds per family, from --first-seed")
+    s.add_argument("--first-seed", type=int, default=0, metavar="K",
+                   help="the first seed (more seeds of a family without flying the first ones again)")
     s.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
     s.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
     s.add_argument("--planner", default="astar", help="for the first plan and for replanning")
     s.add_argument("--response", choices=("px4", "ideal"), default="px4", help="the SITL vehicle's response")
+    s.add_argument("--config", default=None, metavar="FILE",
+                   help="companion settings for every flight, TOML or JSON (as `trilha demo --config`)")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per flight")
     s.add_argument("--out", default="out/bench-stress", metavar="DIR",
                    help="runs.csv, summary.md, worlds/, reports/, a picture per failure")
@@ -62,7 +66,9 @@ def _row(family: str, seed: int, reachable: bool, r: dict, report: str) -> dict:
 
 
 def summarise(rows: list[dict], args) -> str:
-    lines = [f"`trilha bench stress --seeds {args.seeds} --speed {args.speed:g} --flight-speed {args.flight_speed:g} "
+    extra = (f" --first-seed {args.first_seed}" if args.first_seed else "") + \
+        (f" --config {Path(args.config).name}" if args.config else "")
+    lines = [f"`trilha bench stress --seeds {args.seeds}{extra} --speed {args.speed:g} --flight-speed {args.flight_speed:g} "
              f"--planner {args.planner} --response {args.response}`: generated worlds (`trilha world generate FAMILY "
              f"--seed N`, default sizes), one flight per seed, Trilha's SITL ({args.response} response) at x"
              f"{args.speed:g}; min clearance is beyond the robot radius, from obstacles and the bounds; a sealed "
@@ -100,19 +106,29 @@ def summarise(rows: list[dict], args) -> str:
     return "\n".join(lines)
 
 
+def demo_command(args, world_path: Path, seed: int, report: Path, picture: Path) -> list[str]:
+    """The `trilha demo` process that flies one generated world (one process per flight)."""
+    return [sys.executable, "-m", "companion", "demo", "--world", str(world_path), "--planner", args.planner,
+            "--replanner", args.planner, "--seed", str(seed), "--speed", str(args.speed),
+            "--flight-speed", str(args.flight_speed), "--response", args.response, "--report", str(report),
+            "--png", str(picture)] + (["--config", str(Path(args.config).resolve())] if args.config else [])
+
+
 def run_stress(args) -> int:
     from mapping.generate import FAMILIES, GenerateError, generate
     from planners import available
 
-    if args.seeds < 1 or not args.speed > 0 or not args.flight_speed > 0:
-        raise UserError("--seeds must be at least 1, --speed and --flight-speed positive")
+    if args.seeds < 1 or args.first_seed < 0 or not args.speed > 0 or not args.flight_speed > 0:
+        raise UserError("--seeds must be at least 1, --first-seed at least 0, --speed and --flight-speed positive")
+    if args.config is not None and not Path(args.config).is_file():
+        raise UserError(f"--config {args.config}: no such file")
     families = list(FAMILIES) if args.families == "all" else _select(args.families, list(FAMILIES), "family")
     if args.planner not in available():
         raise UserError(f"unknown planner {args.planner!r}; available: {', '.join(available())}")
     out = Path(args.out)
     for sub in ("worlds", "reports"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    jobs = [(f, s) for f in families for s in range(args.seeds)]
+    jobs = [(f, s) for f in families for s in range(args.first_seed, args.first_seed + args.seeds)]
     rows, t0 = [], time.monotonic()
     for i, (family, seed) in enumerate(jobs):
         _progress(i, len(jobs), f"{family} seed {seed}")
@@ -125,11 +141,7 @@ def run_stress(args) -> int:
             rows.append(_row(family, seed, FAMILIES[family].reachable, {"error": f"not generated: {exc}"}, ""))
             continue
         report.unlink(missing_ok=True)
-        cmd = [sys.executable, "-m", "companion", "demo", "--world", str(world_path), "--planner", args.planner,
-               "--replanner", args.planner, "--seed", str(seed), "--speed", str(args.speed),
-               "--flight-speed", str(args.flight_speed), "--response", args.response, "--report", str(report),
-               "--png", str(picture)]
-        result = _run_demo(cmd, report, args.timeout)
+        result = _run_demo(demo_command(args, world_path, seed, report, picture), report, args.timeout)
         row = _row(family, seed, FAMILIES[family].reachable, result, str(report) if report.exists() else "")
         rows.append(row)
         if row["success"]:

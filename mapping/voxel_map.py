@@ -276,16 +276,24 @@ class VoxelMap:
         T = check_pose(T_world_camera)
         max_range = self._check_range(max_range_m)
         h, w = depth.shape
-        near, far, no_return, infinite = voxel_kernels.split_depth(
-            np.ascontiguousarray(depth, dtype=np.float32), self._ray_lengths(K, w, h), max_range)
+        ray_lengths = self._ray_lengths(K, w, h)
+        returns, _, no_return, infinite = voxel_kernels.split_depth(
+            np.ascontiguousarray(depth, dtype=np.float32), ray_lengths, np.inf)
         if infinite:
             raise ValueError(f"depth_m holds {infinite} +inf pixels; use 0 or NaN for no return")
-        stats = InsertStats(points_in=int(depth.size), no_return=int(no_return), beyond_range=len(far))
+        stats = InsertStats(points_in=int(depth.size), no_return=int(no_return))
         p = self.params
+        # Speckle goes before the returns beyond range are split off: a lone false return
+        # beyond range would otherwise clear a ray to the range limit through whatever is
+        # really there. Trilha's SITL camera (0.5% outliers at random depths) cleared the
+        # inside of closed rooms so, through their walls, in 3 of 10 generated sealed worlds,
+        # which then could not be proved sealed (`trilha bench stress`, issue 18).
         if p.denoise_radius_px > 0:
-            near, speckle = voxel_kernels.denoise_depth(near, p.denoise_radius_px, p.denoise_rel_tol,
-                                                        p.denoise_min_support)
+            returns, speckle = voxel_kernels.denoise_depth(returns, p.denoise_radius_px, p.denoise_rel_tol,
+                                                           p.denoise_min_support)
             stats.dropped_speckle = int(speckle)
+        near, far, _, _ = voxel_kernels.split_depth(returns, ray_lengths, max_range)
+        stats.beyond_range = len(far)
         intr = o3d.camera.PinholeCameraIntrinsic(w, h, K.fx, K.fy, K.cx, K.cy)
         cloud = o3d.geometry.PointCloud.create_from_depth_image(
             o3d.geometry.Image(near), intr, np.linalg.inv(T), depth_scale=1.0, depth_trunc=np.inf,

@@ -103,3 +103,21 @@ def test_flight_suites_draw_the_first_track_of_each_cell(tmp_path):
     figs = write_tracks(tmp_path, cells, worlds)
     assert figs[0].stat().st_size > 10_000
     assert json.loads((tmp_path / "tracks.jsonl").read_text().splitlines()[0])["label"] == "indoor-simple-3d astar"
+
+
+def test_stress_bench_flies_the_seeds_asked_with_the_settings_given(tmp_path):
+    import argparse
+
+    from companion.bench_stress import demo_command
+
+    config = tmp_path / "variant.toml"
+    config.write_text("look_along_lanes = true\n")
+    args = argparse.Namespace(planner="astar", speed=2.0, flight_speed=1.0, response="px4", config=str(config))
+    cmd = demo_command(args, tmp_path / "w.json", 12, tmp_path / "r.json", tmp_path / "p.png")
+    assert cmd[cmd.index("--seed") + 1] == "12" and cmd[cmd.index("--config") + 1] == str(config.resolve())
+    assert "--config" not in demo_command(argparse.Namespace(**dict(vars(args), config=None)), tmp_path / "w.json",
+                                          0, tmp_path / "r.json", tmp_path / "p.png")
+    out = trilha("bench", "stress", "--first-seed", "-1", "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "--first-seed" in out.stderr and "Traceback" not in out.stderr
+    out = trilha("bench", "stress", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "none.toml" in out.stderr and "Traceback" not in out.stderr

@@ -100,6 +100,26 @@ def test_random_outlier_pixels_do_not_become_obstacles():
     assert occupied_share < 0.05
 
 
+def test_lone_false_returns_beyond_range_do_not_clear_through_a_wall():
+    """A speckle return beyond range (a depth camera's outlier) must not clear a ray to the
+    range limit through the wall in front of it: the space behind stays unknown."""
+    w = box_world(with_box=False)
+    camera = look_at([5.0, 5.0, 1.5], [8.0, 5.0, 1.5])  # 3 m from the wall's face
+    depth = render_depth(w, K, camera, W, H, 10.0).astype(np.float32)
+    rng = np.random.default_rng(3)
+    vmap = new_map(w)
+    for _ in range(20):
+        frame = depth.copy()
+        rows, cols = rng.integers(20, H - 20, 300), rng.integers(20, W - 20, 300)
+        frame[rows, cols] = rng.uniform(6.0, 7.5, 300)  # beyond the 5 m range, behind the wall
+        stats = vmap.insert_depth(frame, K, camera, max_range_m=5.0)
+    assert stats.dropped_speckle > 100  # the outliers, beyond range as they are, were speckle
+    behind = np.array([[x, y, z] for x in (8.6, 9.0, 9.5) for y in np.linspace(3.5, 6.5, 7) for z in (1.0, 1.5, 2.0)])
+    assert (vmap.state(behind) == UNKNOWN).all()
+    face = np.array([[8.05, y, z] for y in np.linspace(3.5, 6.5, 7) for z in (1.0, 1.5, 2.0)])
+    assert (vmap.state(face) == OCCUPIED).all()
+
+
 def test_insert_points_hits_clears_and_counts():
     w = box_world(with_box=False)
     vmap = new_map(w)
