@@ -6,8 +6,9 @@ never touched stays *unknown*. Per frame (or cloud):
 
 1. depth frames: edge-preserving smoothing over 3x3 pixels (returns within 5% of each
    other), which cuts depth noise about threefold, and removal of speckle (returns with
-   fewer than two such neighbours, which is what random outlier pixels are); then
-   back-projection (Open3D's legacy `PointCloud.create_from_depth_image`, several times
+   fewer than two such neighbours, which is what random outlier pixels are), over the
+   whole frame, returns beyond range included (a lone one would clear a ray through a
+   wall); then back-projection (Open3D's legacy `PointCloud.create_from_depth_image`, several times
    faster here than numpy);
 2. points binned into map voxels (compiled loop); voxels with fewer than
    `min_points_per_voxel` returns can be dropped (off by default: with the speckle filter
