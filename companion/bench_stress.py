@@ -120,8 +120,10 @@ def run_stress(args) -> int:
 
     if args.seeds < 1 or args.first_seed < 0 or not args.speed > 0 or not args.flight_speed > 0:
         raise UserError("--seeds must be at least 1, --first-seed at least 0, --speed and --flight-speed positive")
-    if args.config is not None and not Path(args.config).is_file():
-        raise UserError(f"--config {args.config}: no such file")
+    if args.config is not None:
+        from companion.service import load_settings
+
+        load_settings(args.config, None, None)  # refused once, as `trilha demo` would, not in every flight
     families = list(FAMILIES) if args.families == "all" else _select(args.families, list(FAMILIES), "family")
     if args.planner not in available():
         raise UserError(f"unknown planner {args.planner!r}; available: {', '.join(available())}")

@@ -8,8 +8,8 @@ never touched stays *unknown*. Per frame (or cloud):
    other), which cuts depth noise about threefold, and removal of speckle (returns with
    fewer than two such neighbours, which is what random outlier pixels are), over the
    whole frame, returns beyond range included (a lone one would clear a ray through a
-   wall); then back-projection (Open3D's legacy `PointCloud.create_from_depth_image`, several times
-   faster here than numpy);
+   wall); then back-projection (Open3D's legacy `PointCloud.create_from_depth_image`,
+   several times faster here than numpy);
 2. points binned into map voxels (compiled loop); voxels with fewer than
    `min_points_per_voxel` returns can be dropped (off by default: with the speckle filter
    it only cost far, sparse surfaces, measured by `trilha bench mapping`);

@@ -121,3 +121,7 @@ def test_stress_bench_flies_the_seeds_asked_with_the_settings_given(tmp_path):
     assert out.returncode == 2 and "--first-seed" in out.stderr and "Traceback" not in out.stderr
     out = trilha("bench", "stress", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"))
     assert out.returncode == 2 and "none.toml" in out.stderr and "Traceback" not in out.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("speed_m_s = 'fast'\n")
+    out = trilha("bench", "stress", "--config", str(bad), "--out", str(tmp_path / "o"))
+    assert out.returncode == 2 and "speed_m_s" in out.stderr and "Traceback" not in out.stderr
