@@ -278,7 +278,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         positions.append(p - origin)
         if t >= next_send:
             i = sequence.at(tau)
-            target_p = corrector(tau, sequence.position_m[i], p - origin)
+            target_p = corrector(tau, sequence.position_m[i], p - origin, sequence.velocity_m_s[i])
             target_v = sequence.velocity_m_s[i] - (velocity_bias.bias_m_s(t) if bias_feed_forward else 0.0)
             send(target_p, target_v, sequence.acceleration_m_s2[i],
                  bool(sequence.feed_forward[i]), int(t * 1000))

@@ -125,7 +125,14 @@ class SetpointCorrector:
     place: two runs each at gain 1.5 without / with an integral of 0.6 /s gave hover p95
     0.51, 0.35 / 0.32, 0.34 m and overshoot after a dead stop 0.79, 0.64 / 0.66, 0.43 m. The integral is
     bounded and starts again when the error jumps past `reset_above_m` (a new hold point,
-    a new plan), so a lag that was meant is not carried into the next thing flown."""
+    a new plan), so a lag that was meant is not carried into the next thing flown.
+
+    While the setpoint moves (its velocity given, above `MOVING_ABOVE_M_S`), only the error
+    across its direction is integrated. The lag along the path is the autopilot's response,
+    not wander; integrated, it wound up along the leg and then pushed the vehicle off the
+    path after the turn that ended the leg. Measured on PX4 SIH (indoor-unstructured-3d, at
+    ffd9bca): after a leg east, the integral still pushed 0.15 m east as the path turned
+    north, the vehicle came 0.13-0.22 m east of the path, and it met the shelf there."""
 
     def __init__(self, gain: float, integral_gain: float = 0.0, max_m: float = 0.5, integral_max_m: float = 0.3,
                  reset_above_m: float = 1.0):
@@ -134,7 +141,7 @@ class SetpointCorrector:
         self._integral = np.zeros(3)
         self._last_t: float | None = None
 
-    def __call__(self, t_s: float, setpoint_m, position_m) -> np.ndarray:
+    def __call__(self, t_s: float, setpoint_m, position_m, setpoint_velocity_m_s=None) -> np.ndarray:
         setpoint = np.asarray(setpoint_m, dtype=float)
         error = setpoint - np.asarray(position_m, dtype=float)
         if not np.all(np.isfinite(error)) or (self.gain <= 0 and self.integral_gain <= 0):
@@ -144,7 +151,14 @@ class SetpointCorrector:
         if np.linalg.norm(error) > self.reset_above_m:
             self._integral[:] = 0.0
         elif self.integral_gain > 0:
-            self._integral += self.integral_gain * error * dt
+            integrated = error
+            if setpoint_velocity_m_s is not None:
+                velocity = np.asarray(setpoint_velocity_m_s, dtype=float)
+                speed = float(np.linalg.norm(velocity))
+                if np.isfinite(speed) and speed > MOVING_ABOVE_M_S:
+                    along = velocity / speed
+                    integrated = error - float(error @ along) * along
+            self._integral += self.integral_gain * integrated * dt
             norm = float(np.linalg.norm(self._integral))
             if norm > self.integral_max_m:
                 self._integral *= self.integral_max_m / norm

@@ -81,7 +81,7 @@ def fly(params: VehicleParams, seed: int, gain: float, integral_gain: float, fee
                 if t >= next_send:
                     i = sequence.at(tau)
                     velocity = sequence.velocity_m_s[i] - (bias.bias_m_s(t) if feed_forward else 0.0)
-                    send(corrector(tau, sequence.position_m[i], p), velocity,
+                    send(corrector(tau, sequence.position_m[i], p, sequence.velocity_m_s[i]), velocity,
                          sequence.acceleration_m_s2[i], bool(sequence.feed_forward[i]))
                     next_send = t + SETPOINT_PERIOD_S
         autopilot.update(PHYSICS_STEP_S)

@@ -106,6 +106,28 @@ def test_corrector_integral_removes_a_standing_error_and_resets_on_a_jump():
     assert np.allclose(out, [5.0, 0, 0])
 
 
+def test_corrector_integral_leaves_the_lag_along_a_moving_setpoint_and_takes_the_error_across_it():
+    """Along a leg east the vehicle trails 0.2 m and sits 0.1 m south: the integral takes
+    the 0.1 m across the leg, not the lag, so the turn north that ends the leg is not
+    followed by a push east off the new path."""
+    from companion.tracking_error import SetpointCorrector
+
+    c = SetpointCorrector(gain=0.0, integral_gain=1.0, integral_max_m=0.3)
+    for i in range(40):  # 2 s east at 1 m/s
+        t = i * 0.05
+        out = c(t, [t, 0.0, 1.0], [t - 0.2, -0.1, 1.0], [1.0, 0.0, 0.0])
+    assert abs(out[0] - 1.95) < 1e-9  # nothing along the leg
+    assert 0.05 < out[1] < 0.3  # across it, the integral grows towards the path
+    # Turned north: the first setpoint of the new leg gets no push east.
+    out = c(2.0, [1.95, 0.05, 1.0], [1.95, -0.05, 1.0], [0.0, 1.0, 0.0])
+    assert abs(out[0] - 1.95) < 1e-9
+    # A setpoint at rest (or one whose velocity is not given) integrates all of the error.
+    hold = SetpointCorrector(gain=0.0, integral_gain=1.0, integral_max_m=0.3)
+    for i in range(20):
+        out = hold(i * 0.05, [1.0, 0.0, 1.0], [0.8, 0.0, 1.0], [0.0, 0.0, 0.0])
+    assert out[0] > 1.15
+
+
 def test_velocity_bias_is_the_drift_of_the_position_beyond_the_velocity():
     from companion.tracking_error import VelocityBiasEstimator
 
