@@ -118,6 +118,7 @@ GAP_LOOK_FLIGHT_S = 60.0  # a look's viewpoint not reached by then is given up (
 PUSH_EXTRA_M = 0.2  # paths are pushed this much beyond the tracking margin from walls, where there is room
 HOLD_PUSH_MAX_M = 0.5  # the most a hold moves out from what is mapped near it (`Flight._roomy_hold`)
 NEAR_OBSTACLE_SPEED_SHARE = 0.3  # the slowest share of the cruise speed near obstacles (`_near_obstacle_speed_cap`)
+OFFBOARD_LEFT_S = 1.0  # out of the OFFBOARD the companion held for this long (wall s): the mission ends
 GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
@@ -446,6 +447,7 @@ class Flight:
         self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
+        self.offboard_left = False  # the autopilot left the OFFBOARD the companion held (`_watch_offboard`)
         self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
@@ -1692,7 +1694,7 @@ class Flight:
                                               f"no resume without a new command")
                     self._done.set()
                     return
-                if self._watch_disarmed(now):
+                if self._watch_disarmed(now) or self._watch_offboard(now):
                     return
                 if self.link.battery_remaining is not None and self.link.battery_remaining < self.config.low_battery:
                     self.log.failsafes.append(f"t={now:.1f}s: battery {self.link.battery_remaining:.0%}: landing")
@@ -1727,6 +1729,24 @@ class Flight:
         self.disarmed_in_flight = True
         self.log.failsafes.append(f"t={now:.1f}s: the autopilot disarmed during the mission (a crash or its own "
                                   f"failsafe): mission ended")
+        self._done.set()
+        return True
+
+    def _watch_offboard(self, now: float) -> bool:
+        """The autopilot left the OFFBOARD that the companion held for `OFFBOARD_LEFT_S`
+        (its own failsafe, an operator's or a pilot's switch): end the mission and command
+        nothing more. Taking OFFBOARD back would fight a pilot who took the vehicle; the
+        setpoints streamed meanwhile go nowhere (on PX4 SIH the vehicle once sat in
+        AUTO.LOITER for a whole 300 s mission while the companion replanned round it)."""
+        link = self.link
+        if not getattr(link, "offboard_held", False):
+            return False
+        mode = getattr(link, "flight_mode", None)
+        if mode is None or mode.name == "OFFBOARD" or time.monotonic() - link.flight_mode_since_wall < OFFBOARD_LEFT_S:
+            return False
+        self.offboard_left = True
+        self.log.failsafes.append(f"t={now:.1f}s: the autopilot left OFFBOARD (now {mode.name}): its own failsafe "
+                                  f"or an operator's switch has the vehicle; mission ended, nothing more commanded")
         self._done.set()
         return True
 
@@ -2065,6 +2085,10 @@ class Flight:
             if self.disarmed_in_flight:  # reported, not raised: there is nothing left to command
                 self.log.ended = ("the autopilot disarmed during the mission (a crash or its own failsafe); "
                                   "nothing more was commanded")
+                return self.log
+            if self.offboard_left:  # reported, not raised: the vehicle is in the autopilot's (or a pilot's) hands
+                self.log.ended = (f"the autopilot left OFFBOARD during the mission (now {self.link.flight_mode.name}); "
+                                  f"nothing more was commanded")
                 return self.log
             await self._finish()
         finally:

@@ -35,6 +35,10 @@ async def _retry(call, attempts: int = 5, what: str = "command"):
             await asyncio.sleep(0.2)
 
 
+OFFBOARD_SHOWN_WITHIN_S = 2.0  # an acknowledged switch to OFFBOARD must show in the mode within this
+OFFBOARD_TRIES = 3
+
+
 class VehicleRefused(RuntimeError):
     """The autopilot refused a command; the message carries what it said about it."""
 
@@ -64,6 +68,10 @@ class VehicleLink:
         self.velocity_m_s = np.zeros(3)
         self.armed = False
         self.flight_mode = FlightMode.UNKNOWN
+        self.flight_mode_since_wall = time.monotonic()  # when the mode last changed (time.monotonic)
+        # The companion holds the vehicle in OFFBOARD: from a switch that the mode showed
+        # until the companion itself leaves it (land, hold, return).
+        self.offboard_held = False
         self.battery_remaining: float | None = None  # 0..1
         self.last_telemetry_wall = time.monotonic()  # when the autopilot was last heard
         self.armable: bool | None = None  # None until the autopilot has said
@@ -82,7 +90,7 @@ class VehicleLink:
         self.telemetry = TelemetryAsync(system)
         self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed()),
                        asyncio.create_task(self._watch_battery()), asyncio.create_task(self._watch_health()),
-                       asyncio.create_task(self._watch_status_text())]
+                       asyncio.create_task(self._watch_status_text()), asyncio.create_task(self._watch_flight_mode())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -108,6 +116,12 @@ class VehicleLink:
     async def _watch_health(self) -> None:
         async for health in self.telemetry.subscribe_health():
             self.armable = bool(health.is_armable)
+
+    async def _watch_flight_mode(self) -> None:
+        async for mode in self.telemetry.subscribe_flight_mode():
+            mode = FlightMode(mode)
+            if mode != self.flight_mode:
+                self.flight_mode, self.flight_mode_since_wall = mode, time.monotonic()
 
     async def _watch_status_text(self) -> None:
         async for status in self.telemetry.subscribe_status_text():
@@ -173,13 +187,27 @@ class VehicleLink:
             await asyncio.sleep(0.05)
 
     async def start_offboard(self) -> None:
-        """Switch to OFFBOARD (DO_SET_MODE 1, 6). Setpoints must already be streaming: PX4
-        accepts the switch only while they arrive."""
+        """Switch to OFFBOARD (DO_SET_MODE 1, 6), and return once the autopilot's mode shows
+        it. Setpoints must already be streaming: PX4 accepts the switch only while they arrive.
+
+        Why the mode is checked: once, on PX4 SIH, the switch was acknowledged and the mode
+        stayed AUTO.LOITER for the whole mission; the companion streamed setpoints that
+        nothing followed for 300 s. An acknowledged switch that does not show is asked for
+        again, `OFFBOARD_TRIES` times in all, and then refused."""
         asked = time.monotonic()
-        try:
-            await _retry(self.offboard.start)
-        except Exception as exc:
-            raise await self._refused("offboard", exc, asked) from None
+        for _ in range(OFFBOARD_TRIES):
+            try:
+                await _retry(self.offboard.start)
+            except Exception as exc:
+                raise await self._refused("offboard", exc, asked) from None
+            deadline = time.monotonic() + OFFBOARD_SHOWN_WITHIN_S
+            while time.monotonic() < deadline:
+                if self.flight_mode == FlightMode.OFFBOARD:
+                    self.offboard_held = True
+                    return
+                await asyncio.sleep(0.05)
+        raise VehicleRefused(f"the autopilot acknowledged OFFBOARD {OFFBOARD_TRIES} times, but its mode stayed "
+                             f"{self.flight_mode.name}")
 
     def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """Position, velocity and (if given) acceleration feed-forward, ENU, and yaw; from any
@@ -212,6 +240,7 @@ class VehicleLink:
             await asyncio.sleep(0.1)
 
     async def _leave_offboard(self) -> None:
+        self.offboard_held = False
         try:
             await _retry(self.offboard.stop)
         except Exception:  # not in offboard: fine

@@ -629,3 +629,59 @@ def test_a_mover_passing_the_trajectory_within_the_vehicles_tracking_error_is_wa
 
     assert not waits(0.0)  # 0.55 m clear, beyond the 0.3 m margin: fly on
     assert waits(0.4)  # but not beyond 0.3 + 0.4 m for a vehicle that strays 0.4 m
+
+
+def test_a_vehicle_taken_out_of_offboard_ends_the_mission_without_more_commands():
+    """Its own failsafe or an operator switched the autopilot out of the OFFBOARD that the
+    companion held: the companion does not take it back; it ends the mission."""
+    import time
+
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    f, link = make_flight()
+    frames_seen(f, 1e9)
+    f.log.takeoff_time_s = 0.0
+    link.offboard_held, link.flight_mode, link.flight_mode_since_wall = True, FlightMode.OFFBOARD, time.monotonic()
+    asyncio.run(_decision_for(f, 0.3))
+    assert not f._done.is_set() and not f.offboard_left  # in OFFBOARD: flying on
+    link.flight_mode, link.flight_mode_since_wall = FlightMode.HOLD, time.monotonic() - 2.0
+    asyncio.run(_decision_for(f, 5))
+    assert f._done.is_set() and f.offboard_left
+    assert any("left OFFBOARD (now HOLD)" in text for text in f.log.failsafes)
+    # ... and the companion's own leaving (a landing, a hold it asked for) is not that.
+    g, glink = make_flight()
+    frames_seen(g, 1e9)
+    glink.offboard_held, glink.flight_mode, glink.flight_mode_since_wall = False, FlightMode.LAND, 0.0
+    asyncio.run(_decision_for(g, 0.3))
+    assert not g.offboard_left
+
+
+async def _decision_for(f, seconds):
+    try:
+        await asyncio.wait_for(f._decision_job(), seconds)
+    except asyncio.TimeoutError:
+        pass
+
+
+def test_an_acknowledged_offboard_that_the_mode_never_shows_is_asked_again_then_refused(monkeypatch):
+    import companion.vehicle_link as vl
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    monkeypatch.setattr(vl, "OFFBOARD_SHOWN_WITHIN_S", 0.1)
+    link = vl.VehicleLink()
+    asked = []
+
+    class Offboard:
+        async def start(self):
+            asked.append(link.flight_mode)
+            if len(asked) == 2 and shows:
+                link.flight_mode = FlightMode.OFFBOARD  # the second switch takes
+
+    link.offboard = Offboard()
+    shows = True
+    asyncio.run(link.start_offboard())
+    assert len(asked) == 2 and link.offboard_held
+    link.flight_mode, link.offboard_held, asked[:], shows = FlightMode.HOLD, False, [], False
+    with pytest.raises(vl.VehicleRefused, match="acknowledged OFFBOARD 3 times, but its mode stayed HOLD"):
+        asyncio.run(link.start_offboard())
+    assert len(asked) == vl.OFFBOARD_TRIES and not link.offboard_held

@@ -116,3 +116,37 @@ def test_autopilot_link_loss_stops_the_mission_and_it_does_not_resume(tmp_path):
     modes = [m["mode"] for m in report["modes"]]
     assert "OFFBOARD" in modes and modes[-1] == "AUTO.LOITER"  # PX4's own offboard-loss hold took over
     assert report["collisions"] == [] and not report["crashed"]
+
+
+def test_an_operator_switching_the_vehicle_out_of_offboard_ends_the_mission(tmp_path):
+    """A ground station puts the autopilot in AUTO.LOITER mid-mission: the companion does
+    not take OFFBOARD back; it ends the mission and says why, and the vehicle holds."""
+    from pymavlink import mavutil
+
+    api, gcs_port = free_port(socket.SOCK_STREAM), free_port()
+    with sitl("indoor-simple-3d", tmp_path, speed=2.0, camera=True,
+              extra=("--gcs", f"udpout:127.0.0.1:{gcs_port}")) as (mav_port, sensor_port, report_path):
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=250)
+        serve = _serve(mav_port, sensor_port, api)
+        try:
+            _wait_status(api, lambda s: s["state"] == "idle", 60)
+            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
+                                                        "waypoints": [[18.0, 8.0, 2.0]]})
+            assert code == 200, body
+            _wait_status(api, lambda s: s["state"] == "flying" and s.get("plans", 0) >= 1, 120)
+            assert gcs.wait_heartbeat(timeout=10) is not None
+            gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                      mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
+            status = _wait_status(api, lambda s: s["state"] != "flying", 30)
+            assert status["state"] == "ended", status
+            assert any("left OFFBOARD (now HOLD)" in f for f in status["failsafes"]), status["failsafes"]
+            assert "left OFFBOARD" in (status.get("ended") or "")
+            assert not status["reached_goal"]
+        finally:
+            gcs.close()
+            serve.terminate()
+            serve.wait(timeout=20)
+    report = read_report(report_path)
+    modes = [m["mode"] for m in report["modes"]]
+    assert "OFFBOARD" in modes and modes[-1] == "AUTO.LOITER"  # still holding where the operator put it
+    assert report["collisions"] == [] and not report["crashed"]
