@@ -448,6 +448,7 @@ class Flight:
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self.offboard_left = False  # the autopilot left the OFFBOARD the companion held (`_watch_offboard`)
+        self._handed_over: str | None = None  # why the mission ended with nothing more commanded (`_hand_over`)
         self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
@@ -1727,8 +1728,16 @@ class Flight:
         if now - self._disarmed_since < 1.0:
             return False
         self.disarmed_in_flight = True
-        self.log.failsafes.append(f"t={now:.1f}s: the autopilot disarmed during the mission (a crash or its own "
-                                  f"failsafe): mission ended")
+        return self._hand_over(now, "the autopilot disarmed during the mission (a crash or its own failsafe): "
+                                    "mission ended",
+                               "the autopilot disarmed during the mission (a crash or its own failsafe); "
+                               "nothing more was commanded")
+
+    def _hand_over(self, now: float, failsafe: str, ended: str) -> bool:
+        """End the mission with nothing more commanded: the autopilot (or whoever switched
+        it) has the vehicle. `failsafe` goes in the log now; `ended` is the mission's end."""
+        self.log.failsafes.append(f"t={now:.1f}s: {failsafe}")
+        self._handed_over = ended
         self._done.set()
         return True
 
@@ -1745,10 +1754,10 @@ class Flight:
         if mode is None or mode.name == "OFFBOARD" or time.monotonic() - link.flight_mode_since_wall < OFFBOARD_LEFT_S:
             return False
         self.offboard_left = True
-        self.log.failsafes.append(f"t={now:.1f}s: the autopilot left OFFBOARD (now {mode.name}): its own failsafe "
-                                  f"or an operator's switch has the vehicle; mission ended, nothing more commanded")
-        self._done.set()
-        return True
+        return self._hand_over(now, f"the autopilot left OFFBOARD (now {mode.name}): its own failsafe or an operator's "
+                                    f"switch has the vehicle; mission ended, nothing more commanded",
+                               f"the autopilot left OFFBOARD during the mission (now {mode.name}); "
+                               f"nothing more was commanded")
 
     def _watch_progress(self, now: float, position: np.ndarray) -> None:
         """Replan from where the vehicle is when it has made no progress (`STUCK_MOVE_M`)
@@ -2082,13 +2091,8 @@ class Flight:
                     raise job.exception()
             if self.link_lost:
                 raise ConnectionError("autopilot link lost during the mission")
-            if self.disarmed_in_flight:  # reported, not raised: there is nothing left to command
-                self.log.ended = ("the autopilot disarmed during the mission (a crash or its own failsafe); "
-                                  "nothing more was commanded")
-                return self.log
-            if self.offboard_left:  # reported, not raised: the vehicle is in the autopilot's (or a pilot's) hands
-                self.log.ended = (f"the autopilot left OFFBOARD during the mission (now {self.link.flight_mode.name}); "
-                                  f"nothing more was commanded")
+            if self._handed_over is not None:  # reported, not raised: there is nothing left to command
+                self.log.ended = self._handed_over
                 return self.log
             await self._finish()
         finally:

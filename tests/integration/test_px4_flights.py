@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from companion import px4_sitl
+from mapping.world import Box
 from tests.integration.px4_runner import require_runner
 
 
@@ -33,16 +34,13 @@ from tests.integration.px4_runner import require_runner
 # from the shelf's corner, and PX4 overshoots the turn east by 0.15-0.2 m onto it. A
 # collision there, and only there, is an expected failure (XFAIL, shown as such); any
 # other collision fails the test.
-UNSEEN_SHELF = {"indoor-unstructured-3d": ((19.0, 5.5, 3.0), (20.0, 6.0, 3.2))}
+UNSEEN_SHELF = {"indoor-unstructured-3d": Box(np.array([19.0, 5.5, 3.0]), np.array([20.0, 6.0, 3.2]))}
 
 
 def _on_the_unseen_shelf(world: str, position, radius_m: float = 0.3) -> bool:
     """Whether a collision at `position` (world frame) is the robot touching the known unseen shelf."""
-    if world not in UNSEEN_SHELF:
-        return False
-    lo, hi = (np.asarray(v, dtype=float) for v in UNSEEN_SHELF[world])
-    p = np.asarray(position, dtype=float)
-    return float(np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0))) <= radius_m + 0.05
+    shelf = UNSEEN_SHELF.get(world)
+    return shelf is not None and float(shelf.distance(np.asarray(position, dtype=float)[None, :])[0]) <= radius_m + 0.05
 
 
 @pytest.fixture

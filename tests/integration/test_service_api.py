@@ -48,6 +48,14 @@ def _serve(mav_port: int, sensor_port: int, api: int) -> subprocess.Popen:
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
 
 
+def _fly_a_mission_to_the_far_corner(api: int) -> None:
+    """Once `trilha serve` is idle, post a mission across indoor-simple-3d and wait until it flies a plan."""
+    _wait_status(api, lambda s: s["state"] == "idle", 60)
+    code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1", "waypoints": [[18.0, 8.0, 2.0]]})
+    assert code == 200, body
+    _wait_status(api, lambda s: s["state"] == "flying" and s.get("plans", 0) >= 1, 120)
+
+
 def test_service_flies_a_posted_mission(tmp_path):
     api = free_port(socket.SOCK_STREAM)
     with sitl("indoor-simple-3d", tmp_path, speed=3.0, camera=True) as (mav_port, sensor_port, report_path):
@@ -93,11 +101,7 @@ def test_autopilot_link_loss_stops_the_mission_and_it_does_not_resume(tmp_path):
         mav_port, sensor_port, report_path = handle
         serve = _serve(mav_port, sensor_port, api)
         try:
-            _wait_status(api, lambda s: s["state"] == "idle", 60)
-            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
-                                                        "waypoints": [[18.0, 8.0, 2.0]]})
-            assert code == 200, body
-            _wait_status(api, lambda s: s["state"] == "flying" and s.get("plans", 0) >= 1, 120)
+            _fly_a_mission_to_the_far_corner(api)
             handle.process.send_signal(signal.SIGSTOP)  # the autopilot goes silent
             try:
                 status = _wait_status(api, lambda s: s["state"] != "flying", 30)
@@ -129,11 +133,7 @@ def test_an_operator_switching_the_vehicle_out_of_offboard_ends_the_mission(tmp_
         gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=250)
         serve = _serve(mav_port, sensor_port, api)
         try:
-            _wait_status(api, lambda s: s["state"] == "idle", 60)
-            code, body = _call(api, "POST", "/mission", {"format": "trilha-mission/1",
-                                                        "waypoints": [[18.0, 8.0, 2.0]]})
-            assert code == 200, body
-            _wait_status(api, lambda s: s["state"] == "flying" and s.get("plans", 0) >= 1, 120)
+            _fly_a_mission_to_the_far_corner(api)
             assert gcs.wait_heartbeat(timeout=10) is not None
             gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
                                       mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
