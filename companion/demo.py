@@ -316,7 +316,9 @@ def flight_timing(log, speed_m_s: float, setpoint_rate_hz: float = 20.0) -> dict
                        round((cruise_s - log.waited_s - log.slowed_for_unseen_s) / ideal, 3) if ideal > 0 else None),
                    slowed_for_unseen_s=round(log.slowed_for_unseen_s, 2),
                    stalled_s=round(log.stalled_s, 2), lead_holds=log.lead_holds)
-    out.update(guard_trips=getattr(log, "guard_trips", 0), gap_looks=getattr(log, "gap_looks", 0), tracking_margins_m=list(getattr(log, "margins_m", [])),
+    out.update(guard_trips=getattr(log, "guard_trips", 0), gap_looks=getattr(log, "gap_looks", 0),
+               blind_sweep_replans=getattr(log, "blind_sweep_replans", 0), blind_cells=getattr(log, "blind_cells", 0),
+               tracking_margins_m=list(getattr(log, "margins_m", [])),
                landing_spot_m=getattr(log, "landing_spot_m", None),
                landing_clearance_m=getattr(log, "landing_clearance_m", None),
                frame_alignment=getattr(log, "frame_alignment", None),

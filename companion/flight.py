@@ -31,13 +31,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from companion import gap_look, guard, landing, lane_look
+from companion.blind_sweep import Camera, blind_cells, blind_zone_cost, seen_clear
 from companion.clearance_push import push_clear
 from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
 from companion.planning import (MOVER_HALF_HEIGHT_M, mover_lane_cost, nearest_free, problem_from_grid,
                                 unseen_climb_cost, with_moving_obstacles)
 from companion.sensor_link import SensorLink, VehicleClock
-from companion.setpoint_stream import Reference, SetpointStream
+from companion.setpoint_stream import YAW_LOOKAHEAD_S, Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import MOVING_ABOVE_M_S, SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
@@ -72,11 +73,21 @@ def runway_speed_m_s(seen_m: float, accel_m_s2: float) -> float:
 
 
 TRAIL_FRAMES_LATE = 10  # map frames after a detection that may still show the mover there
-SEEN_BEHIND_M = 0.3  # a path point counts as seen clear if the camera's return lies this far behind it
 SEEN_FRAMES_KEPT = 45  # 3 s at 15 Hz
 # After plans kept failing or the vehicle made no progress though a route exists: a metre
 # through unexplored space costs this much more than one through space seen free.
 UNKNOWN_COST_PER_M = 1.0
+# A plan is made again for cells its body would pass unseen when it found at least this
+# many new ones (a 0.3 m cube): fewer are costed in later
+# plans only (slivers of 4-20 cells at the stopping distance made a third of the
+# re-plans in indoor-unstructured-3d on Trilha's SITL, and changed little)
+BLIND_REPLAN_CELLS = 27
+# The body's sweep that must have been looked at: the robot radius plus PX4's measured
+# overshoot of a turn (0.13-0.22 m, `docs/results/flights-px4-shelf-ffd9bca`); the plan
+# then keeps its whole margin from what is found.
+BLIND_SWEEP_MARGIN_M = 0.15
+BLIND_FRAMES = 15  # the last second of frames counts as having looked (`companion.blind_sweep.blind_cells`)
+BLIND_COST_RAMP_M = 0.1  # the blind zone's cost grows over this depth from its edge
 JOIN_BRAKED_M = 0.05  # a late plan that passes this close to where braking stopped the setpoint goes on from there
 
 
@@ -158,6 +169,13 @@ class FlightConfig:
     # this way is tried once more without it, at the least margin. 0 turns it off; a flight
     # with a prior map has none (the prior is taken as the whole of what is there).
     unseen_shadow_m: float = 0.3
+    # Per metre, the extra cost of a robot centre within the planning radius of an unknown
+    # cell that an earlier plan's body (the robot radius plus 0.15 m) would have passed before
+    # the camera looked at it (`companion.blind_sweep`): above its field of view under a
+    # ledge, beside it round a turn. Measured on PX4: a shelf never in view, 0.09-0.20 m
+    # beyond the radius from the setpoints, hit in 2 of 9 flights. Applied with the unseen
+    # shadows; 0 turns it off.
+    blind_sweep_cost_per_m: float = 2.0
     # The outer loop on the vehicle's error (`SetpointCorrector`): 0 and 0 send the trajectory as it is.
     tracking_correction_gain: float = 1.5
     tracking_correction_integral_gain: float = 0.6  # 1/s, bounded at 0.3 m (`SetpointCorrector`)
@@ -293,6 +311,10 @@ class FlightLog:
     detours: int = 0  # side-steps and replans around moving obstacles
     lane_looks: int = 0  # stops to look along the lane of a mover out of view (counted in waits' time)
     gap_looks: int = 0  # flights to look at where the route narrows through unseen space (`companion.gap_look`)
+    # Plans made again because their body would have passed cells the camera will not have
+    # looked at first (`companion.blind_sweep`), and how many such cells were found in all.
+    blind_sweep_replans: int = 0
+    blind_cells: int = 0
     unreachable: bool = False
     unreachable_reason: str | None = None  # "sealed" (the known map shows no route) or "time_limit"
     ended: str | None = None  # how a mission ended that could not end as asked (a crash, a refused landing)
@@ -409,6 +431,7 @@ class Flight:
         self._seen_for: Trajectory | None = None  # the trajectory whose points `_seen` marks
         self._seen = np.zeros(0, dtype=bool)
         self._seen_lock = threading.Lock()
+        self._frames_lock = threading.Lock()  # `_recent_frames` is appended on the mapping worker
         # The last seconds of frames: a new trajectory is checked against all of them, so a
         # climb seen from afar counts as seen when a replan leads up it.
         self._recent_frames: deque[DepthFrame] = deque(maxlen=SEEN_FRAMES_KEPT)
@@ -444,6 +467,10 @@ class Flight:
         self._held_stalled = False  # ... and whether that hold was a stall (not a wait for a mover)
         self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
         self._shadowed_grid = None  # (snapshot, movers, start, grid): `_planning_grid`'s last, for one planning cycle
+        # Cells a plan's body would have passed unseen (`companion.blind_sweep`), costed in
+        # later plans until the map knows them; written by the planning job only.
+        self._blind: np.ndarray | None = None
+        self._blind_follow_up = False  # the next plan is one made again for blind cells: it asks no more
         self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
@@ -515,7 +542,8 @@ class Flight:
         else:
             frame = self.drift.in_map(frame)
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
-        self._recent_frames.append(frame)
+        with self._frames_lock:
+            self._recent_frames.append(frame)
         self._mark_seen(frame)
         if not check or self.trajectory is None:
             return None
@@ -566,25 +594,7 @@ class Flight:
                 return
             if self._seen_for is not traj:
                 self._seen_for, self._seen = traj, np.zeros(len(traj.times_s), dtype=bool)
-            self._seen |= self._seen_in(frame, traj)
-
-    @staticmethod
-    def _seen_in(frame: DepthFrame, traj: Trajectory) -> np.ndarray:
-        """Per point of `traj`, whether `frame` saw it clear (see `_mark_seen`)."""
-        T = np.asarray(frame.T_world_camera, dtype=float)
-        cam = (traj.positions_m - T[:3, 3]) @ T[:3, :3]
-        fx, fy, cx, cy = (float(v) for v in frame.intrinsics)
-        h, w = frame.depth_m.shape
-        z = cam[:, 2]
-        ahead = (z > frame.min_range_m) & (z < frame.max_range_m)
-        u = np.full(len(z), -1, dtype=np.int64)
-        v = np.full(len(z), -1, dtype=np.int64)
-        u[ahead] = np.round(fx * cam[ahead, 0] / z[ahead] + cx).astype(np.int64)
-        v[ahead] = np.round(fy * cam[ahead, 1] / z[ahead] + cy).astype(np.int64)
-        inside = ahead & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        depth = np.zeros(len(z))
-        depth[inside] = np.nan_to_num(frame.depth_m[v[inside], u[inside]], nan=0.0)
-        return inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
+            self._seen |= seen_clear(frame, traj.positions_m)
 
     def _blocked_ahead_m(self, movers: Movers | None = None) -> float | None:
         """How far along the next `horizon_m` of path an occupied voxel first comes within
@@ -761,6 +771,66 @@ class Flight:
         stepped = math.ceil(measured / 0.05 - 1e-9) * 0.05
         return float(np.clip(stepped, c.tracking_margin_m, max(c.max_tracking_margin_m, c.tracking_margin_m)))
 
+    async def _plan_again_if_blind(self, path: np.ndarray, view, now: float, may_ask: bool) -> None:
+        """After a plan is flown: record the cells its body would pass before the camera has
+        looked at them (`companion.blind_sweep`), costed in later plans; and if there are
+        `BLIND_REPLAN_CELLS` or more new ones (and `may_ask`: this plan was not itself made
+        again for them), plan again at once, round them. They lie beyond the stopping
+        distance, so the new plan comes in time, while this one is flown. (Planning again
+        within the same cycle doubled the replan latency p95 on Trilha's SITL.)"""
+        if not self._shadows_apply() or self.config.blind_sweep_cost_per_m <= 0:
+            return
+        found = await asyncio.to_thread(self._new_blind_cells, path, view,
+                                        self.config.robot_radius_m + BLIND_SWEEP_MARGIN_M)
+        if len(found) < BLIND_REPLAN_CELLS or not may_ask:
+            return
+        self.log.blind_sweep_replans += 1
+        centre = view.origin_m + (found.mean(axis=0) + 0.5) * view.resolution_m
+        self.log.events.append(f"t={now:.1f}s: the plan's body would pass {len(found)} unseen cells "
+                               f"(about {np.round(centre, 1).tolist()}) before the camera looks there: planning "
+                               f"again, round them")
+        self._blind_follow_up = True
+        self._need_plan.set()
+
+    def _new_blind_cells(self, path: np.ndarray, view, sweep_m: float) -> np.ndarray:
+        """The cells of `companion.blind_sweep.blind_cells` along `path` not yet costed;
+        recorded (in `_blind`) for this and later plans."""
+        with self._frames_lock:
+            frames = list(self._recent_frames)
+        if not frames:
+            return np.zeros((0, 3), dtype=np.int64)
+        c = self.config
+        known, occupied = view.known_grid(), view.occupied_grid().occupied
+        cells = blind_cells(path, self._yaw, known, occupied, view.origin_m, view.resolution_m,
+                            Camera.of_frame(frames[-1]), sweep_m, runway_needed_m(c.speed_m_s, c.accel_m_s2),
+                            c.speed_m_s * YAW_LOOKAHEAD_S, c.horizon_m, frames[-BLIND_FRAMES:])
+        if self._blind is None or self._blind.shape != known.shape:
+            self._blind = np.zeros(known.shape, dtype=bool)
+        if len(cells):
+            cells = cells[~self._blind[tuple(cells.T)]]
+            self._blind[tuple(cells.T)] = True
+            self.log.blind_cells += len(cells)
+        return cells
+
+    def _blind_sweep_cost(self, view, radius_m: float, start: np.ndarray) -> np.ndarray | None:
+        """The planning cost of the blind cells found so far that the map does not know yet
+        (free at `start`)."""
+        if self._blind is None or self.config.blind_sweep_cost_per_m <= 0:
+            return None
+        known = view.known_grid()
+        if self._blind.shape != known.shape:
+            return None
+        # Only near the start: blind cells are found along a plan's first `horizon_m`, and a
+        # plan from further on finds its own (all of them cost 0.1 s per plan in a flight).
+        pad = self.config.horizon_m + radius_m
+        lo, hi = cell_window(view.origin_m, view.resolution_m, known.shape, np.asarray(start) - pad,
+                             np.asarray(start) + pad)
+        window = tuple(slice(a, b) for a, b in zip(lo, hi))
+        self._blind[window] &= ~known[window]  # (seen since: the map decides)
+        cells = np.argwhere(self._blind[window]) + lo
+        return blind_zone_cost(cells, known.shape, view.origin_m, view.resolution_m, radius_m,
+                               self.config.blind_sweep_cost_per_m, BLIND_COST_RAMP_M, start_m=start)
+
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
                    view=None, margin_m: float | None = None, shadowed: bool = True,
@@ -798,6 +868,10 @@ class Flight:
             blind_cost = unknown if blind_cost is None else blind_cost + unknown
 
         radius = self._planning_radius_m() if margin_m is None else c.robot_radius_m + margin_m
+        if shadowed and self._shadows_apply():
+            blind = self._blind_sweep_cost(view, radius, start)
+            if blind is not None:
+                blind_cost = blind if blind_cost is None else blind_cost + blind
         goal, inset = (self._goal_m() if goal_m is None else goal_m), self._walls_inset_m()
 
         def make(g, at):
@@ -975,6 +1049,7 @@ class Flight:
         while not self._done.is_set():
             await self._need_plan.wait()
             self._need_plan.clear()
+            blind_follow_up, self._blind_follow_up = self._blind_follow_up, False
             if not first:
                 await self._bound_replan_rate()
                 if self._done.is_set():
@@ -1045,7 +1120,7 @@ class Flight:
                     try:
                         planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
                                                           movers, heading, runout, view, tried, shadow, target)
-                        planned_margin_m = tried
+                        planned_margin_m, planned_shadowed = tried, shadow
                         break
                     except PlanningError as exc:
                         if i == len(tries) - 1:  # (a goal near the floor may fit a smaller margin)
@@ -1141,9 +1216,13 @@ class Flight:
             self._trajectory_answers_wall = asked[1] if asked else None
             if self.log.cruise_start_s is None:
                 self.log.cruise_start_s = self.trajectory_t0
-            for frame in list(self._recent_frames):
+            with self._frames_lock:
+                recent = list(self._recent_frames)
+            for frame in recent:
                 self._mark_seen(frame)
             self._publish()
+            if planned_shadowed and view is not None:
+                await self._plan_again_if_blind(path, view, published, may_ask=not blind_follow_up)
 
     async def _bound_replan_rate(self) -> None:
         """At most `max_replans_per_minute` replans in any 60 s: when the bound bites, hold

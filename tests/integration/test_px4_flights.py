@@ -18,29 +18,10 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from companion import px4_sitl
-from mapping.world import Box
 from tests.integration.px4_runner import require_runner
-
-
-# A known open bug, measured at ffd9bca (2 collisions in 9 PX4 flights, one of them in CI):
-# in indoor-unstructured-3d the goal's approach turns north and climbs under the thin
-# shelf at x 19-20, y 5.5-6, z 3.0-3.2, which a forward camera with a 58 degree vertical
-# view never sees from the path (a flight's map held none of it at its end). The
-# path keeps its margin from the box to its west only, 0.1-0.2 m beyond the robot radius
-# from the shelf's corner, and PX4 overshoots the turn east by 0.15-0.2 m onto it. A
-# collision there, and only there, is an expected failure (XFAIL, shown as such); any
-# other collision fails the test.
-UNSEEN_SHELF = {"indoor-unstructured-3d": Box(np.array([19.0, 5.5, 3.0]), np.array([20.0, 6.0, 3.2]))}
-
-
-def _on_the_unseen_shelf(world: str, position, radius_m: float = 0.3) -> bool:
-    """Whether a collision at `position` (world frame) is the robot touching the known unseen shelf."""
-    shelf = UNSEEN_SHELF.get(world)
-    return shelf is not None and float(shelf.distance(np.asarray(position, dtype=float)[None, :])[0]) <= radius_m + 0.05
 
 
 @pytest.fixture
@@ -54,8 +35,10 @@ def px4(tmp_path):
 # Both worlds are gates. indoor-unstructured-3d was an expected failure while PX4's estimate
 # slid 0.8-0.9 m on landing beside the goal's block (2 landings in 18 flights touched it);
 # since the follower parks a vehicle at touch-down and the companion descends under offboard
-# control, 17 of 17 PX4 flights there had been clean (9aa3410..103ea57); since then the
-# unseen shelf above (UNSEEN_SHELF) has been hit in 2 of 9 flights at ffd9bca.
+# control, 17 of 17 PX4 flights there had been clean (9aa3410..103ea57). Then a thin shelf
+# by the goal, which the camera never had in view from a turn that climbed under it, was
+# hit in 2 of 9 flights at ffd9bca (an expected failure until the blind sweep,
+# `companion.blind_sweep`: 8 of 8 clean since, 0.13-1.36 m from the shelf).
 @pytest.mark.parametrize("world", ["indoor-unstructured-3d", "forest-3d"])
 def test_companion_flies_px4_without_collision(tmp_path, px4, world):
     report = tmp_path / "report.json"
@@ -65,9 +48,6 @@ def test_companion_flies_px4_without_collision(tmp_path, px4, world):
     assert report.exists(), (out.stderr[-3000:], px4.console_tail())
     data = json.loads(report.read_text())
     summary = (data["events"][-15:], data["failsafes"], data["error"], data.get("tracking"))
-    if data["collisions"] and all(_on_the_unseen_shelf(world, c["position"]) for c in data["collisions"]):
-        pytest.xfail(f"known open bug (issue 17 notes, stop 34): the goal's approach climbs under the shelf "
-                     f"whose corner the camera never sees, and PX4 overshoots the turn onto it: {data['collisions']}")
     assert data["collisions"] == [], summary
     assert data["reached_goal"] and data["landed"], summary
     assert data["min_clearance_m"] > 0, summary
