@@ -468,8 +468,10 @@ class Flight:
         self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
         self._shadowed_grid = None  # (snapshot, movers, start, grid): `_planning_grid`'s last, for one planning cycle
         # Cells a plan's body would have passed unseen (`companion.blind_sweep`), costed in
-        # later plans until the map knows them; written by the planning job only.
-        self._blind: np.ndarray | None = None
+        # later plans until the map knows them: flat indices into a map of `_blind_shape`
+        # (memory follows how many, not the map's size); written by the planning job only.
+        self._blind = np.zeros(0, dtype=np.int64)
+        self._blind_shape: tuple | None = None
         self._blind_follow_up = False  # the next plan is one made again for blind cells: it asks no more
         self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
         self.link_lost = False
@@ -804,30 +806,31 @@ class Flight:
         cells = blind_cells(path, self._yaw, known, occupied, view.origin_m, view.resolution_m,
                             Camera.of_frame(frames[-1]), sweep_m, runway_needed_m(c.speed_m_s, c.accel_m_s2),
                             c.speed_m_s * YAW_LOOKAHEAD_S, c.horizon_m, frames[-BLIND_FRAMES:])
-        if self._blind is None or self._blind.shape != known.shape:
-            self._blind = np.zeros(known.shape, dtype=bool)
+        if self._blind_shape != known.shape:
+            self._blind, self._blind_shape = np.zeros(0, dtype=np.int64), known.shape
         if len(cells):
-            cells = cells[~self._blind[tuple(cells.T)]]
-            self._blind[tuple(cells.T)] = True
+            flat = np.ravel_multi_index(cells.T, known.shape)
+            new = ~np.isin(flat, self._blind)
+            cells = cells[new]
+            self._blind = np.union1d(self._blind, flat[new])
             self.log.blind_cells += len(cells)
         return cells
 
     def _blind_sweep_cost(self, view, radius_m: float, start: np.ndarray) -> np.ndarray | None:
         """The planning cost of the blind cells found so far that the map does not know yet
         (free at `start`)."""
-        if self._blind is None or self.config.blind_sweep_cost_per_m <= 0:
-            return None
         known = view.known_grid()
-        if self._blind.shape != known.shape:
+        if not len(self._blind) or self._blind_shape != known.shape or self.config.blind_sweep_cost_per_m <= 0:
             return None
+        cells = np.stack(np.unravel_index(self._blind, known.shape), axis=1)
+        unknown = ~known[tuple(cells.T)]  # (seen since: the map decides)
+        self._blind, cells = self._blind[unknown], cells[unknown]
         # Only near the start: blind cells are found along a plan's first `horizon_m`, and a
         # plan from further on finds its own (all of them cost 0.1 s per plan in a flight).
         pad = self.config.horizon_m + radius_m
         lo, hi = cell_window(view.origin_m, view.resolution_m, known.shape, np.asarray(start) - pad,
                              np.asarray(start) + pad)
-        window = tuple(slice(a, b) for a, b in zip(lo, hi))
-        self._blind[window] &= ~known[window]  # (seen since: the map decides)
-        cells = np.argwhere(self._blind[window]) + lo
+        cells = cells[np.all((cells >= lo) & (cells < hi), axis=1)]
         return blind_zone_cost(cells, known.shape, view.origin_m, view.resolution_m, radius_m,
                                self.config.blind_sweep_cost_per_m, BLIND_COST_RAMP_M, start_m=start)
 

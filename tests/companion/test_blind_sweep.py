@@ -137,7 +137,7 @@ def test_a_flight_records_blind_cells_costs_them_and_plans_again_once():
     assert found >= 27 and f._need_plan.is_set() and f._blind_follow_up and f.log.blind_sweep_replans == 1
     assert len(f._new_blind_cells(path, f.map, f.config.robot_radius_m + BLIND_SWEEP_MARGIN_M)) == 0  # recorded
     cost = f._blind_sweep_cost(f.map, 0.5, path[0])
-    blind = np.argwhere(f._blind)
+    blind = np.stack(np.unravel_index(f._blind, f._blind_shape), axis=1)
     assert cost is not None and (cost[tuple(blind.T)] > 0).mean() > 0.9
     assert cost[tuple(np.floor(path[0] / RES).astype(int))] == 0.0
     f._need_plan.clear()
