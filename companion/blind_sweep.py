@@ -25,8 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners import postprocess
-
 SEEN_BEHIND_M = 0.3  # a point counts as seen clear if the camera's return lies this far behind it
 POSE_STEP_M = 0.2  # the path's predicted camera poses, this far apart
 TOO_CLOSE_TO_TELL_M = 0.2  # nearer than this the path's direction is noise: the yaw stays
@@ -103,20 +101,16 @@ def seen_clear(frame, points_m: np.ndarray) -> np.ndarray:
     return inside & ((depth <= 0) | (depth > z + SEEN_BEHIND_M))
 
 
-def _arc_m(path_m: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_m, axis=0), axis=1))])
-
-
 def resample(path_m: np.ndarray, step_m: float, length_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points along `path_m` every `step_m` (`planners.postprocess.resample`) over its
-    first `length_m`, with their arc lengths."""
+    """Points along `path_m` every `step_m` over its first `length_m` (its vertices'
+    spacing does not matter), with their arc lengths."""
     path_m = np.asarray(path_m, dtype=float)
     if len(path_m) < 2:
         return path_m[:1].copy(), np.zeros(min(len(path_m), 1))
-    points = postprocess.resample(path_m, step_m)
-    s = _arc_m(points)
-    within = s <= length_m + 1e-9
-    return points[within], s[within]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_m, axis=0), axis=1))])
+    s = np.arange(0.0, min(arc[-1], length_m) + 1e-9, step_m)
+    points = np.stack([np.interp(s, arc, path_m[:, k]) for k in range(3)], axis=1)
+    return points, s
 
 
 def path_yaws_rad(path_m: np.ndarray, s: np.ndarray, points_m: np.ndarray, yaw0_rad: float,
@@ -124,7 +118,7 @@ def path_yaws_rad(path_m: np.ndarray, s: np.ndarray, points_m: np.ndarray, yaw0_
     """The yaw at each of `points_m` (at arc lengths `s` along `path_m`) of a vehicle that
     faces the path `ahead_m` further on (`companion.setpoint_stream`), `yaw0_rad` at first
     and wherever that point is too close to tell."""
-    arc = _arc_m(path_m)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_m, axis=0), axis=1))])
     target = np.stack([np.interp(s + ahead_m, arc, path_m[:, k]) for k in range(3)], axis=1)
     d = target[:, :2] - points_m[:, :2]
     yaws = np.empty(len(points_m))
