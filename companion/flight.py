@@ -409,6 +409,8 @@ class Flight:
         self.goal = self.waypoints[0]
         self.end = end
         self.clock = VehicleClock()
+        if hasattr(link, "on_autopilot_time"):
+            link.on_autopilot_time = self.clock.observe_autopilot
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
         self.tracker = ObstacleTracker()
         self._waiting_since: float | None = None
@@ -1424,7 +1426,9 @@ class Flight:
         """Frames arrive but the map is behind them (an overloaded machine): do not fly on blind."""
         lagging = not self._sensor_lost and now - self._mapped_frame_t > self.config.sensor_timeout_s
         if lagging and not self._map_lagging:
-            self.log.events.append(f"t={now:.1f}s: the map lags {now - self._mapped_frame_t:.1f}s behind: holding")
+            behind = ("has no frame mapped yet" if not math.isfinite(self._mapped_frame_t)
+                      else f"lags {now - self._mapped_frame_t:.1f}s behind")
+            self.log.events.append(f"t={now:.1f}s: the map {behind}: holding")
         self._map_lagging = lagging
         return lagging
 

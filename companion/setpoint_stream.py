@@ -105,7 +105,8 @@ def _yaw_ahead_deg(trajectory: Trajectory, tau: float, sample) -> float:
 
 class SetpointStream:
     """Sends `reference.setpoint_with_acceleration(clock.now())` through
-    `send(position, velocity, yaw, acceleration)` every `1 / rate_hz` vehicle seconds.
+    `send(position, velocity, yaw, acceleration)` every `1 / rate_hz` vehicle seconds, and
+    at least that often in wall seconds.
 
     `on_sent(wall_s, vehicle_s, reference)` is called after each successful send (for logs);
     it runs on this thread, so it must only append to lists.
@@ -165,10 +166,12 @@ class SetpointStream:
     # --- the thread ------------------------------------------------------------------
 
     def _wall_period_s(self) -> float:
-        return self.period_s / max(self._clock.rate, 1e-3)
+        # Never slower than `period_s` of wall time: an autopilot takes OFFBOARD only while
+        # setpoints arrive, and an underestimated rate must not starve it.
+        return self.period_s / max(self._clock.rate, 1.0)
 
     def _current(self, now_s: float) -> Reference:
-        silent_s = max(self._silent_periods * self._wall_period_s(), self._silent_min_s)
+        silent_s = max(self._silent_periods * self.period_s / max(self._clock.rate, 1e-3), self._silent_min_s)
         with self._lock:
             if time.perf_counter() - self._published_wall <= silent_s:
                 return self._reference

@@ -10,6 +10,7 @@ import asyncio
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -37,6 +38,7 @@ async def _retry(call, attempts: int = 5, what: str = "command"):
 
 OFFBOARD_SHOWN_WITHIN_S = 2.0  # an acknowledged switch to OFFBOARD must show in the mode within this
 OFFBOARD_TRIES = 3
+OFFBOARD_DENIED_WAIT_S = 1.0  # wall seconds of streaming before a denied switch is asked for again
 
 
 class VehicleRefused(RuntimeError):
@@ -76,6 +78,9 @@ class VehicleLink:
         self.last_telemetry_wall = time.monotonic()  # when the autopilot was last heard
         self.armable: bool | None = None  # None until the autopilot has said
         self.status_texts: deque[tuple[float, str]] = deque(maxlen=20)  # (wall time, text)
+        # Called with each attitude message's stamp (the autopilot's time since boot, s):
+        # the flight's vehicle clock (`companion.sensor_link.VehicleClock.observe_autopilot`).
+        self.on_autopilot_time: Callable[[float], None] | None = None
         self._tasks: list[asyncio.Task] = []
 
     async def connect(self, url: str, timeout_s: float = 30.0) -> None:
@@ -90,7 +95,8 @@ class VehicleLink:
         self.telemetry = TelemetryAsync(system)
         self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed()),
                        asyncio.create_task(self._watch_battery()), asyncio.create_task(self._watch_health()),
-                       asyncio.create_task(self._watch_status_text()), asyncio.create_task(self._watch_flight_mode())]
+                       asyncio.create_task(self._watch_status_text()), asyncio.create_task(self._watch_flight_mode()),
+                       asyncio.create_task(self._watch_autopilot_time())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -102,6 +108,11 @@ class VehicleLink:
             self.last_telemetry_wall = time.monotonic()
             self.position_m = ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             self.velocity_m_s = ned_to_enu([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
+
+    async def _watch_autopilot_time(self) -> None:
+        async for attitude in self.telemetry.subscribe_attitude_euler():
+            if self.on_autopilot_time is not None and attitude.timestamp_us:
+                self.on_autopilot_time(attitude.timestamp_us * 1e-6)
 
     async def _watch_battery(self) -> None:
         async for battery in self.telemetry.subscribe_battery():
@@ -193,12 +204,19 @@ class VehicleLink:
         Why the mode is checked: once, on PX4 SIH, the switch was acknowledged and the mode
         stayed AUTO.LOITER for the whole mission; the companion streamed setpoints that
         nothing followed for 300 s. An acknowledged switch that does not show is asked for
-        again, `OFFBOARD_TRIES` times in all, and then refused."""
+        again, `OFFBOARD_TRIES` times in all, and then refused.
+
+        A denied switch is asked for again too, after `OFFBOARD_DENIED_WAIT_S`: an autopilot
+        denies it when the stream has had a gap ("no setpoints streaming"), which a busy
+        machine makes now and then."""
         asked = time.monotonic()
-        for _ in range(OFFBOARD_TRIES):
+        for attempt in range(OFFBOARD_TRIES):
             try:
                 await _retry(self.offboard.start)
             except Exception as exc:
+                if "DENIED" in str(exc).upper() and attempt < OFFBOARD_TRIES - 1:
+                    await asyncio.sleep(OFFBOARD_DENIED_WAIT_S)
+                    continue
                 raise await self._refused("offboard", exc, asked) from None
             deadline = time.monotonic() + OFFBOARD_SHOWN_WITHIN_S
             while time.monotonic() < deadline:

@@ -78,6 +78,7 @@ class Follower:
         self._stale_since: float | None = None
         self._last_pose_wall: float | None = None
         self._next_frame_t = -np.inf
+        self._render_due = False
         self._rates_asked = False
         self._stop: asyncio.Event | None = None
         self._wall_started = time.monotonic()
@@ -133,9 +134,20 @@ class Follower:
             if self.estimate_referee is None:
                 self.estimate_referee = Referee(self.world, v)
             self.estimate_referee.check(v.world_time_s)
-        if v.time_s >= self._next_frame_t:
-            self._next_frame_t = v.time_s + 1.0 / self.config.camera_rate_hz
-            self._render()
+        if v.time_s >= self._next_frame_t and not self._render_due:
+            # Rendered once the datagrams at hand are read: after a stall, the telemetry
+            # queued meanwhile is judged pose by pose but pictured only at its newest pose.
+            # Frames of poses already past would reach the companion seconds late.
+            self._render_due = True
+            try:
+                asyncio.get_running_loop().call_soon(self._render_newest)
+            except RuntimeError:  # driven by hand, without an event loop: at once
+                self._render_newest()
+
+    def _render_newest(self) -> None:
+        self._render_due = False
+        self._next_frame_t = self.vehicle.time_s + 1.0 / self.config.camera_rate_hz
+        self._render()
 
     def receive_truth(self, data: bytes) -> None:
         """Ground-truth datagrams: the referee judges the vehicle where it really is."""

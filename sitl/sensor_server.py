@@ -6,7 +6,7 @@ import asyncio
 
 from mapping.sensor_wire import encode_depth, encode_detections
 
-_MAX_BACKLOG_BYTES = 4 * 1024 * 1024  # a client this far behind skips frames instead of stalling the sim
+_MAX_BACKLOG_BYTES = 1024 * 1024  # a client this far behind (~6 frames of 320 x 240) skips frames: late frames are worse than none
 
 
 def parse_tcp(url: str) -> tuple[str, int]:
