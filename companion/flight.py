@@ -82,6 +82,7 @@ UNKNOWN_COST_PER_M = 1.0
 # plans only (slivers of 4-20 cells at the stopping distance made a third of the
 # re-plans in indoor-unstructured-3d on Trilha's SITL, and changed little)
 BLIND_REPLAN_CELLS = 27
+BLIND_FOLLOW_UPS = 3  # plans in a row made again for blind cells; then the next waits for an event
 # The body's sweep that must have been looked at: the robot radius plus PX4's measured
 # overshoot of a turn (0.13-0.22 m, `docs/results/flights-px4-shelf-ffd9bca`); the plan
 # then keeps its whole margin from what is found.
@@ -474,7 +475,7 @@ class Flight:
         # (memory follows how many, not the map's size); written by the planning job only.
         self._blind = np.zeros(0, dtype=np.int64)
         self._blind_shape: tuple | None = None
-        self._blind_follow_up = False  # the next plan is one made again for blind cells: it asks no more
+        self._blind_follow_ups = 0  # plans in a row made again for blind cells (at most BLIND_FOLLOW_UPS)
         self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
@@ -775,26 +776,29 @@ class Flight:
         stepped = math.ceil(measured / 0.05 - 1e-9) * 0.05
         return float(np.clip(stepped, c.tracking_margin_m, max(c.max_tracking_margin_m, c.tracking_margin_m)))
 
-    async def _plan_again_if_blind(self, path: np.ndarray, view, now: float, may_ask: bool) -> None:
+    async def _plan_again_if_blind(self, path: np.ndarray, view, now: float, may_ask: bool) -> bool:
         """After a plan is flown: record the cells its body would pass before the camera has
         looked at them (`companion.blind_sweep`), costed in later plans; and if there are
-        `BLIND_REPLAN_CELLS` or more new ones (and `may_ask`: this plan was not itself made
-        again for them), plan again at once, round them. They lie beyond the stopping
-        distance, so the new plan comes in time, while this one is flown. (Planning again
-        within the same cycle doubled the replan latency p95 on Trilha's SITL.)"""
+        `BLIND_REPLAN_CELLS` or more new ones (and `may_ask`: fewer than `BLIND_FOLLOW_UPS`
+        plans in a row were made again for them), plan again at once, round them. A plan
+        made round one set of blind cells can pass others (once, on PX4, under a shelf's
+        corner): each new plan costs all found so far, so a few in a row settle. The cells
+        lie beyond the stopping distance, so the new plan comes in time, while this one is
+        flown. (Planning again within the same cycle doubled the replan latency p95 on
+        Trilha's SITL.) True when it asked for a plan."""
         if not self._shadows_apply() or self.config.blind_sweep_cost_per_m <= 0:
-            return
+            return False
         found = await asyncio.to_thread(self._new_blind_cells, path, view,
                                         self.config.robot_radius_m + BLIND_SWEEP_MARGIN_M)
         if len(found) < BLIND_REPLAN_CELLS or not may_ask:
-            return
+            return False
         self.log.blind_sweep_replans += 1
         centre = view.origin_m + (found.mean(axis=0) + 0.5) * view.resolution_m
         self.log.events.append(f"t={now:.1f}s: the plan's body would pass {len(found)} unseen cells "
                                f"(about {np.round(centre, 1).tolist()}) before the camera looks there: planning "
                                f"again, round them")
-        self._blind_follow_up = True
         self._need_plan.set()
+        return True
 
     def _new_blind_cells(self, path: np.ndarray, view, sweep_m: float) -> np.ndarray:
         """The cells of `companion.blind_sweep.blind_cells` along `path` not yet costed;
@@ -1054,7 +1058,7 @@ class Flight:
         while not self._done.is_set():
             await self._need_plan.wait()
             self._need_plan.clear()
-            blind_follow_up, self._blind_follow_up = self._blind_follow_up, False
+            blind_follow_ups, self._blind_follow_ups = self._blind_follow_ups, 0
             if not first:
                 await self._bound_replan_rate()
                 if self._done.is_set():
@@ -1227,7 +1231,8 @@ class Flight:
                 self._mark_seen(frame)
             self._publish()
             if planned_shadowed and view is not None:
-                await self._plan_again_if_blind(path, view, published, may_ask=not blind_follow_up)
+                if await self._plan_again_if_blind(path, view, published, may_ask=blind_follow_ups < BLIND_FOLLOW_UPS):
+                    self._blind_follow_ups = blind_follow_ups + 1
 
     async def _bound_replan_rate(self) -> None:
         """At most `max_replans_per_minute` replans in any 60 s: when the bound bites, hold

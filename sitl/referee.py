@@ -24,6 +24,7 @@ class Referee:
         self.ap = autopilot
         self.collisions: list[dict] = []
         self.min_clearance_m = math.inf
+        self.min_clearance_at: dict | None = None  # when, where, in which mode and to what
         self.path_length_m = 0.0
         self.airborne_s = 0.0
         self.modes: list[dict] = []
@@ -74,10 +75,13 @@ class Referee:
         dynamic, who = self._dynamic_clearance(p, t)
         radius = self.world.robot_radius_m
         clearance = min(static, dynamic) - radius
-        self.min_clearance_m = min(self.min_clearance_m, clearance)
+        kind = "moving obstacle " + str(who) if dynamic < static else \
+            ("obstacle" if face is None else f"the {face} of the bounds")
+        if clearance < self.min_clearance_m:
+            self.min_clearance_m = clearance
+            self.min_clearance_at = {"t_s": round(t, 3), "position": np.round(p, 3).tolist(),
+                                     "mode": self.ap.mode.name, "to": kind}
         if clearance <= 0 and not self.ap.crashed:
-            kind = "moving obstacle " + str(who) if dynamic < static else \
-                ("obstacle" if face is None else f"the {face} of the bounds")
             self.collisions.append({"t_s": round(t, 3), "position": np.round(p, 3).tolist(), "with": kind})
             self.ap.crash(f"COLLISION with {kind} at {np.round(p, 2).tolist()}")
 
@@ -99,6 +103,7 @@ class Referee:
             "sim_time_s": round(self.ap.time_s, 3),
             "collisions": self.collisions,
             "min_clearance_m": None if math.isinf(self.min_clearance_m) else round(self.min_clearance_m, 4),
+            "min_clearance_at": self.min_clearance_at,
             "path_length_m": round(self.path_length_m, 3),
             "airborne_s": round(self.airborne_s, 3),
             "battery_used_mah": round(self.ap.battery.used_mah - self._start_mah, 2),

@@ -127,19 +127,19 @@ def test_astar_keeps_the_body_out_of_the_blind_zone_when_there_is_room():
 def test_a_flight_records_blind_cells_costs_them_and_plans_again_once():
     """Flight-level: a plan that climbs at a turn passes cells the camera will not have
     seen; they are recorded once, costed near the next plan's start (never at it), and the
-    planning job is asked for one plan more, not for a second one after that."""
+    planning job is asked for one plan more, and not once the follow-ups are used up."""
     f, _ = make_flight()
     path = CLIMBING_TURN - [2.5, 2.5, 0.0]  # inside this flight's 10 x 5 x 3 m map
     f._yaw = CLIMBING_TURN_YAW_DEG
     f._recent_frames.append(_frame(path[0], path[0] - [1.0, 0.0, 0.0]))  # (a frame is needed: the camera model)
-    asyncio.run(f._plan_again_if_blind(path, f.map, now=0.0, may_ask=True))
+    asked = asyncio.run(f._plan_again_if_blind(path, f.map, now=0.0, may_ask=True))
     found = f.log.blind_cells
-    assert found >= 27 and f._need_plan.is_set() and f._blind_follow_up and f.log.blind_sweep_replans == 1
+    assert found >= 27 and asked and f._need_plan.is_set() and f.log.blind_sweep_replans == 1
     assert len(f._new_blind_cells(path, f.map, f.config.robot_radius_m + BLIND_SWEEP_MARGIN_M)) == 0  # recorded
     cost = f._blind_sweep_cost(f.map, 0.5, path[0])
     blind = np.stack(np.unravel_index(f._blind, f._blind_shape), axis=1)
     assert cost is not None and (cost[tuple(blind.T)] > 0).mean() > 0.9
     assert cost[tuple(np.floor(path[0] / RES).astype(int))] == 0.0
     f._need_plan.clear()
-    asyncio.run(f._plan_again_if_blind(path - [0.0, 0.0, 0.3], f.map, now=1.0, may_ask=False))
-    assert f.log.blind_cells > found and not f._need_plan.is_set() and f.log.blind_sweep_replans == 1
+    asked = asyncio.run(f._plan_again_if_blind(path - [0.0, 0.0, 0.3], f.map, now=1.0, may_ask=False))
+    assert f.log.blind_cells > found and not asked and not f._need_plan.is_set() and f.log.blind_sweep_replans == 1
