@@ -62,8 +62,10 @@ class Referee:
         face = None
         if s.on_ground:
             self._risen = False
-        elif float(p[-1] - self.world.bounds_min[-1]) > self.world.robot_radius_m + 0.1:
-            self._risen = True  # up and clear of the ground since it left it
+        elif self.ap.armed and float(p[-1] - self.world.bounds_min[-1]) > self.world.robot_radius_m + 0.1:
+            # Up and clear of the ground since it left it. Armed: a followed autopilot's
+            # estimate can read 0.5 m up while it still stands on the ground, unarmed.
+            self._risen = True
         if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
             gaps = np.concatenate([p[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - p[: self.world.dims]])
             if not self._risen:  # still rising from the ground (a take-off in any mode): not the floor yet
