@@ -82,7 +82,10 @@ UNKNOWN_COST_PER_M = 1.0
 # plans only (slivers of 4-20 cells at the stopping distance made a third of the
 # re-plans in indoor-unstructured-3d on Trilha's SITL, and changed little)
 BLIND_REPLAN_CELLS = 27
-BLIND_FOLLOW_UPS = 3  # plans in a row made again for blind cells; then the next waits for an event
+# Plans in a row made again for blind cells; then the next waits for an event. Three were
+# tried on PX4 SIH: chains of 900-2,000 cells each that did not settle, and the replan
+# rate bound then held the vehicle 15 s (indoor-unstructured-3d, A*: cruise ratio 1.65).
+BLIND_FOLLOW_UPS = 1
 # The body's sweep that must have been looked at: the robot radius plus PX4's measured
 # overshoot of a turn (0.13-0.22 m, `docs/results/flights-px4-shelf-ffd9bca`); the plan
 # then keeps its whole margin from what is found.
@@ -782,7 +785,7 @@ class Flight:
         `BLIND_REPLAN_CELLS` or more new ones (and `may_ask`: fewer than `BLIND_FOLLOW_UPS`
         plans in a row were made again for them), plan again at once, round them. A plan
         made round one set of blind cells can pass others (once, on PX4, under a shelf's
-        corner): each new plan costs all found so far, so a few in a row settle. The cells
+        corner); each new plan costs all found so far. The cells
         lie beyond the stopping distance, so the new plan comes in time, while this one is
         flown. (Planning again within the same cycle doubled the replan latency p95 on
         Trilha's SITL.) True when it asked for a plan."""
