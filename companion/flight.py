@@ -785,10 +785,10 @@ class Flight:
         `BLIND_REPLAN_CELLS` or more new ones (and `may_ask`: fewer than `BLIND_FOLLOW_UPS`
         plans in a row were made again for them), plan again at once, round them. A plan
         made round one set of blind cells can pass others (once, on PX4, under a shelf's
-        corner); each new plan costs all found so far. The cells
-        lie beyond the stopping distance, so the new plan comes in time, while this one is
-        flown. (Planning again within the same cycle doubled the replan latency p95 on
-        Trilha's SITL.) True when it asked for a plan."""
+        corner); each new plan costs all found so far. The cells lie beyond the stopping
+        distance, so the new plan comes in time, while this one is flown. (Planning again
+        within the same cycle doubled the replan latency p95 on Trilha's SITL.) True when
+        it asked for a plan."""
         if not self._shadows_apply() or self.config.blind_sweep_cost_per_m <= 0:
             return False
         found = await asyncio.to_thread(self._new_blind_cells, path, view,

@@ -29,9 +29,9 @@ class VehicleClock:
     the mission's 300 s time limit ran out 20 s into the flight.
     """
 
-    WINDOW_S = 10.0  # wall seconds of frames kept
-    RATE_SPAN_S = 2.0  # wall seconds of frames a rate estimate needs (a burst spans ~0)
-    ANCHOR_S = 1.5  # the current time is extrapolated from the least-delayed frame this recent
+    WINDOW_S = 10.0  # wall seconds of stamps kept
+    RATE_SPAN_S = 2.0  # wall seconds of stamps a rate estimate needs (a burst spans ~0)
+    ANCHOR_S = 1.5  # the current time is extrapolated from the least-delayed stamp this recent
     RATE_LIMITS = (0.05, 50.0)  # vehicle seconds per wall second that are believed
     REBOOT_BACK_S = 5.0  # a stamp this far behind the last one: the vehicle's clock restarted
     AUTOPILOT_FRESH_S = 2.0  # frames are ignored while the autopilot's stamps are this recent (wall s)
@@ -81,7 +81,7 @@ class VehicleClock:
         self._estimate_rate(now)
 
     def _estimate_rate(self, now: float) -> None:
-        """The slope between the least-delayed frame of the window's older half and that of
+        """The slope between the least-delayed stamp of the window's older half and that of
         its newer half: a delay biases it by at most delay / span."""
         w0 = self._samples[0][0]
         if now - w0 < self.RATE_SPAN_S:

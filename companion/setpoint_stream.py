@@ -165,13 +165,17 @@ class SetpointStream:
 
     # --- the thread ------------------------------------------------------------------
 
+    def _vehicle_period_wall_s(self) -> float:
+        """One period of vehicle time, in wall seconds."""
+        return self.period_s / max(self._clock.rate, 1e-3)
+
     def _wall_period_s(self) -> float:
         # Never slower than `period_s` of wall time: an autopilot takes OFFBOARD only while
         # setpoints arrive, and an underestimated rate must not starve it.
-        return self.period_s / max(self._clock.rate, 1.0)
+        return min(self._vehicle_period_wall_s(), self.period_s)
 
     def _current(self, now_s: float) -> Reference:
-        silent_s = max(self._silent_periods * self.period_s / max(self._clock.rate, 1e-3), self._silent_min_s)
+        silent_s = max(self._silent_periods * self._vehicle_period_wall_s(), self._silent_min_s)
         with self._lock:
             if time.perf_counter() - self._published_wall <= silent_s:
                 return self._reference

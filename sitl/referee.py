@@ -77,6 +77,8 @@ class Referee:
         dynamic, who = self._dynamic_clearance(p, t)
         radius = self.world.robot_radius_m
         clearance = min(static, dynamic) - radius
+        if clearance >= self.min_clearance_m and (clearance > 0 or self.ap.crashed):  # nothing to record
+            return
         kind = "moving obstacle " + str(who) if dynamic < static else \
             ("obstacle" if face is None else f"the {face} of the bounds")
         if clearance < self.min_clearance_m:
