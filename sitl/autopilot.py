@@ -186,8 +186,13 @@ class Autopilot:
         return ACCEPTED
 
     def land(self) -> int:
+        """Land where the vehicle is, as PX4's AUTO.LAND does (its land point is set on
+        entering the mode). Left at the last hold point, a switch straight from OFFBOARD
+        flew the descent back toward the take-off point, and into a block beside the goal."""
         if not self.armed:
             return self._deny("Land denied: not armed")
+        if self.mode != LAND:
+            self._hold_here()
         self._set_mode(LAND)
         return ACCEPTED
 

@@ -308,6 +308,24 @@ def test_landing_stays_in_land_and_disarms_later_like_px4():
     assert ap.set_mode(HOLD) == ACCEPTED and ap.armable and ap.arm(True) == ACCEPTED
 
 
+def test_landing_from_offboard_comes_down_where_it_is():
+    from sitl.autopilot import LAND
+
+    ap = Autopilot(np.array([2.0, 5.0, 0.0]))
+    ap.arm(True)
+    ap.takeoff(2.0)
+    fly(ap, 6)
+    sp = Setpoint(position_m=np.array([8.0, 7.0, 2.0]))
+    fly(ap, 0.5, sp)
+    assert ap.set_mode(OFFBOARD) == ACCEPTED
+    fly(ap, 15, sp)
+    assert np.linalg.norm(ap.state.position_m - [8.0, 7.0, 2.0]) < 0.1
+    assert ap.land() == ACCEPTED and ap.mode == LAND  # straight from OFFBOARD, no hold between
+    fly(ap, 10)
+    assert ap.state.on_ground
+    assert np.linalg.norm(ap.state.position_m[:2] - [8.0, 7.0]) < 0.1  # not back toward the take-off point
+
+
 def test_followed_vehicle_from_telemetry():
     from pymavlink.dialects.v20 import common as mavlink
 
