@@ -251,7 +251,11 @@ class FlightConfig:
     # least `landing_least_margin_m`, at most `landing_max_margin_m`), and down to
     # `landing_handover_m` above the floor under the companion's setpoints (`companion.landing`).
     controlled_descent: bool = True
-    landing_least_margin_m: float = 0.3
+    # At least 0.6 m: PX4 SIH's own landing, handed over 0.8 m up, ended 0.4-0.6 m from
+    # where it was handed over, at the truth, in 3 of 36 flights (each into the block beside
+    # indoor-unstructured-3d's goal, from spots chosen with 0.4 m of room): a drift of its
+    # estimate that the companion cannot see, unlike its tracking error.
+    landing_least_margin_m: float = 0.6
     landing_max_margin_m: float = 1.0
     landing_search_m: float = 3.0
     landing_handover_m: float = 0.8
@@ -1915,7 +1919,8 @@ class Flight:
             return None, "the goal has no room for the bare robot"
         return gap_look.find_gap_look(bare, flyable, view.known_grid(), grid.occupied, grid.origin_m,
                                       grid.resolution_m, start, goal_cell, self.link.position_m, cone,
-                                      self._gap_looks_tried, start_snap_cells=SNAP_START_CELLS)
+                                      self._gap_looks_tried, start_snap_cells=SNAP_START_CELLS,
+                                      body_radius_m=c.robot_radius_m)
 
     def _watch_gap_look(self, now: float) -> None:
         """At the end of the flight to a look's viewpoint, hold there turning to face the spot

@@ -77,7 +77,8 @@ def look_schedule(now_s: float, yaw_deg: float, look: GapLook) -> tuple[tuple[fl
 
 def find_gap_look(free_bare: np.ndarray, flyable: np.ndarray, known: np.ndarray, occupied: np.ndarray,
                   origin_m, resolution_m: float, start_m, goal_cell, vehicle_m, cone: ViewCone,
-                  tried: list[GapLook], start_snap_cells: int = 2) -> tuple[GapLook | None, str]:
+                  tried: list[GapLook], start_snap_cells: int = 2,
+                  body_radius_m: float = 0.0) -> tuple[GapLook | None, str]:
     """Where to look from, or None and why there is nothing to look at.
 
     `free_bare`: free for the bare robot (the route check's grid); `flyable`: free at the
@@ -85,7 +86,8 @@ def find_gap_look(free_bare: np.ndarray, flyable: np.ndarray, known: np.ndarray,
     is mapped (it blocks the line of sight). `goal_cell`: free in `free_bare`. The spot
     looked at is the first unobserved cell of the bare robot's route beyond what the vehicle
     can fly to from `start_m`; None when that route runs through observed cells only (a
-    narrowing that looking will not widen) or no viewpoint sees it."""
+    narrowing that looking will not widen) or no viewpoint sees it. The viewpoint keeps
+    the robot's body (`body_radius_m`) in space the camera has seen free where it can."""
     origin = np.asarray(origin_m, dtype=float)
     res = float(resolution_m)
 
@@ -122,7 +124,8 @@ def find_gap_look(free_bare: np.ndarray, flyable: np.ndarray, known: np.ndarray,
         return None, (f"the route from {np.round(centre(nearest), 2).tolist()} runs through seen space only: "
                       f"looking will not widen it")
     spot = centre(unseen[0])
-    look = _viewpoint(reach, occupied, origin, res, spot, vehicle, cone, tried)
+    look = _viewpoint(reach, occupied, known, origin, res, spot, vehicle, cone, tried,
+                      int(math.ceil(body_radius_m / res - 1e-9)))
     if look is None:
         return None, f"no place within reach sees the unseen spot at {np.round(spot, 2).tolist()}"
     return look, ""
@@ -150,18 +153,35 @@ def _clear_ball(grid: np.ndarray, cell, radius_cells: int, value: bool) -> None:
     grid[window] = block.reshape(tuple(hi - lo))
 
 
-def _viewpoint(reach, occupied, origin, res, spot, vehicle, cone: ViewCone, tried) -> GapLook | None:
+def _viewpoint(reach, occupied, known, origin, res, spot, vehicle, cone: ViewCone, tried,
+               body_cells: int = 0) -> GapLook | None:
     """The flyable place nearest the vehicle (and near `LOOK_DISTANCE_PREFERRED_M` from
-    the spot) that has the spot in its view cone and in line of sight."""
+    the spot) that has the spot in its view cone and in line of sight, with the body
+    (`body_cells` around it) in seen-free space where any such place will do; else the best
+    flyable one.
+
+    Seen free first: flyable counts unseen space as free, and a viewpoint there can be
+    inside what the camera has not seen yet. On PX4 SIH one was inside
+    indoor-unstructured-3d's hanging wall; the vehicle flew at it backwards, climbing, and
+    hit the wall's unseen face as it was mapped. Seen free only, a camera with a narrow
+    vertical view could not look over a wall at all (its seen space is a thin wedge)."""
     far = min(LOOK_FROM_M[1], 0.8 * cone.max_range_m)
     near = max(LOOK_FROM_M[0], cone.min_range_m + 0.5)
     if far <= near:
         return None
     lo = np.maximum(np.floor((spot - far - origin) / res).astype(int), 0)
     hi = np.minimum(np.ceil((spot + far - origin) / res).astype(int) + 1, reach.shape)
+    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    seen_free = known[box] & ~occupied[box]
+    if body_cells > 0:
+        offsets = np.indices((2 * body_cells + 1,) * reach.ndim) - body_cells
+        ball = (offsets ** 2).sum(axis=0) <= body_cells ** 2
+        seen_free = ndimage.binary_erosion(seen_free, structure=ball, border_value=0)
     stride = 2  # every other cell: 0.2 m apart at 0.1 m is choice enough
-    window = reach[tuple(slice(a, b, stride) for a, b in zip(lo, hi))]
+    strided = tuple(slice(None, None, stride) for _ in lo)
+    window = reach[box][strided]
     cells = np.argwhere(window) * stride + lo
+    seen = seen_free[strided][window]
     if not len(cells):
         return None
     views = origin + (cells + 0.5) * res
@@ -179,7 +199,8 @@ def _viewpoint(reach, occupied, origin, res, spot, vehicle, cone: ViewCone, trie
     candidates = np.flatnonzero(ok)
     score = np.linalg.norm(views[candidates] - vehicle, axis=1) \
         + 0.5 * np.abs(distance[candidates] - LOOK_DISTANCE_PREFERRED_M)
-    for i in candidates[np.argsort(score)][:300]:
+    by_score = candidates[np.argsort(score)]
+    for i in np.concatenate([by_score[seen[by_score]][:300], by_score[~seen[by_score]][:300]]):  # seen free first
         if _in_sight(occupied, origin, res, views[i], spot):
             yaw = math.degrees(math.atan2(offset[i, 1], offset[i, 0]))
             return GapLook(views[i].copy(), spot.copy(), yaw)

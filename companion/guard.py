@@ -17,6 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+# The autopilot answers a new hold point this late (PX4 SIH): a guard hold at 0.41 m/s toward
+# a wall, pushed on by the braking distance alone (0.06 m), was overshot by 0.25 m, into it.
+BRAKE_DELAY_S = 0.4
+
 
 @dataclass(frozen=True)
 class GuardVerdict:
@@ -131,9 +135,9 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
 def pushed_out(position_m, centres: np.ndarray, resolution_m: float, want_m: float, max_move_m: float = 1.0,
                velocity_m_s=None, brake_m_s2: float = 1.5) -> np.ndarray:
     """`position_m` pushed out to `want_m` from the voxels (`centres`, boxes of
-    `resolution_m`) near it, and on by the distance needed to stop (at `brake_m_s2`) from
-    `velocity_m_s` toward them, at most `max_move_m` in all; where it is when that has no
-    more room: a hold point."""
+    `resolution_m`) near it, and on by the distance needed to stop (at `brake_m_s2`, after
+    `BRAKE_DELAY_S`) from `velocity_m_s` toward them, at most `max_move_m` in all; where it
+    is when that has no more room: a hold point."""
     here = np.asarray(position_m, dtype=float)
     if not len(centres):
         return here.copy()
@@ -151,7 +155,7 @@ def pushed_out(position_m, centres: np.ndarray, resolution_m: float, want_m: flo
     if d[0] > 1e-6 and velocity_m_s is not None:
         away = out[0] / d[0]
         closing = max(0.0, -float(np.asarray(velocity_m_s, dtype=float) @ away))
-        candidates.append(point + away * closing ** 2 / (2 * brake_m_s2))
+        candidates.append(point + away * (closing * BRAKE_DELAY_S + closing ** 2 / (2 * brake_m_s2)))
     candidates = [here + (c - here) / max(1.0, float(np.linalg.norm(c - here)) / max_move_m) for c in candidates]
     # The one with the most room, up to what is wanted (later ones, pushed further, win ties):
     # a push away from one wall must not end at another (measured: a hold 0.29 m from a side

@@ -159,3 +159,27 @@ def test_a_flight_whose_plans_fail_at_the_least_margin_flies_to_look_then_plans_
     f._watch_gap_look(f._gap_look_until + 0.01)
     assert f._gap_look is None and f._gap_looks_tried == [look] and f._need_plan.is_set()
     assert any("looked at" in e for e in f.log.events)
+
+
+def _look_with_side_seen(seen_x_cells: tuple[int, int]):
+    """The wall's unseen top, with the vehicle's side of the wall seen only between the
+    given x cells (the vehicle is at x = 1.0 m)."""
+    grid, known, bare, flyable = _wall_across(2.0)
+    known[:30] = False
+    known[seen_x_cells[0]:seen_x_cells[1]] = True
+    vehicle = np.array([1.0, 2.0, 1.2])
+    return find_gap_look(bare, flyable, known, grid.occupied, grid.origin_m, RES, vehicle, (50, 20, 12),
+                         vehicle, CONE, [], body_radius_m=ROBOT_M)[0], known
+
+
+def test_the_viewpoint_keeps_the_body_in_space_the_camera_has_seen_free_where_it_can():
+    """A viewpoint whose body is all in seen-free space wins over nearer ones in unseen
+    space (which may be inside what is not yet mapped); with no such place, the best
+    flyable one is still taken (a narrow camera sees only a thin wedge)."""
+    look, known = _look_with_side_seen((14, 24))  # seen 1.4-2.4 m: nearer the vehicle, unseen
+    assert look is not None
+    cell = np.floor(look.view_m / RES).astype(int)
+    body = known[cell[0] - 3:cell[0] + 4, cell[1] - 3:cell[1] + 4, cell[2] - 3:cell[2] + 4]
+    assert body.all() and 1.7 <= look.view_m[0] <= 2.1, look.view_m
+    look, known = _look_with_side_seen((9, 11))  # too thin a slice for the body
+    assert look is not None  # the fallback: flyable, if unseen
