@@ -26,6 +26,9 @@ ACROSS_MARGIN_M = 0.2
 # Where no spot has the room wanted, the roomiest wins less this much room per metre across:
 # a move across is itself flown near what is mapped.
 ROOM_PER_METRE_MOVED_M = 0.05
+# Room beyond what is wanted counts this far: a spot that only just has the wanted room
+# is passed over for one a step away with this much more (the want is a guess at a drift).
+ROOM_SPARE_M = 0.1
 
 
 class LandingSpot(NamedTuple):
@@ -36,10 +39,10 @@ class LandingSpot(NamedTuple):
 
 def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
                 bounds_min, bounds_max, handover_m: float, search_m: float = 3.0) -> LandingSpot:
-    """The nearest spot within `search_m` (horizontally) of `position_m` whose column, from
-    the vehicle's altitude to the ground, clears the robot radius plus `margin_m`, and
-    whose way across at the current altitude clears the robot radius; where none does, the
-    one with the most room, less `ROOM_PER_METRE_MOVED_M` per metre across. The way across
+    """The spot within `search_m` (horizontally) of `position_m` whose column, from the
+    vehicle's altitude to the ground, has the most room (counted up to the robot radius
+    plus `margin_m` plus `ROOM_SPARE_M`), less `ROOM_PER_METRE_MOVED_M` per metre across,
+    among those whose way across at the current altitude clears the robot radius. The way across
     keeps `ACROSS_MARGIN_M` (or `margin_m`, if less) beyond the radius, or comes no nearer
     anything than the vehicle already is. Returns it at `handover_m` above the floor.
 
@@ -73,14 +76,10 @@ def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radi
     # (a way from where the vehicle already is nearer than that need only not come nearer)
     here_room = float(clearance(p[None, :])[0])
     reachable = across_room >= min(robot_radius_m + min(ACROSS_MARGIN_M, margin_m), here_room - 1e-6)
-    want = robot_radius_m + margin_m
-    good = np.flatnonzero(reachable & (column_room >= want))
-    if len(good):
-        best = int(good[0])  # the nearest (the candidates are sorted by distance)
-    else:
-        moved = np.hypot(offsets[:, 0], offsets[:, 1])
-        room = np.where(reachable, column_room - ROOM_PER_METRE_MOVED_M * moved, -np.inf)
-        best = int(np.argmax(room)) if np.isfinite(room).any() else 0
+    moved = np.hypot(offsets[:, 0], offsets[:, 1])
+    counted = np.minimum(column_room, robot_radius_m + margin_m + ROOM_SPARE_M)
+    score = np.where(reachable, counted - ROOM_PER_METRE_MOVED_M * moved, -np.inf)
+    best = int(np.argmax(score)) if np.isfinite(score).any() else 0  # ties: the nearest (sorted by distance)
     x, y = xy[best]
     return LandingSpot(np.array([x, y, floor + handover_m]), float(column_room[best]),
                        float(np.hypot(*offsets[best])))

@@ -71,3 +71,12 @@ def test_the_way_across_keeps_a_margin_beyond_the_robot():
     ])
     spot = choose_spot([5.0, 5.0, 2.0], scene, RES, 0.3, 0.4, [0, 0, 0], [10, 10, 4], handover_m=0.8)
     assert spot.point_m[0] < 4.0 and spot.clearance_m >= 0.7 - 1e-9
+
+
+def test_a_spot_that_only_just_has_the_room_wanted_gives_way_to_a_roomier_one_a_step_away():
+    """The vehicle hovers exactly the wanted 0.3 + 0.5 m from a tall block's face: a step
+    further out has 0.25 m more, and the want is only a guess at how far a landing drifts."""
+    block = _block([4.0, 3.0, 0.0], [6.0, 7.0, 3.0])
+    spot = choose_spot([6.8, 5.0, 2.0], block, RES, 0.3, 0.5, [0, 0, 0], [20, 10, 4], handover_m=0.8)
+    assert spot.point_m[0] > 6.9 and spot.moved_m <= 0.25 + 1e-9
+    assert spot.clearance_m >= 0.3 + 0.5 + 0.1 - 1e-9
