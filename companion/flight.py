@@ -141,6 +141,8 @@ GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, ho
 LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
 LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
 LANDING_REACHED_M = 0.3  # ... this of its end
+LANDING_SLOW_BELOW_M = 0.8  # below this height over the floor the descent slows ...
+LANDING_LAST_SPEED_M_S = 0.3  # ... to this (the referee's touchdown pace is at most 0.5 m/s)
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -258,7 +260,9 @@ class FlightConfig:
     landing_least_margin_m: float = 0.6
     landing_max_margin_m: float = 1.0
     landing_search_m: float = 3.0
-    landing_handover_m: float = 0.8
+    # 0.45 m: a shorter landing of the autopilot's own drifts less (PX4 SIH: 0.4-0.6 m from
+    # 0.8 m up); 0.15 m above the robot radius, it is still clear of the floor at the estimate.
+    landing_handover_m: float = 0.45
     mission_timeout_s: float = 300.0  # vehicle time
     fallback_planner: str = "rrtconnect"  # tried when the planner finds nothing
     sensor_timeout_s: float = 1.0  # no depth frame for this long (vehicle time): hold
@@ -2020,11 +2024,15 @@ class Flight:
         self._done.set()
 
     async def _descend_to_land(self) -> None:
-        """Fly to a landing spot whose column is clear (`companion.landing`) and down to the
-        hand-over height, under the companion's own setpoints and their outer loop, before
-        the autopilot lands: its own landing drifts where it is (PX4 SIH: 0.73 m, into a
-        block 1 m from the goal). Skipped when off, when the vehicle is already low, or with
-        no stream to send on (the autopilot link lost)."""
+        """Fly to a landing spot whose column is clear (`companion.landing`) and down to
+        `landing_handover_m` under the companion's own setpoints and their outer loop, the
+        last of it slowly, before the autopilot lands: its own landing drifts where it is.
+        PX4 SIH's hold settles off its point by its velocity estimate's bias over its
+        position gain; handed over 0.8 m up, landings ended 0.4-0.6 m west, into a block 1 m
+        from the goal (4 of 41 flights). All the way down under offboard control, PX4's
+        estimate read the ground anywhere from 0.5 m under the floor to 1 m over it, and the
+        stalls of its tracking passed for touchdowns. Skipped when off, when the vehicle is
+        already low, or with no stream to send on (the autopilot link lost)."""
         c = self.config
         here = self.link.position_m.copy()
         floor = float(np.asarray(c.bounds_min, dtype=float)[2])
@@ -2044,8 +2052,14 @@ class Flight:
             if math.isfinite(spot.clearance_m) else None
         above = np.array([spot.point_m[0], spot.point_m[1], here[2]])
         path = np.array([here, above, spot.point_m]) if spot.moved_m > 0.05 else np.array([here, spot.point_m])
-        traj = time_parametrise(path, speed_m_s=min(c.speed_m_s, LANDING_SPEED_M_S), accel_m_s2=c.accel_m_s2,
-                                lateral_accel_m_s2=c.lateral_accel_m_s2)
+        slow_below = floor + LANDING_SLOW_BELOW_M
+        cruise = min(c.speed_m_s, LANDING_SPEED_M_S)
+
+        def slower_near_the_ground(points: np.ndarray) -> np.ndarray:
+            return np.where(points[:, 2] < slow_below, min(cruise, LANDING_LAST_SPEED_M_S), cruise)
+
+        traj = time_parametrise(path, speed_m_s=cruise, accel_m_s2=c.accel_m_s2,
+                                lateral_accel_m_s2=c.lateral_accel_m_s2, speed_cap=slower_near_the_ground)
         self.log.events.append(f"t={now:.1f}s: landing: down at {np.round(spot.point_m[:2], 2).tolist()} "
                                f"({spot.moved_m:.2f} m across), its column {self.log.landing_clearance_m} m clear "
                                f"beyond the robot (wanted {margin:.2f} m)")
@@ -2135,7 +2149,10 @@ class Flight:
                 await self.link.hold()
             else:  # "land", and every failsafe that ended the mission early
                 await self._descend_to_land()
-                await self.link.land(timeout_s=120)
+                if self.link.armed:
+                    await self.link.land(timeout_s=120)
+                else:  # down, and disarmed on the ground by the autopilot's own land detector
+                    self.log.events.append(f"t={self.clock.now():.1f}s: landing: disarmed on the ground")
         except (ConnectionError, asyncio.TimeoutError):
             raise
         except Exception as exc:  # MAVSDK's ActionError and the like: the autopilot said no

@@ -13,6 +13,13 @@ from sitl.autopilot import Autopilot
 # The bounds are the operating area, which the vehicle must stay inside, the floor first;
 # taking off from and landing on the ground are the only times it may come near that.
 BOUNDS_EXEMPT_MODES = ("AUTO.READY", "AUTO.TAKEOFF", "AUTO.LAND", "AUTO.RTL")
+# A touchdown in any mode (a companion lands under its own setpoints): coming down onto the
+# floor no faster than this, and moving across no faster than that, is not a floor strike.
+TOUCHDOWN_MAX_DESCENT_M_S = 0.5
+TOUCHDOWN_MAX_ACROSS_M_S = 0.5
+# Judged by how its positions move, not by the velocity it reports: a followed PX4's velocity
+# estimate carries a bias of up to 0.4 m/s that its positions do not show.
+MOTION_SMOOTHING_S = 0.3
 FACE_NAMES = ("west side", "east side", "south side", "north side", "floor", "ceiling")
 
 
@@ -33,6 +40,8 @@ class Referee:
         self._last_mode = None
         self._start_mah = autopilot.battery.used_mah
         self._risen = False  # above the ground by more than the robot radius since it left it
+        self._touchdown = False  # coming down onto the floor at a landing's pace (`_touching_down`)
+        self._motion_m_s = np.zeros(len(autopilot.state.position_m))
 
     def _dynamic_clearance(self, p: np.ndarray, t: float) -> tuple[float, object]:
         best, who = math.inf, None
@@ -52,6 +61,9 @@ class Referee:
         if not s.on_ground:
             self.airborne_s += dt
         self.path_length_m += float(np.linalg.norm(p - self._last_pos))
+        if dt > 0:  # the velocity its positions show, smoothed over `MOTION_SMOOTHING_S`
+            share = min(1.0, dt / MOTION_SMOOTHING_S)
+            self._motion_m_s = (1.0 - share) * self._motion_m_s + share * (p - self._last_pos) / dt
         self._last_pos = p.copy()
         if self.ap.mode != self._last_mode:
             self._last_mode = self.ap.mode
@@ -68,7 +80,8 @@ class Referee:
             self._risen = True
         if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
             gaps = np.concatenate([p[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - p[: self.world.dims]])
-            if not self._risen:  # still rising from the ground (a take-off in any mode): not the floor yet
+            self._touchdown = self._touching_down()
+            if not self._risen or self._touchdown:  # not the floor yet, or coming down onto it
                 gaps[self.world.dims - 1] = np.inf
             which = int(np.argmin(gaps))
             if gaps[which] < static:
@@ -88,6 +101,17 @@ class Referee:
         if clearance <= 0 and not self.ap.crashed:
             self.collisions.append({"t_s": round(t, 3), "position": np.round(p, 3).tolist(), "with": kind})
             self.ap.crash(f"COLLISION with {kind} at {np.round(p, 2).tolist()}")
+
+    def _touching_down(self) -> bool:
+        """Coming down onto the floor at a landing's pace: descending, not faster than
+        `TOUCHDOWN_MAX_DESCENT_M_S`, and across not faster than `TOUCHDOWN_MAX_ACROSS_M_S`;
+        and once so, until it moves across faster or climbs (an estimate stands still at
+        the robot's radius off the floor on the ground until the autopilot says it landed)."""
+        v = self._motion_m_s
+        across, up = float(np.linalg.norm(v[: self.world.dims - 1])), float(v[self.world.dims - 1])
+        if across > TOUCHDOWN_MAX_ACROSS_M_S or up < -TOUCHDOWN_MAX_DESCENT_M_S or up > 0.1:
+            return False
+        return self._touchdown or up < -0.02
 
     def log_record(self) -> dict:
         s = self.ap.state

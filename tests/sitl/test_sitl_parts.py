@@ -197,6 +197,45 @@ def test_referee_counts_the_bounds_as_walls_but_not_taking_off_or_landing(target
     assert ap.state.on_ground and not ref.report()["collisions"]
 
 
+def _offboard_setpoints(world, start, setpoint_at, seconds: float):
+    """Take off at `start`, then fly offboard along `setpoint_at(t)` (a Setpoint), refereed."""
+    ap = Autopilot(np.array(start, dtype=float))
+    ref = Referee(world, ap)
+    ap.arm(True)
+    ap.takeoff()
+    fly(ap, 6)
+    t0 = ap.time_s
+    for i in range(int(seconds / DT)):
+        if i % 10 == 0:
+            ap.offboard_setpoint(setpoint_at(ap.time_s - t0))
+            if ap.mode != OFFBOARD:
+                ap.set_mode(OFFBOARD)
+        ap.update(DT)
+        ref.check(ap.time_s)
+    return ap, ref.report()
+
+
+def test_a_slow_touchdown_under_offboard_setpoints_is_a_landing_but_skimming_the_floor_is_not():
+    world = wall_world()
+    top = 1.5
+
+    def down(t):  # 0.3 m/s, toward a point under the floor
+        z = max(top - 0.3 * t, -0.5)
+        return Setpoint(position_m=np.array([5.0, 5.0, z]), velocity_m_s=np.array([0.0, 0.0, -0.3 if z > -0.5 else 0.0]))
+
+    ap, report = _offboard_setpoints(world, (5.0, 5.0, 0.0), down, 10)
+    assert ap.state.on_ground and not report["collisions"], report["collisions"]
+
+    def skim(t):  # down to 0.2 m, a hover there, then across at 1 m/s
+        z = max(top - 0.3 * t, 0.2)
+        x = 5.0 + max(0.0, t - 7.0)
+        return Setpoint(position_m=np.array([x, 5.0, z]))
+
+    _, report = _offboard_setpoints(world, (5.0, 5.0, 0.0), skim, 11)
+    assert [c["with"] for c in report["collisions"]] == ["the floor of the bounds"]
+    assert report["collisions"][0]["position"][0] > 5.05  # on the way across, not hovering after the slow descent
+
+
 def test_sensor_wire_roundtrip_and_errors():
     depth = np.array([[0.0, 1.234], [7.9, np.nan]], dtype=np.float32)
     frame = DepthFrame(12.5, depth, (100.0, 101.0, 0.5, 0.5), np.eye(4), 0.3, 8.0)
