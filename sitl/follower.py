@@ -66,6 +66,10 @@ class FollowedVehicle:
         self.poses = 0
         self._landed_state: int | None = None
         self._parked_at: np.ndarray | None = None  # where the autopilot said it is on the ground
+        # What the autopilot's controller is flying to (POSITION_TARGET_LOCAL_NED): autopilot
+        # time s, position and velocity target, local ENU. Beside the companion's own log
+        # of what it sent, it shows how late the setpoints arrive.
+        self.targets: list[list[float]] = []
 
     @property
     def has_pose(self) -> bool:
@@ -107,6 +111,12 @@ class FollowedVehicle:
             # FRD/NED to the SITL's FLU/ENU convention (see VehicleState).
             self.state.roll_rad, self.state.pitch_rad = float(msg.roll), -float(msg.pitch)
             self.state.yaw_rad = yaw_ned_to_enu(float(msg.yaw))
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            position = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float))
+            velocity = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+            if np.all(np.isfinite(position)):
+                self.targets.append([round(msg.time_boot_ms / 1000.0, 3), *np.round(position, 3).tolist(),
+                                     *np.round(np.nan_to_num(velocity), 3).tolist()])
         elif kind == "EXTENDED_SYS_STATE":
             self._landed_state = int(msg.landed_state)
             if self._landed_state == mavlink.MAV_LANDED_STATE_LANDING and self.mode.name not in LANDING_MODES:

@@ -396,6 +396,13 @@ def test_followed_vehicle_from_telemetry():
     np.testing.assert_allclose(local.T_world_camera[:3, 3], [3.0, 1.0, 1.55])
     np.testing.assert_allclose(dets.items[0].position_m, [5.0, 0.0, 1.0])
     assert local.time_s == dets.time_s == pytest.approx(12.01)  # the autopilot's clock
+    # What its controller flies to, in its local ENU frame (not the world's), on its clock;
+    # a target with no position (a velocity-only setpoint) is not recorded.
+    v.on_message(decoded(mav.position_target_local_ned_encode(12_500, 1, 0, 1.0, 3.0, -1.5, 0.2, 0.0, 0.0,
+                                                              0, 0, 0, 0, 0)))
+    v.on_message(decoded(mav.position_target_local_ned_encode(12_600, 1, 0, float("nan"), 0, 0, 1, 0, 0,
+                                                              0, 0, 0, 0, 0)))
+    assert v.targets == [[12.5, 3.0, 1.0, 1.5, 0.0, 0.2, 0.0]]
 
 
 @pytest.mark.parametrize("argv, says", [
