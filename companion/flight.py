@@ -254,9 +254,10 @@ class FlightConfig:
     # `landing_handover_m` above the floor under the companion's setpoints (`companion.landing`).
     controlled_descent: bool = True
     # At least 0.6 m: PX4 SIH's own landing, handed over 0.8 m up, ended 0.4-0.6 m from
-    # where it was handed over, at the truth, in 3 of 36 flights (each into the block beside
-    # indoor-unstructured-3d's goal, from spots chosen with 0.4 m of room): a drift of its
-    # estimate that the companion cannot see, unlike its tracking error.
+    # where it was handed over (judged at its estimate) in 4 of 41 flights, each into the
+    # block beside indoor-unstructured-3d's goal from a spot with 0.4 m of room: its hold
+    # settles off its point by its velocity estimate's bias, which the tracking error
+    # measured under the companion's outer loop does not show.
     landing_least_margin_m: float = 0.6
     landing_max_margin_m: float = 1.0
     landing_search_m: float = 3.0

@@ -27,7 +27,8 @@ from sitl.udp_link import UdpLink
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
-LANDED_STATE_RATE_HZ = 10.0  # ... and for EXTENDED_SYS_STATE and POSITION_TARGET_LOCAL_NED
+LANDED_STATE_RATE_HZ = 10.0  # ... for EXTENDED_SYS_STATE
+TARGET_RATE_HZ = 10.0  # ... and for POSITION_TARGET_LOCAL_NED
 TRUTH_FRESH_S = 0.2  # wall seconds: an older ground truth is not rendered from (the estimate is)
 
 
@@ -184,7 +185,7 @@ class Follower:
         for message_id, rate_hz in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, TELEMETRY_RATE_HZ),
                                     (mavlink.MAVLINK_MSG_ID_ATTITUDE, TELEMETRY_RATE_HZ),
                                     (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, LANDED_STATE_RATE_HZ),
-                                    (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, LANDED_STATE_RATE_HZ)):
+                                    (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)):
             self._send(self.parser.command_long_encode(system, component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                        message_id, 1e6 / rate_hz, 0, 0, 0, 0, 0))
 
@@ -262,7 +263,7 @@ class Follower:
         out["telemetry_stale"] = self.stale_events
         out["mavlink"] = {"received": self.messages, "bad_data": self.bad_data}
         out["events"] = self.vehicle.events
-        if getattr(self.vehicle, "targets", None):
+        if self.vehicle.targets:
             out["autopilot_targets"] = self.vehicle.targets  # t s, target xyz, velocity xyz (local ENU)
         if self.truth is not None:
             out["judged_at"] = "truth" if self.referee is not None else \
