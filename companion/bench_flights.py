@@ -86,6 +86,13 @@ def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, ti
            "--seed", str(seed), "--report", str(report), "--png", "", *extra]
     if autopilot != "px4":
         return _run_demo([*cmd, "--speed", str(speed)], report, timeout_s)
+    return fly_on_px4(cmd, speed, report, timeout_s, judge)
+
+
+def fly_on_px4(cmd: list[str], speed: float, report: Path, timeout_s: float, judge: str = "truth") -> dict:
+    """`cmd` (a `trilha demo` given no autopilot) flown against a fresh PX4 SITL, booted at
+    speed factor `speed` for this run, through the follower; judged at SIH's ground truth or
+    at the estimate (`judge`)."""
     from companion import px4_sitl
 
     try:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.bench_cli import _progress, _select
-from companion.bench_flights import _fmt, _run_demo, _write
+from companion.bench_flights import _fmt, _run_demo, _write, fly_on_px4
 from companion.cli import UserError
 
 MAX_REPLANS_PER_MINUTE = 20  # issue 18's bound, checked per flight
@@ -34,10 +34,18 @@ def register_into(bsub) -> None:
     s.add_argument("--seeds", type=int, default=10, metavar="N", help="N seeds per family, from --first-seed")
     s.add_argument("--first-seed", type=int, default=0, metavar="K",
                    help="the first seed (more seeds of a family without flying the first ones again)")
-    s.add_argument("--speed", type=float, default=2.0, metavar="K", help="SITL speed factor")
+    s.add_argument("--speed", type=float, default=2.0, metavar="K",
+                   help="SITL speed factor (with --autopilot px4: PX4_SIM_SPEED_FACTOR)")
+    s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
+                   help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower, a fresh one per flight "
+                        "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4)")
+    s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
+                   help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default) or at "
+                        "PX4's estimate")
     s.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
     s.add_argument("--planner", default="astar", help="for the first plan and for replanning")
-    s.add_argument("--response", choices=("px4", "ideal"), default="px4", help="the SITL vehicle's response")
+    s.add_argument("--response", choices=("px4", "ideal"), default="px4",
+                   help="Trilha's SITL: the vehicle's response")
     s.add_argument("--config", default=None, metavar="FILE",
                    help="companion settings for every flight, TOML or JSON (as `trilha demo --config`)")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per flight")
@@ -68,11 +76,16 @@ def _row(family: str, seed: int, reachable: bool, r: dict, report: str) -> dict:
 def summarise(rows: list[dict], args) -> str:
     extra = (f" --first-seed {args.first_seed}" if args.first_seed else "") + \
         (f" --config {Path(args.config).name}" if args.config else "")
+    if args.autopilot == "px4":
+        how = f"--autopilot px4 --judge {args.judge}"
+        flown = f"PX4 SITL (SIH) at speed factor {args.speed:g}, judged at its {args.judge}"
+    else:
+        how = f"--response {args.response}"
+        flown = f"Trilha's SITL ({args.response} response) at x{args.speed:g}"
     lines = [f"`trilha bench stress --seeds {args.seeds}{extra} --speed {args.speed:g} --flight-speed {args.flight_speed:g} "
-             f"--planner {args.planner} --response {args.response}`: generated worlds (`trilha world generate FAMILY "
-             f"--seed N`, default sizes), one flight per seed, Trilha's SITL ({args.response} response) at x"
-             f"{args.speed:g}; min clearance is beyond the robot radius, from obstacles and the bounds; a sealed "
-             "flight succeeds when it ends as unreachable, lands and collides with nothing", "",
+             f"--planner {args.planner} {how}`: generated worlds (`trilha world generate FAMILY --seed N`, default "
+             f"sizes), one flight per seed, {flown}; min clearance is beyond the robot radius, from obstacles and the "
+             "bounds; a sealed flight succeeds when it ends as unreachable, lands and collides with nothing", "",
              "| family | flights | success | collisions | min clearance m | reachable reached | reachable given up "
              "| sealed ended unreachable | replans / busiest minute mean (max) | over 20 / min | "
              "flight-time ratio mean (max) | guard trips |",
@@ -107,11 +120,13 @@ def summarise(rows: list[dict], args) -> str:
 
 
 def demo_command(args, world_path: Path, seed: int, report: Path, picture: Path) -> list[str]:
-    """The `trilha demo` process that flies one generated world (one process per flight)."""
+    """The `trilha demo` process that flies one generated world (one process per flight);
+    for PX4 without the SITL's own options (`fly_on_px4` adds the links)."""
+    sitl = [] if args.autopilot == "px4" else ["--speed", str(args.speed), "--response", args.response]
     return [sys.executable, "-m", "companion", "demo", "--world", str(world_path), "--planner", args.planner,
-            "--replanner", args.planner, "--seed", str(seed), "--speed", str(args.speed),
-            "--flight-speed", str(args.flight_speed), "--response", args.response, "--report", str(report),
-            "--png", str(picture)] + (["--config", str(Path(args.config).resolve())] if args.config else [])
+            "--replanner", args.planner, "--seed", str(seed), *sitl, "--flight-speed", str(args.flight_speed),
+            "--report", str(report), "--png", str(picture)] + \
+        (["--config", str(Path(args.config).resolve())] if args.config else [])
 
 
 def run_stress(args) -> int:
@@ -125,6 +140,11 @@ def run_stress(args) -> int:
 
         load_settings(args.config, None, None)  # refused once, as `trilha demo` would, not in every flight
     families = list(FAMILIES) if args.families == "all" else _select(args.families, list(FAMILIES), "family")
+    if args.autopilot == "px4":
+        from companion import px4_sitl
+
+        if px4_sitl.find_runner() is None:
+            raise UserError(px4_sitl.how_to_enable())
     if args.planner not in available():
         raise UserError(f"unknown planner {args.planner!r}; available: {', '.join(available())}")
     out = Path(args.out)
@@ -143,7 +163,9 @@ def run_stress(args) -> int:
             rows.append(_row(family, seed, FAMILIES[family].reachable, {"error": f"not generated: {exc}"}, ""))
             continue
         report.unlink(missing_ok=True)
-        result = _run_demo(demo_command(args, world_path, seed, report, picture), report, args.timeout)
+        command = demo_command(args, world_path, seed, report, picture)
+        result = fly_on_px4(command, args.speed, report, args.timeout, args.judge) if args.autopilot == "px4" \
+            else _run_demo(command, report, args.timeout)
         row = _row(family, seed, FAMILIES[family].reachable, result, str(report) if report.exists() else "")
         rows.append(row)
         if row["success"]:

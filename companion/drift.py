@@ -94,6 +94,16 @@ class DriftConfig:
     # this time constant, and never exceeds `max_horizontal_offset_m`.
     horizontal_leak_s: float = 20.0
     max_horizontal_offset_m: float = 0.8
+    # How far the height may have wandered since a frame last laid the map onto the ground:
+    # `height_wander_m_per_sqrt_s` x sqrt(seconds since), up to `max_height_uncertainty_m`.
+    # Only once the ground has shown that the estimate wanders (the "auto" cue, whatever
+    # `horizontal` is): an estimate that holds its height needs no band. Measured on PX4 SIH
+    # (6 flights of indoor-unstructured-3d at x2, est - truth height, change p95): 0.31 m in
+    # 2 s, 0.63 m in 5 s, 1.00 m in 10 s, 1.11 m in 15 s (0.22-0.32 x sqrt(s)). A forward
+    # camera (58 deg high, 8 m reach) loses the ground above ~3.9 m; one flight hovered at
+    # 3.6 m in the map's frame for 15 s while the truth rose 1.0 m into the area's ceiling.
+    height_wander_m_per_sqrt_s: float = 0.3
+    max_height_uncertainty_m: float = 1.0
 
 
 MIN_KEYFRAME_POINTS = 200
@@ -130,6 +140,8 @@ class EstimateDrift:
     _movers: list = field(default_factory=list)  # (centre, radius) of the movers, in the map's frame, this frame
     _wandered_frames: int = 0  # aligned frames with the height offset beyond `auto_height_wander_m`
     across_since_s: float | None = None  # when keyframes began to correct across (None: not)
+    wander_seen_s: float | None = None  # when the ground showed the estimate wandering (None: not yet)
+    ground_seen_s: float | None = None  # the stamp of the last frame laid onto the ground
 
     def in_map(self, frame: DepthFrame) -> DepthFrame:
         """`frame` with its camera pose moved into the map's frame."""
@@ -184,6 +196,7 @@ class EstimateDrift:
             if measured is not None and measured.accepted:
                 self._ground_seen_frame = self._frames
                 self._ground_shift_m = abs(float(measured.alignment.shift_m[2]))
+                self.ground_seen_s = float(frame_in_map.time_s)
             self._watch_wander(float(frame_in_map.time_s), measured)
             if self._across_on():
                 # (normals from `stride_px` apart: the near ones the ground needs are too noisy here)
@@ -206,16 +219,29 @@ class EstimateDrift:
         return c.horizontal == "keyframes" or (c.horizontal == "auto" and self.across_since_s is not None)
 
     def _watch_wander(self, time_s: float, measured: "Measured | None") -> None:
-        """With "auto", count the aligned frames whose height offset shows the estimate
-        wandering; enough of them turn keyframes on for the rest of the flight."""
+        """Count the aligned frames whose height offset shows the estimate wandering; enough
+        of them mark the wander seen (`height_uncertainty_m`) and, with "auto", turn
+        keyframes on across for the rest of the flight."""
         c = self.config
-        if c.horizontal != "auto" or self.across_since_s is not None or measured is None or not measured.accepted:
+        if self.wander_seen_s is not None or measured is None or not measured.accepted:
             return
         if abs(float(self.offset_m[2])) > c.auto_height_wander_m:
             self._wandered_frames += 1
             if self._wandered_frames >= c.auto_frames:
-                self.across_since_s = time_s
-                self._keyframe_due = True
+                self.wander_seen_s = time_s
+                if c.horizontal == "auto":
+                    self.across_since_s = time_s
+                    self._keyframe_due = True
+
+    def height_uncertainty_m(self, now_s: float) -> float:
+        """How far the map's frame may stand off in height by now (`DriftConfig`): 0 until the
+        estimate has been seen to wander, then growing with the time since a frame was last
+        laid onto the ground."""
+        c = self.config
+        if self.wander_seen_s is None or self.ground_seen_s is None:
+            return 0.0
+        age_s = max(float(now_s) - self.ground_seen_s, 0.0)
+        return float(min(c.height_wander_m_per_sqrt_s * np.sqrt(age_s), c.max_height_uncertainty_m))
 
     def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None") -> None:
         """Lay the frame onto the keyframe in x and y, take the shift into the offset whole
@@ -299,6 +325,7 @@ class EstimateDrift:
         return {"aligned_frames": self.aligned, "rejected_frames": self.rejected,
                 "horizontal_frames": self.horizontal_frames,
                 "across_since_s": None if self.across_since_s is None else round(self.across_since_s, 2),
+                "wander_seen_s": None if self.wander_seen_s is None else round(self.wander_seen_s, 2),
                 "ms_per_aligned_frame": round(1000 * self.seconds / max(self.aligned + self.rejected, 1), 1),
                 "offset_m": np.round(self.offset_m, 3).tolist(), "largest_offset_m": round(self.largest_m, 3)}
 

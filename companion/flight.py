@@ -138,6 +138,8 @@ GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where i
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
+HEIGHT_BAND_SHARE = 0.2  # the floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`)
+HEIGHT_BAND_REPORT_M = 0.5  # a band this wide is logged, once until the ground is seen again
 LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
 LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
 LANDING_REACHED_M = 0.3  # ... this of its end
@@ -476,6 +478,7 @@ class Flight:
         self._velocity_bias = VelocityBiasEstimator()
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
+        self._height_band_reported = False  # `_height_band_m` logged the band it keeps
         self._brake_from: tuple[float, float] | None = None  # a braking hold: (vehicle time, speed) at its start
         self._held_rate = 1.0  # the trajectory's rate published at the last tick that held it
         self._held_trajectory: Trajectory | None = None  # ... and the trajectory it held
@@ -687,27 +690,59 @@ class Flight:
         offset = np.asarray(self.drift.offset_m, dtype=float)  # (one read: the mapping job replaces it)
         return np.array([offset[0], offset[1], 0.0])
 
-    def _area_m(self) -> tuple[np.ndarray, np.ndarray]:
+    def _area_m(self, height_band: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The operating area in the map's frame now (low, high corners), for plans, the guard
         and the landing: its sides moved by the correction across, as far as the map's grid
-        goes (the floor and ceiling stay: the height is corrected on the ground).
+        goes, and its floor and ceiling moved in by the height uncertainty (`_height_band_m`).
 
-        Why: the sides, like the waypoints, are known only in the autopilot's frame; a
+        Why the sides: like the waypoints, they are known only in the autopilot's frame; a
         vehicle that holds them in the map's frame while keyframes move that frame off the
         estimate brings its estimate nearer the sides by the correction (PX4 SIH, judged at
         the truth: 3 of 4 indoor-unstructured-3d flights touched a side at a goal 1 m from
         two of them, at cb0ffe9; none did without keyframes)."""
         offset = self._across_offset_m()
         lo, hi = np.asarray(self.config.bounds_min, dtype=float), np.asarray(self.config.bounds_max, dtype=float)
-        return np.maximum(lo, lo + offset), np.minimum(hi, hi + offset)
+        lo, hi = np.maximum(lo, lo + offset), np.minimum(hi, hi + offset)
+        if height_band:  # (not for the landing: it goes down to the floor, and sees it as it goes)
+            band = self._height_band_m()
+            lo[2] += band
+            hi[2] -= band
+        return lo, hi
+
+    def _height_band_m(self) -> float:
+        """How far the floor and the ceiling are moved in: the height uncertainty of the map's
+        frame (`EstimateDrift.height_uncertainty_m`: it grows while no frame sees the ground),
+        but never more than `HEIGHT_BAND_SHARE` of the area's height less the robot, so that
+        a low room keeps room to fly.
+
+        Why: the height is corrected only on the ground, and a forward camera high up does
+        not see it. PX4 SIH's height estimate wandered 1.0 m in 15 s while the vehicle held
+        3.6 m in a 5 m room, and the truth rose into the ceiling (judged at the truth,
+        indoor-unstructured-3d, x2). The guard holds the vehicle off the moved faces as off
+        any other, and the plans keep off them."""
+        c = self.config
+        height_m = float(c.bounds_max[2] - c.bounds_min[2]) - 2.0 * c.robot_radius_m
+        cap = max(HEIGHT_BAND_SHARE * height_m, 0.0)
+        band = min(self.drift.height_uncertainty_m(self.clock.now()), cap)
+        if band >= HEIGHT_BAND_REPORT_M and not self._height_band_reported:
+            self._height_band_reported = True
+            self.log.events.append(f"t={self.clock.now():.1f}s: no frame has seen the ground for a while: keeping "
+                                   f"{band:.2f} m more from the floor and the ceiling (the height estimate wanders)")
+        elif band < 0.1:
+            self._height_band_reported = False
+        return band
 
     def _walls_inset_m(self) -> tuple[np.ndarray, np.ndarray] | None:
         """How far inside the map's grid the area's faces are now (`_area_m`), for
         `mapping.raster.with_walls`; None where they are the grid's."""
         offset = self._across_offset_m()
-        if not offset.any():
+        band = self._height_band_m()
+        if not offset.any() and band <= 0.0:
             return None
-        return np.maximum(offset, 0.0), np.maximum(-offset, 0.0)
+        lo_in, hi_in = np.maximum(offset, 0.0), np.maximum(-offset, 0.0)
+        lo_in[2] += band
+        hi_in[2] += band
+        return lo_in, hi_in
 
     def _goal_m(self) -> np.ndarray:
         """The waypoint being flown to, in the map's frame: carried by the correction across,
@@ -2047,7 +2082,8 @@ class Flight:
         reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
-                                       margin, *self._area_m(), c.landing_handover_m, c.landing_search_m)
+                                       margin, *self._area_m(height_band=False), c.landing_handover_m,
+                                       c.landing_search_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
             if math.isfinite(spot.clearance_m) else None

@@ -238,3 +238,40 @@ def test_a_vehicle_that_must_wait_waits_out_from_what_is_near_it():
     link.position_m = np.array([4.6, 0.45, 1.5])  # in a corner of the wall and the south face
     f._hold_here()
     assert f.hold_point[0] < 4.6 and f.hold_point[1] > 0.45  # out from both
+
+
+def _height_unseen_for(f, seconds: float) -> None:
+    """The ground showed the estimate wandering, and no frame has seen it for `seconds`."""
+    f.drift.wander_seen_s, f.drift.ground_seen_s = 0.0, 0.0
+    f.clock.t = seconds
+
+
+def test_floor_and_ceiling_move_in_while_the_height_is_unseen_and_plans_and_the_guard_keep_off_them():
+    """A height corrected only on the ground may wander while no frame sees it: the area's
+    floor and ceiling move in by that uncertainty (at most a fifth of the room's height less
+    the robot), plans keep off the moved faces, the guard holds a vehicle that is beyond
+    them back inside, and the landing still goes down to the floor."""
+    f, link = make_flight()
+    lo, hi = f._area_m()
+    assert lo[2] == 0.0 and hi[2] == 3.0 and f._walls_inset_m() is None  # nothing unseen yet
+    _height_unseen_for(f, 1.0)
+    band = f.drift.config.height_wander_m_per_sqrt_s  # 0.3 m after 1 s
+    lo, hi = f._area_m()
+    np.testing.assert_allclose([lo[2], hi[2]], [band, 3.0 - band])
+    _height_unseen_for(f, 100.0)
+    lo, hi = f._area_m()
+    cap = 0.2 * (3.0 - 2 * f.config.robot_radius_m)  # 0.48 m: this 3 m room keeps room to fly
+    np.testing.assert_allclose([lo[2], hi[2]], [cap, 3.0 - cap])
+    said = [e for e in f.log.events if "more from the floor and the ceiling" in e]
+    assert len(said) == 1 and "keeping 0.48 m" in said[0], f.log.events  # once, as it began
+    np.testing.assert_allclose(f._area_m(height_band=False)[0][2], 0.0)  # (the landing's floor)
+    f.goal = np.array([9.0, 2.5, 1.5])
+    planned = f._plan_sync(np.array([1.0, 2.5, 1.5]), "astar")
+    need = f.config.robot_radius_m + f._margin_m
+    assert planned.path[:, 2].min() >= cap + need - 1e-6 and planned.path[:, 2].max() <= 3.0 - cap - need + 1e-6
+    # a vehicle up by the old ceiling is held back below the moved one
+    f.log.cruise_start_s = 0.0
+    link.position_m = np.array([5.0, 2.5, 2.45])
+    link.velocity_m_s = np.array([0.0, 0.0, 0.1])
+    f._guard(f.clock.now())
+    assert f._guard_hold is not None and f._guard_hold[2] <= 3.0 - cap - f.config.robot_radius_m, f._guard_hold

@@ -131,3 +131,21 @@ def test_points_on_a_moving_obstacle_are_not_used_across():
     drift._movers = [(np.array([5.0, 5.0, 1.5]), 0.4)]
     points = np.array([[5.0, 5.3, 1.5], [5.0, 5.85, 3.0], [5.0, 6.0, 1.5], [2.0, 2.0, 1.0]])
     np.testing.assert_array_equal(drift._still(points), [False, False, True, True])
+
+
+def test_the_height_uncertainty_grows_while_no_frame_sees_the_ground_once_the_estimate_wanders():
+    """Only an estimate that the ground showed wandering gets a height band, and it grows with
+    the time since a frame was last laid onto the ground (sqrt, capped); one that holds its
+    height gets none, however long."""
+    off = np.array([0.0, 0.0, 0.6])
+    drift, _ = _fly(lambda i: off * np.clip(0.3 + (i - 40) / 30, 0.3, 1.0), frames=120,
+                    config=DriftConfig(horizontal="none"))
+    assert drift.wander_seen_s is not None and drift.across_since_s is None, drift.summary()  # ("none": not across)
+    last = drift.ground_seen_s
+    assert last is not None and last > 7.0  # (the last frames saw the ground)
+    c = drift.config
+    assert drift.height_uncertainty_m(last) == 0.0
+    np.testing.assert_allclose(drift.height_uncertainty_m(last + 4.0), 2.0 * c.height_wander_m_per_sqrt_s)
+    assert drift.height_uncertainty_m(last + 1e4) == c.max_height_uncertainty_m
+    exact, _ = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(horizontal="auto"))
+    assert exact.wander_seen_s is None and exact.height_uncertainty_m(1e4) == 0.0

@@ -112,9 +112,15 @@ def test_stress_bench_flies_the_seeds_asked_with_the_settings_given(tmp_path):
 
     config = tmp_path / "variant.toml"
     config.write_text("look_along_lanes = true\n")
-    args = argparse.Namespace(planner="astar", speed=2.0, flight_speed=1.0, response="px4", config=str(config))
+    args = argparse.Namespace(planner="astar", speed=2.0, flight_speed=1.0, response="px4", config=str(config),
+                              autopilot="sitl")
     cmd = demo_command(args, tmp_path / "w.json", 12, tmp_path / "r.json", tmp_path / "p.png")
     assert cmd[cmd.index("--seed") + 1] == "12" and cmd[cmd.index("--config") + 1] == str(config.resolve())
+    assert cmd[cmd.index("--speed") + 1] == "2.0" and cmd[cmd.index("--response") + 1] == "px4"
+    # on PX4 the SITL's own options are left out (the speed factor is PX4's; the follower has no response)
+    on_px4 = demo_command(argparse.Namespace(**dict(vars(args), autopilot="px4")), tmp_path / "w.json", 12,
+                          tmp_path / "r.json", tmp_path / "p.png")
+    assert "--speed" not in on_px4 and "--response" not in on_px4 and on_px4[on_px4.index("--seed") + 1] == "12"
     assert "--config" not in demo_command(argparse.Namespace(**dict(vars(args), config=None)), tmp_path / "w.json",
                                           0, tmp_path / "r.json", tmp_path / "p.png")
     out = trilha("bench", "stress", "--first-seed", "-1", "--out", str(tmp_path / "o"))
