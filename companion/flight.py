@@ -145,6 +145,8 @@ LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehic
 LANDING_REACHED_M = 0.3  # ... this of its end
 LANDING_SLOW_BELOW_M = 0.8  # below this height over the floor the descent slows ...
 LANDING_LAST_SPEED_M_S = 0.3  # ... to this (the referee's touchdown pace is at most 0.5 m/s)
+TOUCHDOWN_BELOW_M = 1.0  # the touchdown's setpoint goes on this far below the floor (the height is an estimate) ...
+TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end to say "on the ground"
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -255,6 +257,9 @@ class FlightConfig:
     # least `landing_least_margin_m`, at most `landing_max_margin_m`), and down to
     # `landing_handover_m` above the floor under the companion's setpoints (`companion.landing`).
     controlled_descent: bool = True
+    # ... and from there to the ground, until the autopilot's land detector says it is down
+    # (`Flight._touch_down`); off: the autopilot's landing from the hand-over height.
+    offboard_touchdown: bool = True
     # At least 0.6 m: PX4 SIH's own landing, handed over 0.8 m up, ended 0.4-0.6 m from
     # where it was handed over (judged at its estimate) in 4 of 41 flights, each into the
     # block beside indoor-unstructured-3d's goal from a spot with 0.4 m of room: its hold
@@ -479,6 +484,7 @@ class Flight:
         self._margin_m = config.tracking_margin_m  # the margin of the trajectory flown (see `_planning_radius_m`)
         self._guard_hold: np.ndarray | None = None  # the guard's hold point, until a plan from it is flown
         self._height_band_reported = False  # `_height_band_m` logged the band it keeps
+        self._touching_down = False  # `_touch_down` is streaming the last of the descent
         self._brake_from: tuple[float, float] | None = None  # a braking hold: (vehicle time, speed) at its start
         self._held_rate = 1.0  # the trajectory's rate published at the last tick that held it
         self._held_trajectory: Trajectory | None = None  # ... and the trajectory it held
@@ -1693,7 +1699,13 @@ class Flight:
         corrected = self._corrector(now, position_m, position, velocity_m_s)
         if self.config.velocity_bias_feed_forward:
             self._velocity_bias.add(now, position, velocity)
-            velocity_m_s = np.asarray(velocity_m_s, dtype=float) - self._velocity_bias.bias_m_s(now)
+            bias = np.array(self._velocity_bias.bias_m_s(now), dtype=float)
+            if self._touching_down:
+                # (the descent's own speed down goes out as it is: PX4's land detector waits for
+                # a descent asked for, and a vertical bias taken out of 0.3 m/s left it 0 or
+                # up: no landing detected in 8 s at the estimate's 0.6 m over the ground)
+                bias[2] = 0.0
+            velocity_m_s = np.asarray(velocity_m_s, dtype=float) - bias
         self._last_sent = (np.asarray(corrected, dtype=float) - np.asarray(position_m, dtype=float),
                            np.asarray(velocity_m_s, dtype=float))
         self.link.send_setpoint_blocking(corrected, velocity_m_s, yaw_deg, acceleration_m_s2)
@@ -2118,9 +2130,50 @@ class Flight:
                 if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s or not self.link.armed:
                     break
                 await self.clock.sleep(self._stream.period_s)
+            if c.offboard_touchdown and self.link.armed \
+                    and np.linalg.norm(self.link.position_m[:2] - spot.point_m[:2]) < LANDING_REACHED_M:
+                await self._touch_down(spot.point_m, floor)
         finally:
             mapping.cancel()
             self._stream.stop()
+
+    async def _touch_down(self, above_m: np.ndarray, floor: float) -> None:
+        """From the hand-over point straight down under the companion's own setpoints, at
+        `LANDING_LAST_SPEED_M_S`, on past the floor by `TOUCHDOWN_BELOW_M` (the floor is only
+        where the estimate says), until the autopilot's land detector says it is on the
+        ground; the autopilot's landing then only disarms it.
+
+        Why: handed over in the air, PX4's AUTO.LAND holds its own land point through a
+        velocity estimate that carries a bias of 0.3-0.4 m/s (PX4 SIH), and settles 0.4 m off
+        it (MPC_XY_P 0.95): measured, 4 of 41 landings by indoor-unstructured-3d's goal block
+        and one in a generated switchback's 1.8 m corridor ended in the wall. The companion's
+        outer loop takes that bias out (`companion.tracking_error.VelocityBiasEstimator`)
+        down to the ground."""
+        c = self.config
+        start = self.clock.now()
+        # (on past the point where it gives up, so that the speed asked for stays a descent)
+        below = np.array([above_m[0], above_m[1], floor - TOUCHDOWN_BELOW_M - 2.0])
+        traj = time_parametrise(np.array([above_m, below]), speed_m_s=LANDING_LAST_SPEED_M_S, accel_m_s2=c.accel_m_s2,
+                                lateral_accel_m_s2=c.lateral_accel_m_s2)
+        deadline = start + (float(above_m[2]) - floor + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + TOUCHDOWN_SETTLE_S
+        self._touching_down = True
+        try:
+            while self.clock.now() < deadline:
+                self._stream.publish(Reference(traj, start, yaw_deg=self._yaw))
+                if self.link.on_ground or not self.link.armed:
+                    break
+                if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s:
+                    break
+                await self.clock.sleep(self._stream.period_s)
+        finally:
+            self._touching_down = False
+        took = self.clock.now() - start
+        if self.link.on_ground or not self.link.armed:
+            self.log.events.append(f"t={self.clock.now():.1f}s: landing: on the ground under the companion's "
+                                   f"setpoints after {took:.1f} s down")
+        else:
+            self.log.events.append(f"t={self.clock.now():.1f}s: landing: no ground detected after {took:.1f} s down "
+                                   "under the companion's setpoints: the autopilot lands it")
 
     async def _map_while_descending(self) -> None:
         """Go on placing depth frames while the controlled descent flies (the mapping job

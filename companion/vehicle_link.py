@@ -16,7 +16,7 @@ import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from mapping.frames import enu_to_ned, ned_to_enu  # noqa: F401  (re-exported: tests and callers use them here)
 
@@ -69,6 +69,7 @@ class VehicleLink:
         self.position_m = np.full(3, np.nan)
         self.velocity_m_s = np.zeros(3)
         self.armed = False
+        self.on_ground = False  # the autopilot's land detector says it is on the ground (EXTENDED_SYS_STATE)
         self.flight_mode = FlightMode.UNKNOWN
         self.flight_mode_since_wall = time.monotonic()  # when the mode last changed (time.monotonic)
         # The companion holds the vehicle in OFFBOARD: from a switch that the mode showed
@@ -96,7 +97,8 @@ class VehicleLink:
         self._tasks = [asyncio.create_task(self._watch_position()), asyncio.create_task(self._watch_armed()),
                        asyncio.create_task(self._watch_battery()), asyncio.create_task(self._watch_health()),
                        asyncio.create_task(self._watch_status_text()), asyncio.create_task(self._watch_flight_mode()),
-                       asyncio.create_task(self._watch_autopilot_time())]
+                       asyncio.create_task(self._watch_autopilot_time()),
+                       asyncio.create_task(self._watch_landed_state())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -123,6 +125,10 @@ class VehicleLink:
     async def _watch_armed(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
             self.armed = bool(armed)
+
+    async def _watch_landed_state(self) -> None:
+        async for state in self.telemetry.subscribe_landed_state():
+            self.on_ground = LandedState(state) == LandedState.ON_GROUND
 
     async def _watch_health(self) -> None:
         async for health in self.telemetry.subscribe_health():

@@ -23,6 +23,7 @@ class FakeLink:
         self.velocity_m_s = np.zeros(3)
         self.battery_remaining = 0.9
         self.armed = True
+        self.on_ground = False
         self.sent = []
 
     def send_setpoint_blocking(self, p, v, yaw, acceleration=None):

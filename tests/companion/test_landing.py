@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from companion.landing import choose_spot
 
@@ -80,3 +81,78 @@ def test_a_spot_that_only_just_has_the_room_wanted_gives_way_to_a_roomier_one_a_
     spot = choose_spot([6.8, 5.0, 2.0], block, RES, 0.3, 0.5, [0, 0, 0], [20, 10, 4], handover_m=0.8)
     assert spot.point_m[0] > 6.9 and spot.moved_m <= 0.25 + 1e-9
     assert spot.clearance_m >= 0.3 + 0.5 + 0.1 - 1e-9
+
+
+class _Stream:
+    """The setpoint stream as the touchdown uses it: what was published, at the vehicle time."""
+
+    period_s = 0.05
+
+    def __init__(self, clock):
+        self.clock, self.published = clock, []
+
+    def publish(self, reference):
+        self.published.append((self.clock.now(), reference))
+
+
+def _touch_down(on_ground_after_s: float | None):
+    import asyncio
+
+    from tests.companion.test_failsafes import make_flight
+
+    f, link = make_flight()
+    f._stream = _Stream(f.clock)
+    spot = np.array([4.0, 2.0, 0.45])
+    start = f.clock.now()
+
+    async def run():
+        async def ground():
+            while on_ground_after_s is not None and f.clock.now() - start < on_ground_after_s:
+                await asyncio.sleep(0)
+            link.on_ground = on_ground_after_s is not None
+
+        watcher = asyncio.create_task(ground())
+        await f._touch_down(spot, 0.0)
+        watcher.cancel()
+
+    asyncio.run(run())
+    return f
+
+
+def test_the_touchdown_goes_on_down_past_the_floor_until_the_autopilot_says_it_is_on_the_ground():
+    """The last of the landing stays under the companion's setpoints (PX4's own landing holds
+    its point through a biased velocity estimate and settles 0.4 m off it): straight down
+    from the spot at the last speed, past the floor (which is only where the estimate says),
+    until the land detector says it is down."""
+    from companion.flight import LANDING_LAST_SPEED_M_S, TOUCHDOWN_BELOW_M
+
+    f = _touch_down(on_ground_after_s=2.0)
+    assert any("on the ground under the companion's setpoints after 2.0 s" in e for e in f.log.events), f.log.events
+    t_last, reference = f._stream.published[-1]
+    assert 1.9 <= t_last <= 2.1  # stopped streaming the descent when the autopilot said so
+    trajectory = reference.trajectory
+    end = trajectory.sample(trajectory.duration_s).position_m
+    np.testing.assert_allclose(end[:2], [4.0, 2.0])  # straight down ...
+    assert end[2] < -TOUCHDOWN_BELOW_M  # ... past the floor, and on: still a descent where it gives up
+    for t in (1.5, (0.45 + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + 3.0):
+        sample = trajectory.sample(t)
+        np.testing.assert_allclose(sample.position_m[:2], [4.0, 2.0])
+        assert -sample.velocity_m_s[2] == pytest.approx(LANDING_LAST_SPEED_M_S)
+    # no ground ever detected: it gives up after the descent and the settle time, and says so
+    f = _touch_down(on_ground_after_s=None)
+    assert any("no ground detected" in e for e in f.log.events), f.log.events
+    assert f._stream.published[-1][0] < (0.45 + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + 5.0
+
+
+def test_the_touchdown_asks_for_its_descent_whatever_the_vertical_bias_measured():
+    """The velocity bias the outer loop takes out stays out across, but not in height while
+    touching down: PX4's land detector waits for a descent asked for."""
+    from tests.companion.test_failsafes import make_flight
+
+    f, link = make_flight(velocity_bias_feed_forward=True)
+    f._velocity_bias.bias_m_s = lambda now: np.array([0.1, 0.2, -0.4])
+    f._send_setpoint(np.array([4.0, 2.0, 0.3]), np.array([0.0, 0.0, -0.3]), 0.0)
+    np.testing.assert_allclose(link.sent[-1][1], [-0.1, -0.2, 0.1])  # in the air: all of it out (here: up)
+    f._touching_down = True
+    f._send_setpoint(np.array([4.0, 2.0, 0.3]), np.array([0.0, 0.0, -0.3]), 0.0)
+    np.testing.assert_allclose(link.sent[-1][1], [-0.1, -0.2, -0.3])
