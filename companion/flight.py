@@ -146,7 +146,9 @@ LANDING_REACHED_M = 0.3  # ... this of its end
 LANDING_SLOW_BELOW_M = 0.8  # below this height over the floor the descent slows ...
 LANDING_LAST_SPEED_M_S = 0.3  # ... to this (the referee's touchdown pace is at most 0.5 m/s)
 TOUCHDOWN_BELOW_M = 1.0  # the touchdown's setpoint goes on this far below the floor (the height is an estimate) ...
-TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end to say "on the ground"
+TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end to say "on the ground";
+TOUCHDOWN_STILL_S = 1.0  # ... or the vehicle has come no lower for this long (vehicle s) while asked down ...
+TOUCHDOWN_STILL_M = 0.05  # ... by more than this
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -2156,6 +2158,7 @@ class Flight:
         traj = time_parametrise(np.array([above_m, below]), speed_m_s=LANDING_LAST_SPEED_M_S, accel_m_s2=c.accel_m_s2,
                                 lateral_accel_m_s2=c.lateral_accel_m_s2)
         deadline = start + (float(above_m[2]) - floor + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + TOUCHDOWN_SETTLE_S
+        lowest_m, lowest_t, stopped = math.inf, start, False
         self._touching_down = True
         try:
             while self.clock.now() < deadline:
@@ -2164,6 +2167,12 @@ class Flight:
                     break
                 if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s:
                     break
+                now, z = self.clock.now(), float(self.link.position_m[2])
+                if z < lowest_m - TOUCHDOWN_STILL_M:
+                    lowest_m, lowest_t = z, now
+                elif now - lowest_t >= TOUCHDOWN_STILL_S:
+                    stopped = True  # asked on down, and coming no lower: it stands on the ground
+                    break
                 await self.clock.sleep(self._stream.period_s)
         finally:
             self._touching_down = False
@@ -2171,6 +2180,12 @@ class Flight:
         if self.link.on_ground or not self.link.armed:
             self.log.events.append(f"t={self.clock.now():.1f}s: landing: on the ground under the companion's "
                                    f"setpoints after {took:.1f} s down")
+        elif stopped:
+            # (PX4's land detector took 3-8 s more there, while its height estimate crept up
+            # 0.2 m/s on the ground; its own landing on the ground only disarms it)
+            self.log.events.append(f"t={self.clock.now():.1f}s: landing: down after {took:.1f} s under the "
+                                   f"companion's setpoints, no lower for {TOUCHDOWN_STILL_S:.1f} s: the autopilot "
+                                   "disarms it")
         else:
             self.log.events.append(f"t={self.clock.now():.1f}s: landing: no ground detected after {took:.1f} s down "
                                    "under the companion's setpoints: the autopilot lands it")

@@ -95,7 +95,9 @@ class _Stream:
         self.published.append((self.clock.now(), reference))
 
 
-def _touch_down(on_ground_after_s: float | None):
+def _touch_down(on_ground_after_s: float | None, height_m=lambda t: max(0.45 - 0.3 * t, 0.0)):
+    """A touchdown from 0.45 m over the floor; the vehicle's height follows `height_m(t)` and
+    the land detector says "on the ground" after `on_ground_after_s` (never: None)."""
     import asyncio
 
     from tests.companion.test_failsafes import make_flight
@@ -106,12 +108,14 @@ def _touch_down(on_ground_after_s: float | None):
     start = f.clock.now()
 
     async def run():
-        async def ground():
-            while on_ground_after_s is not None and f.clock.now() - start < on_ground_after_s:
+        async def vehicle():
+            while True:
+                t = f.clock.now() - start
+                link.position_m = np.array([4.0, 2.0, height_m(t)])
+                link.on_ground = on_ground_after_s is not None and t >= on_ground_after_s
                 await asyncio.sleep(0)
-            link.on_ground = on_ground_after_s is not None
 
-        watcher = asyncio.create_task(ground())
+        watcher = asyncio.create_task(vehicle())
         await f._touch_down(spot, 0.0)
         watcher.cancel()
 
@@ -123,13 +127,13 @@ def test_the_touchdown_goes_on_down_past_the_floor_until_the_autopilot_says_it_i
     """The last of the landing stays under the companion's setpoints (PX4's own landing holds
     its point through a biased velocity estimate and settles 0.4 m off it): straight down
     from the spot at the last speed, past the floor (which is only where the estimate says),
-    until the land detector says it is down."""
-    from companion.flight import LANDING_LAST_SPEED_M_S, TOUCHDOWN_BELOW_M
+    until the land detector says it is down, or the vehicle comes no lower while asked."""
+    from companion.flight import LANDING_LAST_SPEED_M_S, TOUCHDOWN_BELOW_M, TOUCHDOWN_STILL_S
 
-    f = _touch_down(on_ground_after_s=2.0)
-    assert any("on the ground under the companion's setpoints after 2.0 s" in e for e in f.log.events), f.log.events
+    f = _touch_down(on_ground_after_s=1.8, height_m=lambda t: 0.45 - 0.3 * t)  # (the estimate reads on down)
+    assert any("on the ground under the companion's setpoints after 1.8 s" in e for e in f.log.events), f.log.events
     t_last, reference = f._stream.published[-1]
-    assert 1.9 <= t_last <= 2.1  # stopped streaming the descent when the autopilot said so
+    assert 1.7 <= t_last <= 1.9  # stopped streaming the descent when the autopilot said so
     trajectory = reference.trajectory
     end = trajectory.sample(trajectory.duration_s).position_m
     np.testing.assert_allclose(end[:2], [4.0, 2.0])  # straight down ...
@@ -138,8 +142,13 @@ def test_the_touchdown_goes_on_down_past_the_floor_until_the_autopilot_says_it_i
         sample = trajectory.sample(t)
         np.testing.assert_allclose(sample.position_m[:2], [4.0, 2.0])
         assert -sample.velocity_m_s[2] == pytest.approx(LANDING_LAST_SPEED_M_S)
-    # no ground ever detected: it gives up after the descent and the settle time, and says so
+    # on the ground at 1.5 s, and the land detector silent: down once no lower for a second
     f = _touch_down(on_ground_after_s=None)
+    said = [e for e in f.log.events if "landing:" in e]
+    assert len(said) == 1 and "no lower for 1.0 s" in said[0], f.log.events
+    assert 1.5 + TOUCHDOWN_STILL_S - 0.1 <= f._stream.published[-1][0] <= 1.5 + TOUCHDOWN_STILL_S + 0.1
+    # still coming down (slowly) when the time is up: the autopilot lands it, and it is said
+    f = _touch_down(on_ground_after_s=None, height_m=lambda t: 0.45 - 0.06 * t)
     assert any("no ground detected" in e for e in f.log.events), f.log.events
     assert f._stream.published[-1][0] < (0.45 + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + 5.0
 
