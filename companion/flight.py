@@ -147,8 +147,9 @@ LANDING_SLOW_BELOW_M = 0.8  # below this height over the floor the descent slows
 LANDING_LAST_SPEED_M_S = 0.3  # ... to this (the referee's touchdown pace is at most 0.5 m/s)
 TOUCHDOWN_BELOW_M = 1.0  # the touchdown's setpoint goes on this far below the floor (the height is an estimate) ...
 TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end to say "on the ground";
-TOUCHDOWN_STILL_S = 1.0  # ... or the vehicle has come no lower for this long (vehicle s) while asked down ...
-TOUCHDOWN_STILL_M = 0.05  # ... by more than this
+TOUCHDOWN_STILL_S = 1.5  # ... or the vehicle has come no lower for this long (vehicle s) while asked down ...
+TOUCHDOWN_STILL_M = 0.05  # ... by more than this, though asked ...
+TOUCHDOWN_ASKED_M = 0.4  # ... at least this far below where it is
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -2168,10 +2169,11 @@ class Flight:
                 if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s:
                     break
                 now, z = self.clock.now(), float(self.link.position_m[2])
+                asked_m = z - float(traj.sample(now - start).position_m[2])
                 if z < lowest_m - TOUCHDOWN_STILL_M:
                     lowest_m, lowest_t = z, now
-                elif now - lowest_t >= TOUCHDOWN_STILL_S:
-                    stopped = True  # asked on down, and coming no lower: it stands on the ground
+                elif now - lowest_t >= TOUCHDOWN_STILL_S and asked_m >= TOUCHDOWN_ASKED_M:
+                    stopped = True  # asked well down, and coming no lower: it stands on the ground
                     break
                 await self.clock.sleep(self._stream.period_s)
         finally:

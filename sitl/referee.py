@@ -17,6 +17,10 @@ BOUNDS_EXEMPT_MODES = ("AUTO.READY", "AUTO.TAKEOFF", "AUTO.LAND", "AUTO.RTL")
 # floor no faster than this, and moving across no faster than that, is not a floor strike.
 TOUCHDOWN_MAX_DESCENT_M_S = 0.5
 TOUCHDOWN_MAX_ACROSS_M_S = 0.5
+# ... begun within this much above the robot's radius off the floor, and over once it is that
+# high again: a followed PX4's height estimate crept up 0.2 m/s on the ground after an
+# OFFBOARD touchdown, to 0.44 m, and fell back (read as a climb, it made a floor strike).
+TOUCHDOWN_ZONE_M = 0.5
 # Judged by how its positions move, not by the velocity it reports: a followed PX4's velocity
 # estimate carries a bias of up to 0.4 m/s that its positions do not show.
 MOTION_SMOOTHING_S = 0.3
@@ -72,15 +76,18 @@ class Referee:
             return  # parked: its clearance is not a flight's
         static = float(self.world.clearance(p)[0]) if self.world.obstacles else math.inf
         face = None
+        height = float(p[-1] - self.world.bounds_min[-1])
+        if height > self.world.robot_radius_m + TOUCHDOWN_ZONE_M:
+            self._touchdown = False
         if s.on_ground:
             self._risen = False
-        elif self.ap.armed and float(p[-1] - self.world.bounds_min[-1]) > self.world.robot_radius_m + 0.1:
+        elif self.ap.armed and height > self.world.robot_radius_m + 0.1:
             # Up and clear of the ground since it left it. Armed: a followed autopilot's
             # estimate can read 0.5 m up while it still stands on the ground, unarmed.
             self._risen = True
         if not s.on_ground and self.ap.mode.name not in BOUNDS_EXEMPT_MODES:
             gaps = np.concatenate([p[: self.world.dims] - self.world.bounds_min, self.world.bounds_max - p[: self.world.dims]])
-            self._touchdown = self._touching_down()
+            self._touchdown = self._touching_down(height)
             if not self._risen or self._touchdown:  # not the floor yet, or coming down onto it
                 gaps[self.world.dims - 1] = np.inf
             which = int(np.argmin(gaps))
@@ -102,16 +109,19 @@ class Referee:
             self.collisions.append({"t_s": round(t, 3), "position": np.round(p, 3).tolist(), "with": kind})
             self.ap.crash(f"COLLISION with {kind} at {np.round(p, 2).tolist()}")
 
-    def _touching_down(self) -> bool:
-        """Coming down onto the floor at a landing's pace: descending, not faster than
-        `TOUCHDOWN_MAX_DESCENT_M_S`, and across not faster than `TOUCHDOWN_MAX_ACROSS_M_S`;
-        and once so, until it moves across faster or climbs (an estimate stands still at
-        the robot's radius off the floor on the ground until the autopilot says it landed)."""
+    def _touching_down(self, height_m: float) -> bool:
+        """Coming down onto the floor at a landing's pace: within `TOUCHDOWN_ZONE_M` above the
+        robot's radius off it, descending not faster than `TOUCHDOWN_MAX_DESCENT_M_S` and
+        across not faster than `TOUCHDOWN_MAX_ACROSS_M_S`; once so, until it moves across
+        faster or is out of that zone again (`check`): a followed autopilot's estimate
+        wanders up and down on the ground until the autopilot says it landed."""
         v = self._motion_m_s
         across, up = float(np.linalg.norm(v[: self.world.dims - 1])), float(v[self.world.dims - 1])
-        if across > TOUCHDOWN_MAX_ACROSS_M_S or up < -TOUCHDOWN_MAX_DESCENT_M_S or up > 0.1:
+        if across > TOUCHDOWN_MAX_ACROSS_M_S:
             return False
-        return self._touchdown or up < -0.02
+        if self._touchdown:
+            return True
+        return height_m <= self.world.robot_radius_m + TOUCHDOWN_ZONE_M and -TOUCHDOWN_MAX_DESCENT_M_S <= up < -0.02
 
     def log_record(self) -> dict:
         s = self.ap.state

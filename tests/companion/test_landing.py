@@ -142,11 +142,15 @@ def test_the_touchdown_goes_on_down_past_the_floor_until_the_autopilot_says_it_i
         sample = trajectory.sample(t)
         np.testing.assert_allclose(sample.position_m[:2], [4.0, 2.0])
         assert -sample.velocity_m_s[2] == pytest.approx(LANDING_LAST_SPEED_M_S)
-    # on the ground at 1.5 s, and the land detector silent: down once no lower for a second
+    # on the ground at 1.5 s, and the land detector silent: down once no lower for 1.5 s
+    # while asked at least 0.4 m lower
     f = _touch_down(on_ground_after_s=None)
     said = [e for e in f.log.events if "landing:" in e]
-    assert len(said) == 1 and "no lower for 1.0 s" in said[0], f.log.events
-    assert 1.5 + TOUCHDOWN_STILL_S - 0.1 <= f._stream.published[-1][0] <= 1.5 + TOUCHDOWN_STILL_S + 0.1
+    assert len(said) == 1 and "no lower for 1.5 s" in said[0], f.log.events
+    assert 1.5 + TOUCHDOWN_STILL_S - 0.2 <= f._stream.published[-1][0] <= 1.5 + TOUCHDOWN_STILL_S + 0.2
+    # not yet following in its first second, then down: not taken for the ground
+    f = _touch_down(on_ground_after_s=2.9, height_m=lambda t: 0.45 if t < 1.2 else max(0.45 - 0.3 * (t - 1.2), 0.0))
+    assert any("on the ground under the companion's setpoints after 2.9 s" in e for e in f.log.events), f.log.events
     # still coming down (slowly) when the time is up: the autopilot lands it, and it is said
     f = _touch_down(on_ground_after_s=None, height_m=lambda t: 0.45 - 0.06 * t)
     assert any("no ground detected" in e for e in f.log.events), f.log.events

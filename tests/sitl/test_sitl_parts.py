@@ -495,3 +495,48 @@ def test_followed_vehicle_on_the_ground_stays_where_it_landed():
     feed(mav.local_position_ned_encode(1_600, 2.7, 2.4, 0.25, 0.0, 0.0, 0.0))
     assert v.state.on_ground
     np.testing.assert_allclose(v.state.position_m, [2.4, 1.8, -0.01])
+
+
+class _ReportedVehicle:
+    """What a referee watches of a followed autopilot: positions as reported, in OFFBOARD."""
+
+    def __init__(self, position):
+        from types import SimpleNamespace
+
+        self.state = SimpleNamespace(position_m=np.array(position, dtype=float), on_ground=False)
+        self.mode = OFFBOARD
+        self.armed, self.crashed, self.time_s = True, False, 0.0
+        self.battery = SimpleNamespace(used_mah=0.0, remaining=1.0)
+
+    def crash(self, text):
+        self.crashed = True
+
+
+def _referee_heights(heights, dt=0.05, across_after: int | None = None):
+    """Refereed reported heights at 20 Hz; from sample `across_after` on, moving across at 1 m/s."""
+    vehicle = _ReportedVehicle((5.0, 5.0, heights[0]))
+    ref = Referee(wall_world(), vehicle)
+    for i, z in enumerate(heights):
+        vehicle.time_s = i * dt
+        x = 5.0 + (0.0 if across_after is None else max(0, i - across_after) * dt)
+        vehicle.state.position_m = np.array([x, 5.0, z])
+        ref.check(vehicle.time_s)
+    return ref.collisions
+
+
+def test_an_estimate_that_wanders_on_the_ground_after_a_slow_touchdown_is_no_floor_strike():
+    """PX4's height estimate crept up 0.2 m/s on the ground after an OFFBOARD touchdown and
+    fell back below the robot's radius: still the landing. A fall from higher up, or one that
+    begins slow above the touchdown zone and speeds up, is a strike."""
+    up_high = list(np.full(20, 1.5))
+    slow_down = list(np.arange(1.5, 0.0, -0.3 * 0.05))  # 0.3 m/s to the floor
+    creep = list(np.arange(0.0, 0.45, 0.2 * 0.05)) + list(np.arange(0.45, 0.05, -0.2 * 0.05))
+    assert _referee_heights(up_high + slow_down + creep) == []
+    fast = list(np.arange(1.5, 0.0, -2.0 * 0.05))  # 2 m/s
+    assert [c["with"] for c in _referee_heights(up_high + fast)] == ["the floor of the bounds"]
+    slow_then_fast = list(np.arange(3.0, 1.0, -0.3 * 0.05)) + list(np.arange(1.0, 0.0, -2.0 * 0.05))
+    assert [c["with"] for c in _referee_heights(up_high + slow_then_fast)] == ["the floor of the bounds"]
+    # down slowly, then across along the floor: a strike, not a landing
+    low = list(np.full(40, 0.2))
+    heights = up_high + slow_down[:-14] + low
+    assert [c["with"] for c in _referee_heights(heights, across_after=len(heights) - 20)] == ["the floor of the bounds"]
