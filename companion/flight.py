@@ -138,8 +138,10 @@ GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where i
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
-HEIGHT_BAND_SHARE = 0.2  # the floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`)
-HEIGHT_BAND_REPORT_M = 0.5  # a band this wide is logged, once until the ground is seen again
+# The floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`);
+# a band this wide (or as wide as it may be) is logged, once until the ground is seen again.
+HEIGHT_BAND_SHARE = 0.2
+HEIGHT_BAND_REPORT_M = 0.5
 LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
 LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
 LANDING_REACHED_M = 0.3  # ... this of its end
@@ -733,7 +735,7 @@ class Flight:
         height_m = float(c.bounds_max[2] - c.bounds_min[2]) - 2.0 * c.robot_radius_m
         cap = max(HEIGHT_BAND_SHARE * height_m, 0.0)
         band = min(self.drift.height_uncertainty_m(self.clock.now()), cap)
-        if band >= HEIGHT_BAND_REPORT_M and not self._height_band_reported:
+        if band > 0.0 and band >= min(HEIGHT_BAND_REPORT_M, cap) and not self._height_band_reported:
             self._height_band_reported = True
             self.log.events.append(f"t={self.clock.now():.1f}s: no frame has seen the ground for a while: keeping "
                                    f"{band:.2f} m more from the floor and the ceiling (the height estimate wanders)")
