@@ -35,7 +35,10 @@ def test_a_generated_switchback_is_flown_to_its_goal_touching_nothing(tmp_path):
     assert data["min_clearance_m"] > 0  # from the walls, the ceiling and the floor
     assert data["replans_per_minute_max"] <= 20
     assert not data["unreachable"]
-    low = min(p[3] for p in data["track"][len(data["track"]) // 10:])  # after the take-off
+    # after the take-off and before the landing (which goes down to the floor under the
+    # companion's own setpoints)
+    landing_t = min(float(e[2:e.index("s:")]) for e in data["events"] if "landing: down at" in e)
+    low = min(p[3] for p in data["track"][len(data["track"]) // 10:] if p[0] < landing_t)
     assert low > 0.3, f"flew {low:.2f} m above the floor, within the robot radius"
 
 
