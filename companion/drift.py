@@ -89,15 +89,14 @@ class DriftConfig:
     keyframe_min_share: float = 0.3  # of the frame's points within the match distance of the keyframe's
     keyframe_max_residual_m: float = 0.05
     keyframe_max_shift_m: float = 0.3
+    # (Laid onto the map's settled structure instead of a keyframe, x and y only, the height
+    # from the ground: replayed on a PX4 SIH flight's truth track, the 5 s change across was
+    # 0.28 m (p95) against the keyframes' 0.15 m; not kept.)
     # The horizontal offset is odometry: it would random-walk where the estimate's error does
     # not (PX4's stays within ~0.5 m of its boot offset). It decays back to the estimate with
     # this time constant, and never exceeds `max_horizontal_offset_m`.
     horizontal_leak_s: float = 20.0
     max_horizontal_offset_m: float = 0.8
-    # What a frame is laid onto across: "keyframe" (the frame of `keyframe_s` ago; odometry,
-    # hence the leak) or "map" (the structure the map has held for `settled_frames`, less
-    # the ground and the movers: an anchor that does not random-walk, so no leak).
-    across_reference: str = "keyframe"
     # How far the height may have wandered since a frame last laid the map onto the ground:
     # `height_wander_m_per_sqrt_s` x sqrt(seconds since), up to `max_height_uncertainty_m`.
     # Only once the ground has shown that the estimate wanders (the "auto" cue, whatever
@@ -206,7 +205,7 @@ class EstimateDrift:
                 # (normals from `stride_px` apart: the near ones the ground needs are too noisy here)
                 points, normals = frame_points_and_normals(frame_in_map.depth_m, frame_in_map.intrinsics, T,
                                                            stride=c.stride_px, max_range_m=frame_in_map.max_range_m)
-                self._across(float(frame_in_map.time_s), points, normals, measured, vmap, T[:3, 3], ground_z_m)
+                self._across(float(frame_in_map.time_s), points, normals, measured)
             return measured
         reach = float(np.max(np.linalg.norm(points - T[:3, 3], axis=1))) + c.match_m
         centres = vmap.occupied_centres_near(T[:3, 3], reach,
@@ -247,40 +246,26 @@ class EstimateDrift:
         age_s = max(float(now_s) - self.ground_seen_s, 0.0)
         return float(min(c.height_wander_m_per_sqrt_s * np.sqrt(age_s), c.max_height_uncertainty_m))
 
-    def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None",
-                vmap=None, eye_m=None, ground_z_m: float | None = None) -> None:
-        """Lay the frame onto the keyframe (or the settled map: `across_reference`) in x and y,
-        take the shift into the offset whole (the frame is then placed by it too), let the
-        offset decay towards the estimate (keyframes only), and ask for a new keyframe when
-        this one is old or the view has moved off it."""
+    def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None") -> None:
+        """Lay the frame onto the keyframe in x and y, take the shift into the offset whole
+        (the frame is then placed by it too), let the offset decay towards the estimate, and
+        ask for a new keyframe when this one is old or the view has moved off it."""
         c = self.config
-        on_map = c.across_reference == "map" and vmap is not None
-        if not on_map and self._last_t is not None and time_s > self._last_t and c.horizontal_leak_s > 0:
+        if self._last_t is not None and time_s > self._last_t and c.horizontal_leak_s > 0:
             decay = np.exp(-(time_s - self._last_t) / c.horizontal_leak_s)
             self.offset_m = np.array([self.offset_m[0] * decay, self.offset_m[1] * decay, self.offset_m[2]])
         self._last_t = time_s
-        if on_map:
-            reach = float(np.max(np.linalg.norm(points - eye_m, axis=1))) + c.keyframe_match_m
-            reference = vmap.occupied_centres_near(eye_m, reach,
-                                                   first_hit_before=vmap.frames_integrated - c.settled_frames + 1)
-            floor = float(ground_z_m) if ground_z_m is not None else -np.inf
-            reference = reference[reference[:, 2] > floor + 0.25]  # (the ground constrains nothing across)
-            reference = reference[self._still(reference)]
-        else:
-            reference = self._keyframe
-        if reference is None or len(reference) < MIN_KEYFRAME_POINTS:
+        if self._keyframe is None or len(self._keyframe) < MIN_KEYFRAME_POINTS:
             self._keyframe_due = True
             return
         z = float(measured.alignment.shift_m[2]) if measured is not None and measured.accepted else 0.0
         still = self._still(points)
-        found = align_translation(points[still] + [0.0, 0.0, z], normals[still], reference,
+        found = align_translation(points[still] + [0.0, 0.0, z], normals[still], self._keyframe,
                                   max_match_m=c.keyframe_match_m, free_axes=(True, True, False))
         share = found.matched_share if found is not None else 0.0
-        min_share = c.keyframe_min_share * (0.5 if on_map else 1.0)  # (a frame sees some of what the map has not settled)
-        if found is not None and share >= min_share and found.residual_m <= c.keyframe_max_residual_m \
+        if found is not None and share >= c.keyframe_min_share and found.residual_m <= c.keyframe_max_residual_m \
                 and float(np.linalg.norm(found.shift_m)) <= c.keyframe_max_shift_m:
-            step = found.shift_m[:2] * (c.gain if on_map else 1.0)
-            xy = self.offset_m[:2] + step
+            xy = self.offset_m[:2] + found.shift_m[:2]
             size = float(np.linalg.norm(xy))
             if size > c.max_horizontal_offset_m:
                 xy *= c.max_horizontal_offset_m / size
