@@ -58,23 +58,36 @@ def register_into(bsub) -> None:
     s.add_argument("--scenarios", default=DEFAULT_WORLDS, help="comma-separated 3D built-in worlds or globs")
     s.add_argument("--planners", default="astar,rrtconnect", help="used for the first plan and for replanning")
     s.add_argument("--runs", type=int, default=5, help="seeds per world x planner")
-    s.add_argument("--speed", type=float, default=1.0, metavar="K",
-                   help="SITL speed factor (with --autopilot px4: PX4_SIM_SPEED_FACTOR)")
-    s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
-                   help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower "
-                        "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
-    s.add_argument("--response", choices=("px4", "ideal"), default="px4",
-                   help="Trilha's SITL: the vehicle's control response (calibrated on PX4 SIH, or ideal)")
+    add_autopilot_options(s, speed=1.0)
     s.add_argument("--estimate-error", choices=("none", "px4"), default="none",
                    help="Trilha's SITL: 'px4' flies on an estimate that wanders from the truth as PX4 SIH's does "
                         "(the referee judges the truth)")
-    s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
-                   help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default; the "
-                        "companion flies on PX4's estimate, as a real vehicle does) or at the estimate")
     s.add_argument("--config", default=None, metavar="FILE", help="companion settings for every flight, TOML or JSON")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per run")
     s.add_argument("--out", default="out/bench-flights", metavar="DIR", help="runs.csv, summary.md, reports")
     s.set_defaults(handler=run_flights)
+
+
+def add_autopilot_options(s, speed: float) -> None:
+    """What a flight benchmark flies: `--speed`, `--autopilot`, `--response`, `--judge`."""
+    s.add_argument("--speed", type=float, default=speed, metavar="K",
+                   help="SITL speed factor (with --autopilot px4: PX4_SIM_SPEED_FACTOR)")
+    s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
+                   help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower, a fresh one per flight "
+                        "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4; PX4 instance 0's ports)")
+    s.add_argument("--response", choices=("px4", "ideal"), default="px4",
+                   help="Trilha's SITL: the vehicle's control response (calibrated on PX4 SIH, or ideal)")
+    s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
+                   help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default; the "
+                        "companion flies on PX4's estimate, as a real vehicle does) or at the estimate")
+
+
+def require_px4_runner() -> None:
+    """A clear refusal, before any flight, where no PX4 SITL runner is found."""
+    from companion import px4_sitl
+
+    if px4_sitl.find_runner() is None:
+        raise UserError(px4_sitl.how_to_enable())
 
 
 def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
@@ -258,10 +271,7 @@ def run_flights(args) -> int:
     if args.config and not Path(args.config).is_file():
         raise UserError(f"--config {args.config}: no such file")
     if args.autopilot == "px4":
-        from companion import px4_sitl
-
-        if px4_sitl.find_runner() is None:
-            raise UserError(px4_sitl.how_to_enable())
+        require_px4_runner()
     out = Path(args.out)
     jobs = [(w, p, s) for w in worlds for p in planners for s in range(args.runs)]
     t0 = time.monotonic()

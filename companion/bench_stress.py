@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from companion.bench_cli import _progress, _select
-from companion.bench_flights import _fmt, _run_demo, _write, fly_on_px4
+from companion.bench_flights import _fmt, _run_demo, _write, add_autopilot_options, fly_on_px4, \
+    require_px4_runner
 from companion.cli import UserError
 
 MAX_REPLANS_PER_MINUTE = 20  # issue 18's bound, checked per flight
@@ -34,18 +35,9 @@ def register_into(bsub) -> None:
     s.add_argument("--seeds", type=int, default=10, metavar="N", help="N seeds per family, from --first-seed")
     s.add_argument("--first-seed", type=int, default=0, metavar="K",
                    help="the first seed (more seeds of a family without flying the first ones again)")
-    s.add_argument("--speed", type=float, default=2.0, metavar="K",
-                   help="SITL speed factor (with --autopilot px4: PX4_SIM_SPEED_FACTOR)")
-    s.add_argument("--autopilot", choices=("sitl", "px4"), default="sitl",
-                   help="fly Trilha's SITL, or PX4's own SITL (SIH) through the follower, a fresh one per flight "
-                        "(the runner from TRILHA_PX4_RUNNER or ../shared/px4/run-px4)")
-    s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
-                   help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default) or at "
-                        "PX4's estimate")
+    add_autopilot_options(s, speed=2.0)
     s.add_argument("--flight-speed", type=float, default=1.0, metavar="M_S", help="cruise speed")
     s.add_argument("--planner", default="astar", help="for the first plan and for replanning")
-    s.add_argument("--response", choices=("px4", "ideal"), default="px4",
-                   help="Trilha's SITL: the vehicle's response")
     s.add_argument("--config", default=None, metavar="FILE",
                    help="companion settings for every flight, TOML or JSON (as `trilha demo --config`)")
     s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall seconds per flight")
@@ -141,10 +133,7 @@ def run_stress(args) -> int:
         load_settings(args.config, None, None)  # refused once, as `trilha demo` would, not in every flight
     families = list(FAMILIES) if args.families == "all" else _select(args.families, list(FAMILIES), "family")
     if args.autopilot == "px4":
-        from companion import px4_sitl
-
-        if px4_sitl.find_runner() is None:
-            raise UserError(px4_sitl.how_to_enable())
+        require_px4_runner()
     if args.planner not in available():
         raise UserError(f"unknown planner {args.planner!r}; available: {', '.join(available())}")
     out = Path(args.out)

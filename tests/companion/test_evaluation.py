@@ -123,6 +123,15 @@ def test_stress_bench_flies_the_seeds_asked_with_the_settings_given(tmp_path):
     assert "--speed" not in on_px4 and "--response" not in on_px4 and on_px4[on_px4.index("--seed") + 1] == "12"
     assert "--config" not in demo_command(argparse.Namespace(**dict(vars(args), config=None)), tmp_path / "w.json",
                                           0, tmp_path / "r.json", tmp_path / "p.png")
+    import os
+    import subprocess
+
+    from tests.companion.test_plan_cli import TRILHA
+
+    out = subprocess.run([*TRILHA, "bench", "stress", "--autopilot", "px4", "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, PYTHONWARNINGS="ignore", TRILHA_PX4_RUNNER=str(tmp_path / "no-runner")))
+    assert out.returncode == 2 and "TRILHA_PX4_RUNNER" in out.stderr and "Traceback" not in out.stderr
     out = trilha("bench", "stress", "--first-seed", "-1", "--out", str(tmp_path / "o"))
     assert out.returncode == 2 and "--first-seed" in out.stderr and "Traceback" not in out.stderr
     out = trilha("bench", "stress", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"))
