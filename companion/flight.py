@@ -147,7 +147,7 @@ LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehic
 LANDING_REACHED_M = 0.3  # ... this of its end
 LANDING_SLOW_BELOW_M = 0.8  # below this height over the floor the descent slows ...
 LANDING_LAST_SPEED_M_S = 0.3  # ... to this (the referee's touchdown pace is at most 0.5 m/s)
-TOUCHDOWN_BELOW_M = 1.0  # the touchdown's setpoint goes on this far below the floor (the height is an estimate) ...
+TOUCHDOWN_BELOW_M = 1.0  # the touchdown gives up once its setpoint is this far below the floor (an estimate) ...
 TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end to say "on the ground";
 TOUCHDOWN_STILL_S = 1.5  # ... or the vehicle has come no lower for this long (vehicle s) while asked down ...
 TOUCHDOWN_STILL_M = 0.05  # ... by more than this, though asked ...
@@ -2144,9 +2144,12 @@ class Flight:
 
     async def _touch_down(self, above_m: np.ndarray, floor: float) -> None:
         """From the hand-over point straight down under the companion's own setpoints, at
-        `LANDING_LAST_SPEED_M_S`, on past the floor by `TOUCHDOWN_BELOW_M` (the floor is only
-        where the estimate says), until the autopilot's land detector says it is on the
-        ground; the autopilot's landing then only disarms it.
+        `LANDING_LAST_SPEED_M_S`, on past the floor (which is only where the estimate says),
+        until the autopilot's land detector says it is on the ground, or the vehicle has come
+        no lower for `TOUCHDOWN_STILL_S` while asked `TOUCHDOWN_ASKED_M` lower; at the latest
+        once the setpoint is `TOUCHDOWN_BELOW_M` under the floor and `TOUCHDOWN_SETTLE_S`
+        more have passed. The autopilot's landing then only disarms it (or lands it from
+        where it is, if no ground was found).
 
         Why: handed over in the air, PX4's AUTO.LAND holds its own land point through a
         velocity estimate that carries a bias of 0.3-0.4 m/s (PX4 SIH), and settles 0.4 m off
