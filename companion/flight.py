@@ -42,7 +42,7 @@ from companion.setpoint_stream import YAW_LOOKAHEAD_S, Reference, SetpointStream
 from companion.tracking import Movers, ObstacleTracker, evasion_targets
 from companion.tracking_error import MOVING_ABOVE_M_S, SetpointCorrector, TrackingMonitor, VelocityBiasEstimator
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
-from mapping import UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
+from mapping import OCCUPIED, UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
 from mapping.clearance_cache import ClearanceCache, compile_kernels
 from mapping.connectivity import joined, nearest_free_cell
 from mapping.raster import cell_window, free_at_radii, unseen_shadows
@@ -137,6 +137,7 @@ OFFBOARD_LEFT_S = 1.0  # out of the OFFBOARD the companion held for this long (w
 GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
+HOLD_THREAT_LOOKAHEAD_S = 4.0  # a hold point a mover is predicted to reach within this is left (`_step_aside`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 # The floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`);
 # a band this wide (or as wide as it may be) is logged, once until the ground is seen again.
@@ -979,13 +980,17 @@ class Flight:
             return PlannedPath(np.vstack([runout, runout[-2::-1], path[1:]]), turn_back_points=2 * len(runout) - 2)
         return PlannedPath(path)
 
-    def _path_clearance(self, path: np.ndarray, reach_m: float) -> guard.Clearance:
-        """Distances to what is mapped near `path` and to the bounds' faces."""
+    def _path_clearance(self, path: np.ndarray, reach_m: float, movers: Movers | None) -> guard.Clearance:
+        """Distances to what is mapped near `path` (less movers' trails, as the planning grid
+        and the guard leave them out) and to the bounds' faces. With the trails in, a mover's
+        lane read as a wall beside the path: the vehicle crawled across it at the slowest
+        share of its speed, blind to the side the mover came back from (4 of 6 collisions in
+        30 generated movers worlds, SITL x2, 8bce078)."""
         lo, hi = path.min(axis=0) - reach_m, path.max(axis=0) + reach_m
         centres = self.map.occupied_centres_near((lo + hi) / 2, float((hi - lo).max()) / 2)
-        return guard.Clearance(centres, self.map.resolution_m, *self._area_m())
+        return guard.Clearance(self._without_mover_trails(centres, movers), self.map.resolution_m, *self._area_m())
 
-    def _pushed_clear(self, path: np.ndarray, keep_points: int, now: float) -> np.ndarray:
+    def _pushed_clear(self, path: np.ndarray, keep_points: int, now: float, movers: Movers | None = None) -> np.ndarray:
         """The path (after its first `keep_points`, a turn back's run-out) pushed out to the
         robot radius plus the measured tracking margin plus `PUSH_EXTRA_M` from what is
         mapped, where there is room (`companion.clearance_push`)."""
@@ -994,10 +999,10 @@ class Flight:
         head, rest = path[:keep_points], path[keep_points:]
         if len(rest) < 3:
             return path
-        pushed = push_clear(rest, self._path_clearance(rest, want + 0.5), want)
+        pushed = push_clear(rest, self._path_clearance(rest, want + 0.5, movers), want)
         return np.vstack([head, pushed]) if len(head) else pushed
 
-    def _near_obstacle_speed_cap(self, path: np.ndarray, now: float):
+    def _near_obstacle_speed_cap(self, path: np.ndarray, now: float, movers: Movers | None = None):
         """Per point of a path, the speed at which the vehicle's measured tracking error
         still fits in the clearance there: the cruise speed times (clearance beyond the
         robot radius, less 0.05 m) over the error's p95, from `NEAR_OBSTACLE_SPEED_SHARE`
@@ -1024,7 +1029,7 @@ class Flight:
         if not helps:
             return None
         error = max(error, 0.1)
-        clearance = self._path_clearance(path, c.robot_radius_m + error + 1.0)
+        clearance = self._path_clearance(path, c.robot_radius_m + error + 1.0, movers)
         speed, radius = c.speed_m_s, c.robot_radius_m
 
         def cap(points: np.ndarray) -> np.ndarray:
@@ -1245,12 +1250,13 @@ class Flight:
             # Already held at the splice point: no stopping distance to fly.
             path = planned.path[planned.turn_back_points:] if late else planned.path
             if moving is None and self.config.push_clear:  # (a detour keeps off a mover's sweep, which this cannot see)
-                path = await asyncio.to_thread(self._pushed_clear, path, 0 if late else planned.turn_back_points, now)
+                path = await asyncio.to_thread(self._pushed_clear, path, 0 if late else planned.turn_back_points, now,
+                                               movers)
             if late and self.trajectory is not None:
                 # A stall brakes along the old trajectory past the splice point (`_braking_rate`):
                 # the new one starts where that left the setpoint.
                 path = _from_braked(self.trajectory.sample(self.clock.now() - self.trajectory_t0).position_m, path)
-            cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now)
+            cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now, movers)
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
                                     start_speed_m_s=0.0 if late else speed, speed_cap=cap)
@@ -1416,6 +1422,23 @@ class Flight:
             self._need_plan.set()
         return True  # hold the trajectory (`_held`)
 
+    def _evade_while_held(self, now: float) -> None:
+        """A trajectory held for a stall is not checked for conflicts along it (`_give_way`):
+        the vehicle is not going along it. Where it stands is checked: a tracked mover coming
+        at it there is side-stepped, as `_give_way` does."""
+        if self._detour_pending or not self.tracker.tracks:
+            return
+        r, margin = self.config.robot_radius_m, self._moving_margin(now)
+        threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S)
+        if threat is None:
+            return
+        self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the held vehicle: "
+                               f"side-stepping")
+        self.log.detours += 1
+        self._end_wait(now)
+        self._moving_plan, self._detour_pending = ("evade", threat), True
+        self._need_plan.set()
+
     def _look_along_lane(self, now: float) -> Reference | None:
         """Brake short of a lost mover's lane that the trajectory is about to enter, turn to
         look along it both ways (`companion.lane_look`), then go on; None when there is
@@ -1572,12 +1595,15 @@ class Flight:
                 self.log.stalled_s += now - last
         stall = self._stall(now) if self.trajectory is not None else None  # (it may replan: no trajectory)
         if stall is not None:
+            self._evade_while_held(now)
             return self._held(now, braking=stall == "brake", stalled=True)
         if self.trajectory is None:
             self._last_tick = None
             self._end_hold()
-            p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
-            return Reference(hold_point_m=p, yaw_deg=self._yaw, yaw_track=self._hold_yaw_track)
+            if self.hold_point is None:
+                self.hold_point = self.link.position_m.copy()
+            self._step_aside(now)
+            return Reference(hold_point_m=self.hold_point, yaw_deg=self._yaw, yaw_track=self._hold_yaw_track)
         if self._give_way(now):
             return self._held(now, braking=True, stalled=False)
         look = self._look_along_lane(now)
@@ -1749,11 +1775,54 @@ class Flight:
         self._publish()
         self._need_plan.set()
 
+    def _step_aside(self, now: float) -> None:
+        """Move the hold point out of the way of a tracked mover predicted to pass too close
+        to it (`ObstacleTracker.threatens`), perpendicular to the mover's motion, to the
+        first of `evasion_targets` that the map has room for on the way there.
+
+        Why: a vehicle holding for a plan (the guard's hold, a failed plan) is still, and a
+        still vehicle with a forward camera is hit by what crosses its spot: the mover was
+        seen, the hold waited for a plan from the hold point, and nothing moved it (generated
+        movers worlds at 8bce078: the guard held the vehicle in a mover's lane, hit 1 s later).
+        While it waits for a plan the vehicle is nobody else's to move; a plan made meanwhile
+        starts from the new hold point."""
+        c = self.config
+        if not self.tracker.tracks:
+            return
+        point = self.hold_point
+        r, margin = c.robot_radius_m, self._moving_margin(now)
+        threat = self.tracker.threatens(point, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S)
+        if threat is None:
+            return
+        clearance = threat.radius_m + r + margin + 0.3
+        keep_m = r + self._least_margin_m(now)
+        lo, hi = self._area_m()
+        for target in evasion_targets(threat, point, now, clearance):
+            target = np.clip(target, lo + keep_m, hi - keep_m)
+            if self.tracker.threatens(target, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S) is not None:
+                continue
+            way = point + np.linspace(0.0, 1.0, max(int(np.linalg.norm(target - point) / 0.1), 1) + 1)[:, None] \
+                * (target - point)
+            near = self._obstacle_centres_near((point + target) / 2,
+                                               float(np.linalg.norm(target - point)) / 2 + keep_m + self.map.resolution_m, now)
+            if len(near) and float(guard.Clearance(near, self.map.resolution_m, lo, hi)(way).min()) < keep_m:
+                continue
+            if (self.map.state(way) == OCCUPIED).any():
+                continue
+            self.log.detours += 1
+            self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the hold point: "
+                                   f"holding {float(np.linalg.norm(target - point)):.2f} m aside, at "
+                                   f"{np.round(target, 2).tolist()}")
+            self.hold_point = target
+            if self._guard_hold is not None:
+                self._guard_hold = target.copy()
+            return
+
     def _obstacle_centres_near(self, position: np.ndarray, reach_m: float, now: float) -> np.ndarray:
         """(N, 3) centres of what the vehicle must keep off within `reach_m` of `position`: the
         mapped voxels, less movers' trails, and the area's faces as voxels (the floor and the
         sides are obstacles the camera may never see). For the guard and for holds."""
-        centres = self._without_mover_centres(self.map.occupied_centres_near(position, reach_m), now)
+        centres = self._without_mover_trails(self.map.occupied_centres_near(position, reach_m), self.tracker.snapshot(now))
         walls = guard.bounds_centres(position, reach_m, *self._area_m(), self.map.resolution_m)
         return np.vstack([np.asarray(centres, dtype=float).reshape(-1, 3), np.asarray(walls, dtype=float).reshape(-1, 3)])
 
@@ -1770,14 +1839,14 @@ class Flight:
         # Closing: its course over the look-ahead comes nearer anything than it is now.
         return verdict.clearance_here_m - verdict.clearance_m < GUARD_CLOSING_M
 
-    def _without_mover_centres(self, centres: np.ndarray, now: float) -> np.ndarray:
+    def _without_mover_trails(self, centres: np.ndarray, movers: Movers | None) -> np.ndarray:
         """`centres` without the voxels that tracked movers left along their trails (those
         not hit since), as the planning grid leaves them out (`with_moving_obstacles`): a
         mover's trail tripped the guard 46 times in one flight and held the vehicle at it
         for four minutes. Where a mover is now stays in: the guard is the last defence when
         one comes from the side, out of the camera's view until late (2 collisions in 10
-        flights among movers crossing at up to 0.9 m/s without it)."""
-        movers = self.tracker.snapshot(now)
+        flights among movers crossing at up to 0.9 m/s without it). `movers`: the tracker's
+        snapshot (taken on the event loop: planning threads must not read the tracker)."""
         if not len(centres) or movers is None or not movers.trail:
             return centres
         res = self.map.resolution_m

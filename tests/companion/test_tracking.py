@@ -218,3 +218,64 @@ def test_moving_off_a_hold_waits_for_a_mover_that_would_meet_a_slow_start():
     assert tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3, **kwargs) is None  # held at x = 0: on its clock, past
     held = tracker.conflict(traj, 0.4, 0.4, 0.3, 0.3, anywhere_up_to=True, **kwargs)
     assert held is not None
+
+
+def _flight_with_a_mover_coming_north(at_x: float, now: float, speed: float = 0.8):
+    """A flight (the fake vehicle of test_failsafes) and a sphere (r 0.4) tracked moving north
+    along x = `at_x`, due at y = 2.5 about 2 s after `now`."""
+    from tests.companion.test_failsafes import make_flight
+
+    f, link = make_flight()
+    for k in range(5):
+        t = now - 0.4 + 0.1 * k
+        f.tracker.update(t, [Detection(1, np.array([at_x, 2.5 - speed * (now + 2.0 - t), 1.0]), 0.4)], map_frame=3)
+    return f, link
+
+
+def test_a_hold_point_a_mover_is_coming_at_is_left_across_its_way():
+    now = 10.0
+    f, link = _flight_with_a_mover_coming_north(5.0, now)
+    f.clock.t = now
+    link.position_m = np.array([5.0, 2.5, 1.0])
+    f.trajectory, f.hold_point = None, np.array([5.0, 2.5, 1.0])
+    p, _, _ = f._setpoint()
+    assert abs(p[0] - 5.0) >= 0.4 + f.config.robot_radius_m + f._moving_margin(now), p  # off the mover's line
+    assert f.tracker.threatens(p, now, f.config.robot_radius_m, f._moving_margin(now)) is None
+    assert any("coming at the hold point" in e for e in f.log.events)
+    # A hold point the mover passes well clear of stays where it is.
+    g, glink = _flight_with_a_mover_coming_north(8.5, now)
+    g.clock.t = now
+    g.trajectory, g.hold_point = None, np.array([5.0, 2.5, 1.0])
+    assert np.allclose(g._setpoint()[0], [5.0, 2.5, 1.0])
+
+
+def test_a_hold_is_not_stepped_into_a_mapped_obstacle():
+    now = 10.0
+    f, link = _flight_with_a_mover_coming_north(5.0, now)
+    f.clock.t = now
+    wall = np.array([[x, y, z] for x in np.arange(5.7, 7.5, 0.05) for y in np.arange(1.5, 3.5, 0.05)
+                     for z in np.arange(0.0, 3.0, 0.05)])  # a block east of the hold point
+    f.map.add_prior(wall)
+    f.trajectory, f.hold_point = None, np.array([5.0, 2.5, 1.0])
+    p, _, _ = f._setpoint()
+    assert p[0] < 5.0 - 0.4 - f.config.robot_radius_m, p  # aside to the west, the free side
+
+
+def test_a_movers_trail_does_not_slow_the_vehicle_as_a_wall_would():
+    """The voxels a mover left where it passed are no wall: the speed cap near obstacles
+    must not read them as one (the vehicle crawled across a lane and was hit from the side)."""
+    from tests.companion.test_failsafes import make_flight
+    from tests.companion.test_tracking_guard import _monitor_with
+
+    path = np.array([[1.0, 1.0, 1.0], [9.0, 1.0, 1.0]])
+    f, _ = make_flight()
+    f.tracking = _monitor_with(lambda v: 0.1 + 0.4 * v)  # a vehicle that tracks better slower: it slows near walls
+    ghost = np.array([[5.0 + 0.4 * np.cos(a), 1.6 + 0.4 * np.sin(a), 1.0] for a in np.linspace(0, 2 * np.pi, 60)])
+    f.map.insert_points(ghost, origin_world=[5.0, 0.2, 1.0])  # the surface of a sphere seen passing the path
+    for k in range(5):  # ... tracked as a mover going north through there, up to a later map frame
+        f.tracker.update(50.0 + 0.1 * k, [Detection(1, np.array([5.0, 1.2 + 0.2 * k, 1.0]), 0.4)],
+                         map_frame=f.map.frames_integrated + 2)
+    slowed = f._near_obstacle_speed_cap(path, now=60.0)
+    assert slowed is not None and slowed(np.array([[5.0, 1.0, 1.0]]))[0] < f.config.speed_m_s  # read as a wall
+    cap = f._near_obstacle_speed_cap(path, now=60.0, movers=f.tracker.snapshot(60.0))
+    assert cap is None or cap(np.array([[5.0, 1.0, 1.0]]))[0] == pytest.approx(f.config.speed_m_s)
