@@ -428,6 +428,8 @@ class Flight:
         self.drift = EstimateDrift(DriftConfig(horizontal=config.horizontal_correction))
         self.link = MapFrameLink(link, self.drift)
         goals = np.atleast_2d(np.asarray(goal_enu, dtype=float))
+        # (movers turn back at the area's own faces, not at the margin kept from them)
+        area_m = (np.asarray(config.bounds_min, dtype=float), np.asarray(config.bounds_max, dtype=float))
         config = within_area_margin(config, [*goals, np.asarray(getattr(link, "position_m", goals[0]), dtype=float)])
         self.config = config
         self.waypoints = [g for g in goals]
@@ -438,7 +440,7 @@ class Flight:
         if hasattr(link, "on_autopilot_time"):
             link.on_autopilot_time = self.clock.observe_autopilot
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
-        self.tracker = ObstacleTracker()
+        self.tracker = ObstacleTracker(bounds_m=area_m)
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
         self._look = None  # [lane, began_s, yaw schedule or None]: a look along a lane before crossing it
@@ -1600,10 +1602,11 @@ class Flight:
         if self.trajectory is None:
             self._last_tick = None
             self._end_hold()
-            if self.hold_point is None:
-                self.hold_point = self.link.position_m.copy()
-            self._step_aside(now)
-            return Reference(hold_point_m=self.hold_point, yaw_deg=self._yaw, yaw_track=self._hold_yaw_track)
+            p = self.hold_point if self.hold_point is not None else self.link.position_m.copy()
+            aside = self._step_aside(p, now)
+            if aside is not None:
+                p = self.hold_point = aside
+            return Reference(hold_point_m=p, yaw_deg=self._yaw, yaw_track=self._hold_yaw_track)
         if self._give_way(now):
             return self._held(now, braking=True, stalled=False)
         look = self._look_along_lane(now)
@@ -1775,10 +1778,10 @@ class Flight:
         self._publish()
         self._need_plan.set()
 
-    def _step_aside(self, now: float) -> None:
-        """Move the hold point out of the way of a tracked mover predicted to pass too close
-        to it (`ObstacleTracker.threatens`), perpendicular to the mover's motion, to the
-        first of `evasion_targets` that the map has room for on the way there.
+    def _step_aside(self, point: np.ndarray, now: float) -> np.ndarray | None:
+        """Where to hold instead of `point` when a tracked mover is predicted to pass too close
+        to it (`ObstacleTracker.threatens`): perpendicular to the mover's motion, the first of
+        `evasion_targets` that the map has room for on the way there; None: hold at `point`.
 
         Why: a vehicle holding for a plan (the guard's hold, a failed plan) is still, and a
         still vehicle with a forward camera is hit by what crosses its spot: the mover was
@@ -1788,12 +1791,11 @@ class Flight:
         starts from the new hold point."""
         c = self.config
         if not self.tracker.tracks:
-            return
-        point = self.hold_point
+            return None
         r, margin = c.robot_radius_m, self._moving_margin(now)
         threat = self.tracker.threatens(point, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S)
         if threat is None:
-            return
+            return None
         clearance = threat.radius_m + r + margin + 0.3
         keep_m = r + self._least_margin_m(now)
         lo, hi = self._area_m()
@@ -1813,10 +1815,10 @@ class Flight:
             self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the hold point: "
                                    f"holding {float(np.linalg.norm(target - point)):.2f} m aside, at "
                                    f"{np.round(target, 2).tolist()}")
-            self.hold_point = target
             if self._guard_hold is not None:
                 self._guard_hold = target.copy()
-            return
+            return target
+        return None
 
     def _obstacle_centres_near(self, position: np.ndarray, reach_m: float, now: float) -> np.ndarray:
         """(N, 3) centres of what the vehicle must keep off within `reach_m` of `position`: the

@@ -31,6 +31,9 @@ class Track:
     radius_m: float
     history: deque = field(default_factory=lambda: deque(maxlen=12))  # (t, position)
     first_map_frame: int = 0  # the map frame that could show it when it was first detected
+    # The operating area (low, high corners), when known: a mover inside it is predicted to
+    # turn back at its faces, not to go on through them (`predict`).
+    bounds_m: tuple[np.ndarray, np.ndarray] | None = None
 
     def add(self, time_s: float, position_m: np.ndarray) -> None:
         if self.history and time_s <= self.history[-1][0]:
@@ -48,8 +51,24 @@ class Track:
         return (t[:, None] * (p - p.mean(axis=0))).sum(axis=0) / denom if denom > 0 else np.zeros(3)
 
     def predict(self, time_s: float) -> np.ndarray:
+        """Where it will be at `time_s`: on at constant velocity, turned back at the area's
+        faces (its radius inside them) when it moves inside the area. Why: a mover that walks
+        to a wall and back was predicted through the wall, "passed", and met on its way back
+        by a vehicle that had moved into its lane (generated movers worlds, SITL x2)."""
         t_last, p_last = self.history[-1]
-        return p_last + self.velocity_m_s * (time_s - t_last)
+        p = p_last + self.velocity_m_s * (time_s - t_last)
+        if self.bounds_m is None:
+            return p
+        lo, hi = (np.asarray(b, dtype=float) + s * self.radius_m for b, s in zip(self.bounds_m, (1.0, -1.0)))
+        inside = np.all(p_last >= lo) and np.all(p_last <= hi) and np.all(hi > lo)
+        return reflected_within(p, lo, hi) if inside else p
+
+
+def reflected_within(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """`p` folded back into [lo, hi] per axis, as a point bouncing off the faces would be."""
+    span = hi - lo
+    m = np.mod(p - lo, 2.0 * span)
+    return lo + np.where(m <= span, m, 2.0 * span - m)
 
 
 @dataclass(frozen=True)
@@ -90,9 +109,10 @@ class Movers(NamedTuple):
 
 
 class ObstacleTracker:
-    def __init__(self, forget_after_s: float = 2.0):
+    def __init__(self, forget_after_s: float = 2.0, bounds_m=None):
         self.tracks: dict[int, Track] = {}
         self.forget_after_s = forget_after_s
+        self.bounds_m = bounds_m  # the operating area, given to each track (`Track.predict`)
         # Where each mover has been seen, kept after its track is forgotten: the voxels it
         # left there are not walls (the camera may never look back to clear them). Each
         # point is [position, map frame]: until which map frame the mover was there.
@@ -105,7 +125,8 @@ class ObstacleTracker:
         for det in detections:
             track = self.tracks.get(det.id)
             if track is None:
-                track = self.tracks[det.id] = Track(det.id, float(det.radius_m), first_map_frame=int(map_frame))
+                track = self.tracks[det.id] = Track(det.id, float(det.radius_m), first_map_frame=int(map_frame),
+                                                    bounds_m=self.bounds_m)
             track.add(time_s, det.position_m)
             radius, trail = self.trails.setdefault(det.id, (float(det.radius_m), []))
             p = np.asarray(det.position_m, dtype=float)

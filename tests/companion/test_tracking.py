@@ -279,3 +279,21 @@ def test_a_movers_trail_does_not_slow_the_vehicle_as_a_wall_would():
     assert slowed is not None and slowed(np.array([[5.0, 1.0, 1.0]]))[0] < f.config.speed_m_s  # read as a wall
     cap = f._near_obstacle_speed_cap(path, now=60.0, movers=f.tracker.snapshot(60.0))
     assert cap is None or cap(np.array([[5.0, 1.0, 1.0]]))[0] == pytest.approx(f.config.speed_m_s)
+
+
+def test_a_mover_inside_the_area_is_predicted_to_turn_back_at_its_faces():
+    bounded = ObstacleTracker(bounds_m=(np.zeros(3), np.array([20.0, 10.0, 4.0])))
+    _feed(bounded, [5.0, 8.0, 1.0], [0.0, 1.0, 0.0], np.arange(0, 0.5, 0.1), radius=0.5)  # north, 0.5 m/s
+    track = bounded.tracks[1]
+    # At y = 8.4 going north at 1 m/s, its near side reaches the north face (y = 10) after 1.1 s:
+    # 2 s later it is 0.9 m back from there, not 1.1 m beyond.
+    np.testing.assert_allclose(track.predict(0.4 + 2.0), [5.0, 9.5 - 0.9, 1.0], atol=1e-9)
+    # A vehicle holding in its lane behind it is threatened by the way back.
+    assert bounded.threatens(np.array([5.0, 6.5, 1.0]), 0.5, 0.25, 0.3, lookahead_s=4.0) is not None
+    unbounded = ObstacleTracker()
+    _feed(unbounded, [5.0, 8.0, 1.0], [0.0, 1.0, 0.0], np.arange(0, 0.5, 0.1), radius=0.5)
+    assert unbounded.threatens(np.array([5.0, 6.5, 1.0]), 0.5, 0.25, 0.3, lookahead_s=4.0) is None
+    # One outside the area goes on as it goes.
+    outside = ObstacleTracker(bounds_m=(np.zeros(3), np.array([20.0, 10.0, 4.0])))
+    _feed(outside, [25.0, 8.0, 1.0], [0.0, 1.0, 0.0], np.arange(0, 0.5, 0.1), radius=0.5)
+    np.testing.assert_allclose(outside.tracks[1].predict(2.4), [25.0, 10.4, 1.0], atol=1e-9)
