@@ -734,17 +734,24 @@ class Flight:
         3.6 m in a 5 m room, and the truth rose into the ceiling (judged at the truth,
         indoor-unstructured-3d, x2). The guard holds the vehicle off the moved faces as off
         any other, and the plans keep off them."""
+        return min(self.drift.height_uncertainty_m(self.clock.now()), self._height_band_cap_m())
+
+    def _height_band_cap_m(self) -> float:
         c = self.config
-        height_m = float(c.bounds_max[2] - c.bounds_min[2]) - 2.0 * c.robot_radius_m
-        cap = max(HEIGHT_BAND_SHARE * height_m, 0.0)
-        band = min(self.drift.height_uncertainty_m(self.clock.now()), cap)
+        return max(HEIGHT_BAND_SHARE * (float(c.bounds_max[2] - c.bounds_min[2]) - 2.0 * c.robot_radius_m), 0.0)
+
+    def _note_height_band(self, now: float) -> None:
+        """Say once, as it begins, that the floor and the ceiling have moved in by a band that
+        matters (`HEIGHT_BAND_REPORT_M`, or the cap in a low room); again only after the
+        ground has been seen (the band below 0.1 m). On the decision loop: `_height_band_m`
+        is read from planning threads too."""
+        band, cap = self._height_band_m(), self._height_band_cap_m()
         if band > 0.0 and band >= min(HEIGHT_BAND_REPORT_M, cap) and not self._height_band_reported:
             self._height_band_reported = True
-            self.log.events.append(f"t={self.clock.now():.1f}s: no frame has seen the ground for a while: keeping "
+            self.log.events.append(f"t={now:.1f}s: no frame has seen the ground for a while: keeping "
                                    f"{band:.2f} m more from the floor and the ceiling (the height estimate wanders)")
         elif band < 0.1:
             self._height_band_reported = False
-        return band
 
     def _walls_inset_m(self) -> tuple[np.ndarray, np.ndarray] | None:
         """How far inside the map's grid the area's faces are now (`_area_m`), for
@@ -1588,6 +1595,7 @@ class Flight:
         giving way), or a hold point. Runs on the event loop, the only writer of this state."""
         now = self.clock.now()
         self._settle_rate(now)
+        self._note_height_band(now)
         last, self._last_tick = self._last_tick, now
         if last is not None and self.trajectory is not None and self._held_trajectory is self.trajectory:
             # Since the last tick, trajectory time ran at the rate that tick published: catch

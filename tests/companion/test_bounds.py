@@ -258,7 +258,9 @@ def test_floor_and_ceiling_move_in_while_the_height_is_unseen_and_plans_and_the_
     band = f.drift.config.height_wander_m_per_sqrt_s  # 0.3 m after 1 s
     lo, hi = f._area_m()
     np.testing.assert_allclose([lo[2], hi[2]], [band, 3.0 - band])
+    f._setpoint()  # (the decision loop's tick says so)
     _height_unseen_for(f, 100.0)
+    f._setpoint()
     lo, hi = f._area_m()
     cap = 0.2 * (3.0 - 2 * f.config.robot_radius_m)  # 0.48 m: this 3 m room keeps room to fly
     np.testing.assert_allclose([lo[2], hi[2]], [cap, 3.0 - cap])
