@@ -1920,7 +1920,7 @@ class Flight:
                 if not self._done.is_set():
                     self._watch_progress(now, pos)
                 self._watch_time_limit(now)
-                if time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s:
+                if self._link_silent():
                     # Stop: no more setpoints (the autopilot's own offboard-loss failsafe takes over),
                     # report, and do not resume on reconnect: a new mission or command is needed.
                     self._stream.stop()
@@ -2211,7 +2211,7 @@ class Flight:
                 if self.clock.now() - now >= traj.duration_s \
                         and np.linalg.norm(self.link.position_m - spot.point_m) < LANDING_REACHED_M:
                     break
-                if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s or not self.link.armed:
+                if self._link_silent() or not self.link.armed:
                     break
                 await self.clock.sleep(self._stream.period_s)
             if c.offboard_touchdown and self.link.armed \
@@ -2220,6 +2220,10 @@ class Flight:
         finally:
             mapping.cancel()
             self._stream.stop()
+
+    def _link_silent(self) -> bool:
+        """No telemetry for `link_timeout_s` wall seconds: the autopilot is lost."""
+        return time.monotonic() - self.link.last_telemetry_wall > self.config.link_timeout_s
 
     async def _touch_down(self, above_m: np.ndarray, floor: float) -> None:
         """From the hand-over point straight down under the companion's own setpoints, at
@@ -2250,7 +2254,7 @@ class Flight:
                 self._stream.publish(Reference(traj, start, yaw_deg=self._yaw))
                 if self.link.on_ground or not self.link.armed:
                     break
-                if time.monotonic() - self.link.last_telemetry_wall > c.link_timeout_s:
+                if self._link_silent():
                     break
                 now, z = self.clock.now(), float(self.link.position_m[2])
                 asked_m = z - float(traj.sample(now - start).position_m[2])
