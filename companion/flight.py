@@ -137,6 +137,7 @@ OFFBOARD_LEFT_S = 1.0  # out of the OFFBOARD the companion held for this long (w
 GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where it is ...
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
+MOVER_OCCLUDED_M = 0.3  # a return this much nearer than a mover's near side hides it (`_mover_in_view`)
 HOLD_THREAT_LOOKAHEAD_S = 4.0  # a hold point a mover is predicted to reach within this is left (`_step_aside`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 # The floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`);
@@ -538,7 +539,29 @@ class Flight:
         offset = self.drift.offset_m
         items = [dataclasses.replace(d, position_m=np.asarray(d.position_m, dtype=float) + offset)
                  for d in detections.items]
-        self.tracker.update(detections.time_s, items, self.map.frames_integrated + TRAIL_FRAMES_LATE)
+        self.tracker.update(detections.time_s, items, self.map.frames_integrated + TRAIL_FRAMES_LATE,
+                            in_view=self._mover_in_view)
+
+    def _mover_in_view(self, point_m: np.ndarray, radius_m: float) -> bool:
+        """Whether the last depth frame's camera would have shown a mover centred at
+        `point_m` (map frame): its centre in the image (5% in from the edges), its whole
+        body within range, and nothing nearer in front of it. The tracker keeps a track it
+        could not have seen (`ObstacleTracker`)."""
+        with self._frames_lock:
+            frame = self._recent_frames[-1] if self._recent_frames else None
+        if frame is None:
+            return False
+        T = np.asarray(frame.T_world_camera, dtype=float)
+        c = T[:3, :3].T @ (np.asarray(point_m, dtype=float) - T[:3, 3])
+        if not frame.min_range_m + radius_m <= c[2] <= frame.max_range_m - radius_m:
+            return False
+        fx, fy, cx, cy = (float(v) for v in frame.intrinsics)
+        rows, cols = frame.depth_m.shape
+        u, v = fx * c[0] / c[2] + cx, fy * c[1] / c[2] + cy
+        if not (0.05 * cols <= u < 0.95 * cols and 0.05 * rows <= v < 0.95 * rows):
+            return False
+        depth = float(frame.depth_m[int(v), int(u)])
+        return not (math.isfinite(depth) and 0.0 < depth < c[2] - radius_m - MOVER_OCCLUDED_M)
 
     async def _mapping_job(self) -> None:
         while not self._done.is_set():

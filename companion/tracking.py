@@ -109,9 +109,20 @@ class Movers(NamedTuple):
 
 
 class ObstacleTracker:
-    def __init__(self, forget_after_s: float = 2.0, bounds_m=None):
+    """Tracks of moving obstacles from their detections.
+
+    A track not detected for `forget_after_s` is dropped, unless the camera could not have
+    seen it: predicted out of view (`update`'s `in_view`), it is kept, and predicted, for
+    up to `out_of_view_s`. Why: a mover on a collision course with a vehicle that flies
+    faster than it comes at a constant bearing, and at some speeds that bearing is just
+    outside the camera's view. One such mover, seen for half a second 8 m away, was dropped
+    2 s later and hit the vehicle 4 s after that, from 47-52 degrees off its heading
+    (generated movers worlds, SITL x2, an 87-degree camera)."""
+
+    def __init__(self, forget_after_s: float = 2.0, bounds_m=None, out_of_view_s: float = 8.0):
         self.tracks: dict[int, Track] = {}
         self.forget_after_s = forget_after_s
+        self.out_of_view_s = out_of_view_s
         self.bounds_m = bounds_m  # the operating area, given to each track (`Track.predict`)
         # Where each mover has been seen, kept after its track is forgotten: the voxels it
         # left there are not walls (the camera may never look back to clear them). Each
@@ -119,9 +130,12 @@ class ObstacleTracker:
         self.trails: dict[int, tuple[float, list[list]]] = {}
         self.lanes: dict[int, Lane] = {}  # each mover's line of motion when it was last tracked
 
-    def update(self, time_s: float, detections, map_frame: int = 0) -> None:
+    def update(self, time_s: float, detections, map_frame: int = 0, in_view=None) -> None:
         """Add detections made at `time_s`; `map_frame` is the last map frame that may show
-        the movers where they are now (see `trail`)."""
+        the movers where they are now (see `trail`). `in_view(point_m, radius_m)`: whether
+        the camera would have detected a mover there at `time_s`; a track it would have, and
+        did not, is dropped after `forget_after_s`, one it could not have is kept for
+        `out_of_view_s` (without `in_view`: every track is dropped after `forget_after_s`)."""
         for det in detections:
             track = self.tracks.get(det.id)
             if track is None:
@@ -137,8 +151,16 @@ class ObstacleTracker:
             if len(track.history) == 3 and trail:
                 self._backfill(track, trail)
             self._remember_lane(track)
-        for ident in [i for i, tr in self.tracks.items() if time_s - tr.history[-1][0] > self.forget_after_s]:
-            del self.tracks[ident]  # out of view for a while: no longer predicted
+        for ident in [i for i, tr in self.tracks.items() if self._gone(tr, time_s, in_view)]:
+            del self.tracks[ident]  # not seen for a while where it could have been: no longer predicted
+
+    def _gone(self, track: Track, time_s: float, in_view) -> bool:
+        unseen_s = time_s - track.history[-1][0]
+        if unseen_s <= self.forget_after_s:
+            return False
+        if in_view is None or unseen_s > self.out_of_view_s or len(track.history) < 3:
+            return True
+        return bool(in_view(track.predict(time_s), track.radius_m))
 
     def _remember_lane(self, track: Track) -> None:
         if len(track.history) < 3:
@@ -200,7 +222,9 @@ class ObstacleTracker:
         out = []
         for t in self.tracks.values():
             out += [(p, t.radius_m) for _, p in t.history]
-            if len(t.history) >= 3:
+            # (not where a track kept out of view is predicted to be: the voxels there are
+            # taken out of the map, and a wrong prediction must not take a wall out with them)
+            if len(t.history) >= 3 and now_s - t.history[-1][0] <= self.forget_after_s:
                 out.append((t.predict(now_s), t.radius_m))
         return out
 

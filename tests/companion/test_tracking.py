@@ -297,3 +297,45 @@ def test_a_mover_inside_the_area_is_predicted_to_turn_back_at_its_faces():
     outside = ObstacleTracker(bounds_m=(np.zeros(3), np.array([20.0, 10.0, 4.0])))
     _feed(outside, [25.0, 8.0, 1.0], [0.0, 1.0, 0.0], np.arange(0, 0.5, 0.1), radius=0.5)
     np.testing.assert_allclose(outside.tracks[1].predict(2.4), [25.0, 10.4, 1.0], atol=1e-9)
+
+
+def test_a_track_out_of_view_is_kept_and_one_that_should_be_in_view_is_dropped():
+    seen_there = {"in view": False}
+
+    def in_view(point, radius):
+        return seen_there["in view"]
+
+    tracker = ObstacleTracker(forget_after_s=2.0, out_of_view_s=8.0)
+    _feed(tracker, [5.0, 0.0, 1.0], [0.0, 0.8, 0.0], np.arange(0, 0.5, 0.1))
+    tracker.update(4.0, [], in_view=in_view)  # 3.6 s unseen, where the camera could not see it
+    assert 1 in tracker.tracks and tracker.threatens(np.array([5.0, 4.0, 1.0]), 4.0, 0.25, 0.3) is not None
+    assert all(np.linalg.norm(p - [5.0, 3.2, 1.0]) > 0.5 for p, _ in tracker.current(4.0))  # (not taken out of the map)
+    seen_there["in view"] = True
+    tracker.update(4.1, [], in_view=in_view)  # the camera looks where it should be: not there
+    assert 1 not in tracker.tracks
+    kept = ObstacleTracker(forget_after_s=2.0, out_of_view_s=8.0)
+    _feed(kept, [5.0, 0.0, 1.0], [0.0, 0.8, 0.0], np.arange(0, 0.5, 0.1))
+    kept.update(9.0, [], in_view=lambda p, r: False)  # never in view, but 8.6 s unseen: dropped
+    assert 1 not in kept.tracks
+    plain = ObstacleTracker(forget_after_s=2.0)
+    _feed(plain, [5.0, 0.0, 1.0], [0.0, 0.8, 0.0], np.arange(0, 0.5, 0.1))
+    plain.update(4.0, [])  # without a view: dropped as before
+    assert 1 not in plain.tracks
+
+
+def test_the_flight_says_a_mover_is_in_view_only_where_its_camera_looks_and_sees_past():
+    from mapping import look_at
+    from mapping.sensor_wire import DepthFrame
+    from tests.companion.test_failsafes import make_flight
+
+    f, _ = make_flight()
+    T = look_at([0.0, 0.0, 1.0], [5.0, 0.0, 1.0])  # looks east
+    depth = np.zeros((240, 320), dtype=np.float32)  # nothing in range
+    f._recent_frames.append(DepthFrame(0.0, depth, (160.0, 160.0, 159.5, 119.5), T, 0.3, 8.0))
+    assert f._mover_in_view(np.array([4.0, 0.0, 1.0]), 0.5)  # ahead
+    assert not f._mover_in_view(np.array([0.0, 4.0, 1.0]), 0.5)  # to the north: beside the view
+    assert not f._mover_in_view(np.array([-4.0, 0.0, 1.0]), 0.5)  # behind
+    assert not f._mover_in_view(np.array([7.8, 0.0, 1.0]), 0.5)  # partly beyond the range
+    depth[:, :] = 2.0  # a wall 2 m ahead hides what is behind it
+    assert not f._mover_in_view(np.array([4.0, 0.0, 1.0]), 0.5)
+    assert f._mover_in_view(np.array([1.8, 0.0, 1.0]), 0.3)  # ... not what is in front of it
