@@ -21,6 +21,9 @@ TOUCHDOWN_MAX_ACROSS_M_S = 0.5
 # high again: a followed PX4's height estimate crept up 0.2 m/s on the ground after an
 # OFFBOARD touchdown, to 0.44 m, and fell back (read as a climb, it made a floor strike).
 TOUCHDOWN_ZONE_M = 0.5
+# ... and over once it falls faster than this: begun slow in the zone, a drop onto the floor
+# is a strike (a landing's last part under PX4 or the companion is at 0.3-0.7 m/s).
+TOUCHDOWN_MAX_FALL_M_S = 1.0
 # Judged by how its positions move, not by the velocity it reports: a followed PX4's velocity
 # estimate carries a bias of up to 0.4 m/s that its positions do not show.
 MOTION_SMOOTHING_S = 0.3
@@ -113,11 +116,11 @@ class Referee:
         """Coming down onto the floor at a landing's pace: within `TOUCHDOWN_ZONE_M` above the
         robot's radius off it, descending not faster than `TOUCHDOWN_MAX_DESCENT_M_S` and
         across not faster than `TOUCHDOWN_MAX_ACROSS_M_S`; once so, until it moves across
-        faster or is out of that zone again (`check`): a followed autopilot's estimate
+        faster, falls faster than `TOUCHDOWN_MAX_FALL_M_S` or is out of that zone again (`check`): a followed autopilot's estimate
         wanders up and down on the ground until the autopilot says it landed."""
         v = self._motion_m_s
         across, up = float(np.linalg.norm(v[: self.world.dims - 1])), float(v[self.world.dims - 1])
-        if across > TOUCHDOWN_MAX_ACROSS_M_S:
+        if across > TOUCHDOWN_MAX_ACROSS_M_S or up < -TOUCHDOWN_MAX_FALL_M_S:
             return False
         if self._touchdown:
             return True

@@ -536,6 +536,9 @@ def test_an_estimate_that_wanders_on_the_ground_after_a_slow_touchdown_is_no_flo
     assert [c["with"] for c in _referee_heights(up_high + fast)] == ["the floor of the bounds"]
     slow_then_fast = list(np.arange(3.0, 1.0, -0.3 * 0.05)) + list(np.arange(1.0, 0.0, -2.0 * 0.05))
     assert [c["with"] for c in _referee_heights(up_high + slow_then_fast)] == ["the floor of the bounds"]
+    # slowly into the touchdown zone, then a drop from there at 2 m/s: a strike
+    slow_then_drop = list(np.arange(1.5, 0.6, -0.3 * 0.05)) + list(np.arange(0.6, 0.0, -2.0 * 0.05))
+    assert [c["with"] for c in _referee_heights(up_high + slow_then_drop)] == ["the floor of the bounds"]
     # down slowly, then across along the floor: a strike, not a landing
     low = list(np.full(40, 0.2))
     heights = up_high + slow_down[:-14] + low
