@@ -804,6 +804,17 @@ class Flight:
         """Within the goal tolerance of the waypoint (`_goal_m`)."""
         return bool(np.linalg.norm(position_m - self._goal_m()) < self.config.goal_tolerance_m)
 
+    def _held_at_goal(self, position_m: np.ndarray) -> bool:
+        """Held, not by the operator, at a point within the goal tolerance of the waypoint,
+        and there: the waypoint is reached, though no plan ends there.
+
+        Why: near the goal a plan may fail at every margin the vehicle's tracking asks for
+        (an obstacle within the robot radius plus 0.4 m of the waypoint); the vehicle then
+        holds where it is, 0.2 m from the waypoint, and replanned for 20 s before the goal
+        was counted (PX4 SIH x2, indoor-simple-3d, 2 of 5 A* flights, at 3f3fbf4)."""
+        return (self.trajectory is None and not self.paused and self.hold_point is not None
+                and self._at_goal(self.hold_point) and self._at_goal(position_m))
+
     def _goal_moved_off_the_end(self) -> bool:
         """Whether the trajectory flown ends off the waypoint by more than half the goal
         tolerance: the waypoint moved with the correction across since it was planned (a
@@ -1920,14 +1931,15 @@ class Flight:
                     self._watch_gap_look(now)
                 if self._gap_look is not None:
                     pass  # (flying to a look, or looking: not the waypoint's end)
-                elif self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s \
-                        and self._at_goal(pos):
+                elif (self.trajectory is not None and now - self.trajectory_t0 >= self.trajectory.duration_s
+                      and self._at_goal(pos)) or self._held_at_goal(pos):
                     if self.waypoint_index + 1 < len(self.waypoints):
                         self.log.events.append(f"t={now:.1f}s: waypoint {self.waypoint_index} reached")
                         self.waypoint_index += 1
                         self.goal = self.waypoints[self.waypoint_index]
                         self._gap_looks_tried = []
-                        self.hold_point = self.trajectory.positions_m[-1].copy()
+                        if self.trajectory is not None:
+                            self.hold_point = self.trajectory.positions_m[-1].copy()
                         self.trajectory = None
                         self._publish()
                         self._need_plan.set()

@@ -686,3 +686,25 @@ def test_an_acknowledged_offboard_that_the_mode_never_shows_is_asked_again_then_
     with pytest.raises(vl.VehicleRefused, match="acknowledged OFFBOARD 3 times, but its mode stayed HOLD"):
         asyncio.run(link.start_offboard())
     assert len(asked) == vl.OFFBOARD_TRIES and not link.offboard_held
+
+
+def test_a_vehicle_held_within_the_goal_tolerance_has_reached_the_waypoint():
+    """Near the goal a plan may fail at every margin (an obstacle close to the waypoint): the
+    vehicle holding there, within the tolerance, has arrived; one flying, paused by the
+    operator or held further off has not."""
+    f, link = make_flight()
+    near = f.goal + np.array([0.15, 0.1, 0.05])  # 0.19 m off, within the 0.3 m tolerance
+    link.position_m = near.copy()
+    f.trajectory, f.hold_point = None, near.copy()
+    assert f._held_at_goal(link.position_m)
+    f.paused = True
+    assert not f._held_at_goal(link.position_m)
+    f.paused = False
+    f.hold_point = f.goal + np.array([0.5, 0.0, 0.0])
+    assert not f._held_at_goal(link.position_m)  # held further off (it is on its way there)
+    f.hold_point = near.copy()
+    link.position_m = f.goal + np.array([0.0, 0.6, 0.0])
+    assert not f._held_at_goal(link.position_m)  # not there yet
+    f.trajectory = time_parametrise(np.array([near, f.goal]), speed_m_s=1.0)
+    link.position_m = near.copy()
+    assert not f._held_at_goal(link.position_m)  # flying a trajectory: its end decides
