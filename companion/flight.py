@@ -154,6 +154,7 @@ TOUCHDOWN_SETTLE_S = 3.0  # ... and the land detector has this long past its end
 TOUCHDOWN_STILL_S = 1.5  # ... or the vehicle has come no lower for this long (vehicle s) while asked down ...
 TOUCHDOWN_STILL_M = 0.05  # ... by more than this, though asked ...
 TOUCHDOWN_ASKED_M = 0.4  # ... at least this far below where it is
+TOUCHDOWN_UNDER_FLOOR_M = 0.2  # ... or it is this far under the floor by the map: on the ground, whatever the estimate says
 STUCK_MOVE_M = 0.2  # moving less than this counts as no progress (see `Flight._watch_progress`)
 # The camera is mounted level, but the body pitches as it accelerates (1.5 m/s^2: 9 deg):
 # climbs this much shallower than the camera's vertical half-field count as seen in time.
@@ -2282,7 +2283,7 @@ class Flight:
         traj = time_parametrise(np.array([above_m, below]), speed_m_s=LANDING_LAST_SPEED_M_S, accel_m_s2=c.accel_m_s2,
                                 lateral_accel_m_s2=c.lateral_accel_m_s2)
         deadline = start + (float(above_m[2]) - floor + TOUCHDOWN_BELOW_M) / LANDING_LAST_SPEED_M_S + TOUCHDOWN_SETTLE_S
-        lowest_m, lowest_t, stopped = math.inf, start, False
+        lowest_m, lowest_t, stopped, under = math.inf, start, False, False
         self._touching_down = True
         try:
             while self.clock.now() < deadline:
@@ -2298,6 +2299,13 @@ class Flight:
                 elif now - lowest_t >= TOUCHDOWN_STILL_S and asked_m >= TOUCHDOWN_ASKED_M:
                     stopped = True  # asked well down, and coming no lower: it stands on the ground
                     break
+                if z < floor - TOUCHDOWN_UNDER_FLOOR_M:
+                    # Nothing flies under the floor: it is down, and an estimate still sinking
+                    # there hides the stop from the rule above. Pushed on, PX4 SIH's vehicle
+                    # was pressed into the ground and dragged 0.5 m across it by its position
+                    # hold for 3 s, while the estimate sank 0.2 m/s (indoor-dynamic-3d, x2).
+                    under = True
+                    break
                 await self.clock.sleep(self._stream.period_s)
         finally:
             self._touching_down = False
@@ -2311,6 +2319,10 @@ class Flight:
             self.log.events.append(f"t={self.clock.now():.1f}s: landing: down after {took:.1f} s under the "
                                    f"companion's setpoints, no lower for {TOUCHDOWN_STILL_S:.1f} s: the autopilot "
                                    "disarms it")
+        elif under:
+            self.log.events.append(f"t={self.clock.now():.1f}s: landing: {floor - float(self.link.position_m[2]):.2f} m "
+                                   f"under the floor after {took:.1f} s down under the companion's setpoints: on the "
+                                   "ground; the autopilot disarms it")
         else:
             self.log.events.append(f"t={self.clock.now():.1f}s: landing: no ground detected after {took:.1f} s down "
                                    "under the companion's setpoints: the autopilot lands it")

@@ -151,6 +151,12 @@ def test_the_touchdown_goes_on_down_past_the_floor_until_the_autopilot_says_it_i
     # not yet following in its first second, then down: not taken for the ground
     f = _touch_down(on_ground_after_s=2.9, height_m=lambda t: 0.45 if t < 1.2 else max(0.45 - 0.3 * (t - 1.2), 0.0))
     assert any("on the ground under the companion's setpoints after 2.9 s" in e for e in f.log.events), f.log.events
+    # on the ground at 1.5 s, the land detector silent and the estimate sinking on at 0.2 m/s
+    # (PX4 SIH): down once the map has it 0.2 m under the floor
+    f = _touch_down(on_ground_after_s=None, height_m=lambda t: 0.45 - 0.3 * t if t < 1.5 else -0.2 * (t - 1.5))
+    said = [e for e in f.log.events if "landing:" in e]
+    assert len(said) == 1 and "under the floor" in said[0], f.log.events
+    assert 2.4 <= f._stream.published[-1][0] <= 2.6
     # still coming down (slowly) when the time is up: the autopilot lands it, and it is said
     f = _touch_down(on_ground_after_s=None, height_m=lambda t: 0.45 - 0.06 * t)
     assert any("no ground detected" in e for e in f.log.events), f.log.events
