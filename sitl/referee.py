@@ -22,9 +22,8 @@ TOUCHDOWN_MAX_ACROSS_M_S = 0.5
 # OFFBOARD touchdown, to 0.44 m, and fell back (read as a climb, it made a floor strike).
 TOUCHDOWN_ZONE_M = 0.5
 # ... and over once it falls faster than this: begun slow in the zone, a drop onto the floor
-# is a strike (a landing's last part under PX4 or the companion is at 0.3-0.7 m/s; a followed
-# PX4's estimate read up to 0.83 m/s there over 40 flights).
-TOUCHDOWN_MAX_FALL_M_S = 1.5
+# is a strike (a landing's last part under PX4 or the companion is at 0.3-0.7 m/s).
+TOUCHDOWN_MAX_FALL_M_S = 1.0
 # Judged by how its positions move, not by the velocity it reports: a followed PX4's velocity
 # estimate carries a bias of up to 0.4 m/s that its positions do not show.
 MOTION_SMOOTHING_S = 0.3
