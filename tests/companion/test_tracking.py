@@ -339,3 +339,23 @@ def test_the_flight_says_a_mover_is_in_view_only_where_its_camera_looks_and_sees
     depth[:, :] = 2.0  # a wall 2 m ahead hides what is behind it
     assert not f._mover_in_view(np.array([4.0, 0.0, 1.0]), 0.5)
     assert f._mover_in_view(np.array([1.8, 0.0, 1.0]), 0.3)  # ... not what is in front of it
+
+
+def test_a_vehicle_held_for_a_stall_side_steps_a_mover_coming_at_it():
+    """A stall (here: the sensors fell silent) holds the trajectory where it is, and the
+    conflict check along the trajectory does not run then; a mover coming at the held
+    vehicle is side-stepped all the same."""
+    now = 10.0
+    f, link = _flight_with_a_mover_coming_north(5.0, now)
+    f.clock.t = now
+    link.position_m = np.array([5.0, 2.5, 1.0])
+    f._last_frame_t = now - 5.0  # no depth frame for 5 s: held
+    f._setpoint()
+    assert f._detour_pending and f._moving_plan[0] == "evade", f.log.events
+    assert any("coming at the held vehicle" in e for e in f.log.events)
+    g, glink = _flight_with_a_mover_coming_north(8.5, now)  # passing well clear: held, no side-step
+    g.clock.t = now
+    glink.position_m = np.array([5.0, 2.5, 1.0])
+    g._last_frame_t = now - 5.0
+    g._setpoint()
+    assert not g._detour_pending
