@@ -1447,12 +1447,7 @@ class Flight:
         # within as long as it would wait.
         threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=self.config.max_wait_s)
         if threat is not None:
-            self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the vehicle: "
-                                   f"side-stepping")
-            self.log.detours += 1
-            self._end_wait(now)
-            self._moving_plan, self._detour_pending = ("evade", threat), True
-            self._need_plan.set()
+            self._side_step(threat, now, "the vehicle")
         elif self._waiting_since is None:
             self._waiting_since = now
             self.log.waits += 1
@@ -1474,10 +1469,12 @@ class Flight:
             return
         r, margin = self.config.robot_radius_m, self._moving_margin(now)
         threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S)
-        if threat is None:
-            return
-        self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the held vehicle: "
-                               f"side-stepping")
+        if threat is not None:
+            self._side_step(threat, now, "the held vehicle")
+
+    def _side_step(self, threat, now: float, what: str) -> None:
+        """Ask the planning job for a side-step out of `threat`'s way (held meanwhile)."""
+        self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at {what}: side-stepping")
         self.log.detours += 1
         self._end_wait(now)
         self._moving_plan, self._detour_pending = ("evade", threat), True
