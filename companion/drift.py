@@ -107,6 +107,15 @@ class DriftConfig:
     # 3.6 m in the map's frame for 15 s while the truth rose 1.0 m into the area's ceiling.
     height_wander_m_per_sqrt_s: float = 0.3
     max_height_uncertainty_m: float = 1.0
+    # How far the map's frame may have moved across since a voxel last returned, so that the
+    # vehicle, placed by the estimate now, stands that much nearer the surface than the map
+    # says: `across_wander_m_per_sqrt_s` x sqrt(seconds since), up to
+    # `max_across_uncertainty_m`; only once the wander has been seen (as the height band).
+    # Measured on PX4 SIH at x2 (40 flights judged at the truth, 5a13c45): the map's frame
+    # moved 0.46-0.55 m across (p95) within 5 s, 0.22 x sqrt(5 s); two trunks were hit that
+    # the vehicle had stood or crawled beside, out of the camera's view, for seconds.
+    across_wander_m_per_sqrt_s: float = 0.22
+    max_across_uncertainty_m: float = 0.3
 
 
 MIN_KEYFRAME_POINTS = 200
@@ -245,6 +254,15 @@ class EstimateDrift:
             return 0.0
         age_s = max(float(now_s) - self.ground_seen_s, 0.0)
         return float(min(c.height_wander_m_per_sqrt_s * np.sqrt(age_s), c.max_height_uncertainty_m))
+
+    def across_uncertainty_m(self, age_s) -> np.ndarray:
+        """Per age (seconds since a voxel last returned): how far the map's frame may have
+        moved across meanwhile (`DriftConfig`); zeros until the estimate has been seen to wander."""
+        age = np.maximum(np.asarray(age_s, dtype=float), 0.0)
+        if self.wander_seen_s is None:
+            return np.zeros(age.shape)
+        c = self.config
+        return np.minimum(c.across_wander_m_per_sqrt_s * np.sqrt(age), c.max_across_uncertainty_m)
 
     def _across(self, time_s: float, points: np.ndarray, normals: np.ndarray, measured: "Measured | None") -> None:
         """Lay the frame onto the keyframe in x and y, take the shift into the offset whole

@@ -47,6 +47,7 @@ from mapping.clearance_cache import ClearanceCache, compile_kernels
 from mapping.connectivity import joined, nearest_free_cell
 from mapping.raster import cell_window, free_at_radii, unseen_shadows
 from mapping.sensor_wire import DepthFrame
+from mapping.stamp_kernels import grow_across
 from planners import PlanningError, create
 from planners.postprocess import blend_start
 from planners.trajectory import Trajectory, splice, time_parametrise
@@ -501,6 +502,8 @@ class Flight:
         self._held_stalled = False  # ... and whether that hold was a stall (not a wait for a mover)
         self._last_sent = (np.zeros(3), np.zeros(3))  # the stream's last send, for `FlightLog.sent`
         self._shadowed_grid = None  # (snapshot, movers, start, grid): `_planning_grid`'s last, for one planning cycle
+        # The time (s) of map frame n at [n]: how long ago a voxel last returned (`_grown_for_wander`).
+        self._frame_times_s = np.zeros(1024)
         # Cells a plan's body would have passed unseen (`companion.blind_sweep`), costed in
         # later plans until the map knows them: flat indices into a map of `_blind_shape`
         # (memory follows how many, not the map's size); written by the planning job only.
@@ -600,6 +603,7 @@ class Flight:
         else:
             frame = self.drift.in_map(frame)
         self.map.insert_depth(frame.depth_m, frame.intrinsics, frame.T_world_camera, frame.max_range_m)
+        self._note_frame_time(self.map.frames_integrated, frame.time_s)
         with self._frames_lock:
             self._recent_frames.append(frame)
         self._mark_seen(frame)
@@ -694,7 +698,9 @@ class Flight:
         on PX4 in forest-3d)."""
         grid = self._without_movers(view.occupied_grid(), movers, view)
         reach = int(round(self.config.unseen_shadow_m / grid.resolution_m))
-        if not shadowed or reach <= 0 or not self._shadows_apply():
+        shadows = reach > 0 and self._shadows_apply()
+        wander = self.drift.wander_seen_s is not None and self.drift.config.max_across_uncertainty_m > 0
+        if not shadowed or not (shadows or wander):
             return grid
         # A planning cycle asks this of one snapshot several times (the route check, then
         # each rung of the margin ladder): the shadows are worked out once for it.
@@ -707,10 +713,49 @@ class Flight:
                              np.asarray(start) + pad)
         window = tuple(slice(a, b) for a, b in zip(lo, hi))
         occupied = grid.occupied.copy()
-        occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)
+        if shadows:
+            occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)
+        if wander:
+            occupied[window] = self._grown_for_wander(grid.occupied[window], view.last_hit_frames()[window],
+                                                      occupied[window], grid.resolution_m)
         shadowed_grid = OccupancyGrid(occupied, grid.origin_m, grid.resolution_m)
         self._shadowed_grid = (view, movers, np.asarray(start, dtype=float).copy(), shadowed_grid)
         return shadowed_grid
+
+    def _note_frame_time(self, frame_number: int, time_s: float) -> None:
+        """Record when map frame `frame_number` was taken (`_frame_times_s`)."""
+        times = self._frame_times_s
+        if frame_number >= len(times):
+            times = np.concatenate([times, np.zeros(max(len(times), frame_number + 1 - len(times)))])
+        times[frame_number] = time_s
+        self._frame_times_s = times  # (a new array is swapped in whole: plans read it meanwhile)
+
+    def _grown_for_wander(self, mapped: np.ndarray, last_hit: np.ndarray, occupied: np.ndarray,
+                          resolution_m: float) -> np.ndarray:
+        """`occupied` with every voxel of `mapped` grown across by how far the map's frame may
+        have moved since it last returned (`EstimateDrift.across_uncertainty_m`, whole cells).
+
+        Why: the vehicle is placed by the estimate now, a voxel where the estimate put it when
+        it was seen; a surface the camera has not looked at for seconds is nearer than the map
+        says by the estimate's wander since. Only in plans: the blockage check and the guard
+        measure the map as it is, or a plan made with room would be flagged as the room
+        shrinks with age. Voxels known only from a prior map (no return) are not grown."""
+        cells = np.argwhere(mapped)
+        if not len(cells):
+            return occupied
+        frames = last_hit[tuple(cells.T)]
+        cells, frames = cells[frames > 0], frames[frames > 0]
+        times = self._frame_times_s
+        latest = self.map.frames_integrated
+        frames = np.minimum(frames, min(latest, len(times) - 1))
+        age_s = times[min(latest, len(times) - 1)] - times[frames]
+        reach = np.floor(self.drift.across_uncertainty_m(age_s) / resolution_m + 1e-9).astype(np.int64)
+        grow = reach > 0
+        if not grow.any():
+            return occupied
+        out = np.ascontiguousarray(occupied).copy()
+        grow_across(out, cells[grow], reach[grow])
+        return out
 
     def _without_movers(self, grid, movers: Movers | None, view=None):
         """`grid` without the voxels tracked movers left, where they are and along their trails

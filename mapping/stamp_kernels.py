@@ -67,3 +67,32 @@ def clear_discs_not_hit_since(occupied, last_hit, origin, res, centres, radii, u
     keeps its voxels; so does one known only from a prior map (frame 0)."""
     _apply_discs(occupied, origin, float(res), centres, radii, float(half_height_m), False,
                  last_hit, np.asarray(until_frames, dtype=np.int64), True)
+
+
+@njit(cache=True, nogil=True)
+def _grow_across(occupied, cells, reach_cells):
+    nx, ny, _ = occupied.shape
+    for k in range(cells.shape[0]):
+        r = reach_cells[k]
+        i0, j0, z = cells[k, 0], cells[k, 1], cells[k, 2]
+        for di in range(-r, r + 1):
+            i = i0 + di
+            if i < 0 or i >= nx:
+                continue
+            for dj in range(-r, r + 1):
+                j = j0 + dj
+                if j < 0 or j >= ny or di * di + dj * dj > r * r:
+                    continue
+                occupied[i, j, z] = True
+
+
+def grow_across(occupied, cells, reach_cells) -> None:
+    """Mark occupied every cell of `occupied` (nx, ny, nz) in the same layer as cell
+    `cells[k]` whose centre is within `reach_cells[k]` cells of its centre: the cell
+    grown across (x, y) only. Why a loop: each cell has its own reach (how long ago it was
+    seen, `companion.drift.EstimateDrift.across_uncertainty_m`), which no one dilation does."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 3)
+    reach = np.ascontiguousarray(reach_cells, dtype=np.int64).reshape(-1)
+    if len(cells) != len(reach):
+        raise ValueError(f"{len(cells)} cells but {len(reach)} reaches")
+    _grow_across(occupied, cells, reach)

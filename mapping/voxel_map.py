@@ -444,3 +444,6 @@ def warm_up() -> None:
 
     planning_layers(vmap.occupied_grid(), 0.3, 0.5)
     warm_up_rendering()
+    from mapping.stamp_kernels import grow_across
+
+    grow_across(np.zeros((3, 3, 1), dtype=bool), [[1, 1, 0]], [1])
