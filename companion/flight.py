@@ -1890,11 +1890,12 @@ class Flight:
                 continue
             way = point + np.linspace(0.0, 1.0, max(int(np.linalg.norm(target - point) / 0.1), 1) + 1)[:, None] \
                 * (target - point)
-            near = self._obstacle_centres_near((point + target) / 2,
-                                               float(np.linalg.norm(target - point)) / 2 + keep_m + self.map.resolution_m, now)
-            if len(near) and float(guard.Clearance(near, self.map.resolution_m, lo, hi)(way).min()) < keep_m:
-                continue
-            if (self.map.state(way) == OCCUPIED).any():
+            # (mapped voxels less movers' trails: a step across the lane a mover has just left
+            # is a step out of its way, not into a wall; the area's faces come with `lo`, `hi`)
+            near = self.map.occupied_centres_near((point + target) / 2,
+                                                  float(np.linalg.norm(target - point)) / 2 + keep_m + self.map.resolution_m)
+            near = self._without_mover_trails(near, self.tracker.snapshot(now))
+            if float(guard.Clearance(near, self.map.resolution_m, lo, hi)(way).min()) < keep_m:
                 continue
             self.log.detours += 1
             self.log.events.append(f"t={now:.1f}s: moving obstacle {threat.id} is coming at the hold point: "

@@ -261,6 +261,32 @@ def test_a_hold_is_not_stepped_into_a_mapped_obstacle():
     assert p[0] < 5.0 - 0.4 - f.config.robot_radius_m, p  # aside to the west, the free side
 
 
+def test_a_hold_steps_aside_across_the_trail_another_mover_left():
+    """The voxels a mover left where it passed are no wall for a side-step either: with a block
+    to the west, the way out across the lane is east, across where mover 2 went north a few
+    seconds before (the map still holds its surface there, no return since); with the trail
+    read as a wall, the hold went up over the mover's line instead."""
+    now = 10.0
+    f, link = _flight_with_a_mover_coming_north(5.0, now)
+    f.clock.t = now
+    block = np.array([[x, y, z] for x in np.arange(3.0, 4.2, 0.05) for y in np.arange(1.5, 3.5, 0.05)
+                      for z in np.arange(0.0, 3.0, 0.05)])
+    f.map.add_prior(block)
+    east = 5.0 + 0.4 + f.config.robot_radius_m + f._moving_margin(now) + 0.3  # where the step lands
+    ring = np.array([[5.75 + 0.3 * np.cos(a), 2.5 + 0.3 * np.sin(a), z] for a in np.linspace(0, 2 * np.pi, 40)
+                     for z in np.arange(0.75, 1.3, 0.1)])
+    f.map.insert_points(ring, origin_world=[5.75, 0.5, 1.0])  # mover 2's surface, seen at map frame 1
+    for k in range(5):  # ... which went north through there, and is now well north of the hold point
+        t = now - 4.0 + 0.1 * k
+        f.tracker.update(t, [Detection(2, np.array([5.75, 2.5 + 1.5 * (t - (now - 4.0)), 1.0]), 0.3)], map_frame=1)
+    f.tracker.update(now - 0.1, [Detection(2, np.array([5.75, 8.0, 1.0]), 0.3),
+                                 Detection(1, np.array([5.0, 2.5 - 0.8 * 2.1, 1.0]), 0.4)], map_frame=2)
+    f.trajectory, f.hold_point = None, np.array([5.0, 2.5, 1.0])
+    p, _, _ = f._setpoint()
+    assert p[0] > 5.0 + 0.4 + f.config.robot_radius_m, (p, east)  # stepped east, across the trail
+    assert any("coming at the hold point" in e for e in f.log.events)
+
+
 def test_a_movers_trail_does_not_slow_the_vehicle_as_a_wall_would():
     """The voxels a mover left where it passed are no wall: the speed cap near obstacles
     must not read them as one (the vehicle crawled across a lane and was hit from the side)."""
