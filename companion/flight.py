@@ -510,7 +510,12 @@ class Flight:
         self._blind = np.zeros(0, dtype=np.int64)
         self._blind_shape: tuple | None = None
         self._blind_follow_ups = 0  # plans in a row made again for blind cells (at most BLIND_FOLLOW_UPS)
-        self._clearance_cache = ClearanceCache()  # inflation kept between plans, updated where the map changed
+        # Inflation kept between plans, updated where the map changed: one cache for the grids
+        # with unseen shadows and wander growth (`_planning_grid`, shadowed), one for the map as
+        # it is. Through one cache, each switch between the two recomputed what they differ in
+        # (forest-3d, known map, 0.1 m: 4.2 s a pair of grids against 0.5 s with two caches).
+        self._clearance_cache = ClearanceCache()
+        self._bare_clearance_cache = ClearanceCache()
         self.link_lost = False
         self.disarmed_in_flight = False  # the autopilot disarmed mid-mission (a crash, its own failsafe)
         self.offboard_left = False  # the autopilot left the OFFBOARD the companion held (`_watch_offboard`)
@@ -721,6 +726,10 @@ class Flight:
         shadowed_grid = OccupancyGrid(occupied, grid.origin_m, grid.resolution_m)
         self._shadowed_grid = (view, movers, np.asarray(start, dtype=float).copy(), shadowed_grid)
         return shadowed_grid
+
+    def _cache_for(self, shadowed: bool) -> ClearanceCache:
+        """The clearance cache for grids from `_planning_grid(..., shadowed, ...)`."""
+        return self._clearance_cache if shadowed else self._bare_clearance_cache
 
     def _note_frame_time(self, frame_number: int, time_s: float) -> None:
         """Record when map frame `frame_number` was taken (`_frame_times_s`)."""
@@ -1034,7 +1043,7 @@ class Flight:
         def make(g, at):
             return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
-                                     extra_cost=blind_cost, clearance_cache=self._clearance_cache,
+                                     extra_cost=blind_cost, clearance_cache=self._cache_for(shadowed),
                                      walls_inset_m=inset)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
@@ -1178,7 +1187,7 @@ class Flight:
             cells = [grid.cell_of(p) for p in (start, goal)]
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
             for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung],
-                                                                cache=self._clearance_cache, walls_inset_m=inset)):
+                                                                cache=self._cache_for(shadowed), walls_inset_m=inset)):
                 end = self._snapped_goal_cell(free, cells[1])
                 if end is not None and joined(free, cells[0], end, diagonal=False, snap_a_cells=snap):
                     routed.append(attempt)
@@ -2128,7 +2137,7 @@ class Flight:
         cone = gap_look.ViewCone.of_frame(self._recent_frames[-1])
         grid = self._without_movers(view.occupied_grid(), movers, view)
         bare, flyable = free_at_radii(grid, [c.robot_radius_m, c.robot_radius_m + least_margin_m],
-                                      cache=self._clearance_cache, walls_inset_m=self._walls_inset_m())
+                                      cache=self._bare_clearance_cache, walls_inset_m=self._walls_inset_m())
         goal_cell = self._snapped_goal_cell(bare, np.clip(grid.cell_of(self._goal_m()), 0, np.array(grid.shape) - 1))
         if goal_cell is None:
             return None, "the goal has no room for the bare robot"
@@ -2177,7 +2186,7 @@ class Flight:
         # tracking error's margin closed a 1.6 m window and gave a reachable goal up; the
         # configured least margin (0.1 m) gave a reachable generated window world up
         # (`trilha bench stress`, window seed 4, at bcf1423).
-        free = ~inflate(grid, c.robot_radius_m, cache=self._clearance_cache, walls_inset_m=self._walls_inset_m()).occupied
+        free = ~inflate(grid, c.robot_radius_m, cache=self._bare_clearance_cache, walls_inset_m=self._walls_inset_m()).occupied
         if not free.any():
             return "the known map leaves no room for the vehicle anywhere"
         cells = [tuple(np.clip(grid.cell_of(p), 0, np.array(grid.shape) - 1)) for p in (start, self._goal_m())]
