@@ -127,7 +127,7 @@ class ClearanceCache:
                 inner = tuple(slice(a, b) for a, b in zip(lo - pad_lo, hi - pad_lo))
                 entry.cells[tuple(slice(a, b) for a, b in zip(lo, hi))] = sub_cells[inner]
         if len(added):
-            stamp_cells(added.astype(np.int64), entry.offsets, entry.gaps, entry.cells)
+            stamp_cells(added.astype(np.int64), new, entry.offsets, entry.gaps, entry.cells)
         entry.occupied = new.copy()
         self.stats.incremental += 1
 

@@ -63,11 +63,20 @@ def _stamp_ball(x, y, z, offsets, gaps, out):
 
 
 @njit(cache=True, nogil=True)
-def stamp_cells(cells, offsets, gaps, out):
+def stamp_cells(cells, occupied, offsets, gaps, out):
     """Lower `out` round each of `cells` (int64, (n, 3)) as `stamp_clearance` does round an
-    occupied cell: the cells added to a map since `out` was stamped."""
+    occupied cell: the cells added to a map since `out` was stamped, `occupied` the map now.
+    Interior ones are skipped as there: the nearest occupied cell to a free one is always on
+    the surface, and every surface cell of the map now was stamped before or is stamped here
+    (a cell becomes surface only when a neighbour is removed, and the caller restamps round
+    removals). Grown obstacles (`companion.flight.Flight._grown_for_wander`) are mostly interior."""
+    nx, ny, nz = occupied.shape
     for i in range(cells.shape[0]):
         x, y, z = cells[i, 0], cells[i, 1], cells[i, 2]
         out[x, y, z] = 0.0
+        if (0 < x < nx - 1 and 0 < y < ny - 1 and 0 < z < nz - 1 and occupied[x - 1, y, z]
+                and occupied[x + 1, y, z] and occupied[x, y - 1, z] and occupied[x, y + 1, z]
+                and occupied[x, y, z - 1] and occupied[x, y, z + 1]):
+            continue
         _stamp_ball(x, y, z, offsets, gaps, out)
 

@@ -41,6 +41,9 @@ def test_it_matches_a_whole_grid_computation_after_additions_and_removals(seed):
         occupied[lo[0]:lo[0] + rng.integers(1, 8), lo[1]:lo[1] + 4, lo[2]:lo[2] + 5] = False
         for _ in range(rng.integers(0, 40)):
             occupied[tuple(rng.integers(0, shape))] = True
+        # and a solid box, whose added interior cells the update does not stamp
+        lo = rng.integers(0, np.array(shape) - 10)
+        occupied[lo[0]:lo[0] + rng.integers(3, 10), lo[1]:lo[1] + rng.integers(3, 10), lo[2]:lo[2] + 6] = True
         _assert_same(cache, occupied, 0.8)
     assert cache.stats.incremental >= 3, cache.stats
 
