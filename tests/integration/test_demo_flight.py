@@ -65,8 +65,14 @@ def test_demo_flies_a_two_waypoint_mission(tmp_path):
     assert out.returncode == 0, (out.stdout[-2000:], data["events"], data["error"])
     assert any("waypoint 0 reached" in e for e in data["events"])
     assert data["collisions"] == [] and data["landed"]
-    last = data["track"][-1]
-    assert abs(last[1] - 18.0) < 0.6 and abs(last[2] - 8.0) < 0.6  # landed under the last waypoint
+    # Landed under the last waypoint, or where the companion moved the landing to (a column
+    # with room for its tracking error, within `landing_search_m`; on a slow machine, whose
+    # holds grow that error, it moved 0.9 m), and said so.
+    last, spot = np.array(data["track"][-1][1:3]), np.array((data["landing_spot_m"] or [18.0, 8.0])[:2])
+    assert np.linalg.norm(last - spot) < 0.6, (last, spot)
+    moved = float(np.linalg.norm(spot - [18.0, 8.0]))
+    assert moved <= 3.0 + 0.05, spot
+    assert moved < 0.6 or any("landing: down at" in e for e in data["events"]), data["events"][-10:]
 
 
 def test_demo_refuses_a_bad_mission(tmp_path):

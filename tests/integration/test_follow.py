@@ -209,6 +209,12 @@ def test_the_companion_flies_through_leader_and_follower(tmp_path):
     assert report["collisions"] == [] and referee["collisions"] == [] and not referee["crashed"]
     assert referee["followed"] and referee["origin_enu"] == origin.tolist()
     assert report["replans"] >= 1  # it found the room's obstacles on the way: the frames were used
-    # The autopilot flew in its own frame: it landed at the goal minus the origin.
+    # The autopilot flew in its own frame: it landed at the goal minus the origin, or where the
+    # companion moved the landing to (a column with room for its tracking error, within
+    # `landing_search_m`; 0.9 and 2.75 m on a slow machine), less the map frame's offset.
     landed = np.array(autopilot["final_position"])
-    np.testing.assert_allclose(landed[:2], (world.goal - origin)[:2], atol=0.5)
+    spot = np.array(report["landing_spot_m"] or (world.goal - origin).tolist()) - np.array(report["frame_alignment"]["offset_m"])
+    np.testing.assert_allclose(landed[:2], spot[:2], atol=0.5)
+    moved = float(np.linalg.norm(spot[:2] - (world.goal - origin)[:2]))
+    assert moved <= 3.0 + 0.1, (spot, world.goal - origin)
+    assert moved < 0.5 or any("landing: down at" in e for e in report["events"]), report["events"][-10:]
