@@ -15,13 +15,15 @@ import sys
 import numpy as np
 import pytest
 
+from tests.integration.sim_speed import sim_speed
+
 
 @pytest.mark.parametrize("world,speed", [("indoor-simple-3d", 3.0), ("indoor-unstructured-3d", 2.0),
                                          ("indoor-dynamic-3d", 2.0)])
 def test_demo_flies_to_the_goal_without_collision(tmp_path, world, speed):
     report = tmp_path / "report.json"
     png = tmp_path / "flight.png"
-    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", str(speed),
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", str(sim_speed(speed)),
                           "--report", str(report), "--png", str(png)],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     assert report.exists(), out.stderr[-3000:]
@@ -41,7 +43,7 @@ def test_side_steps_an_obstacle_flying_straight_at_it(tmp_path):
     """Waiting would be hit: the sphere flies along the vehicle's path towards it."""
     world = os.path.join(os.path.dirname(__file__), "..", "data", "head-on-3d.json")
     report = tmp_path / "report.json"
-    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", "2",
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--speed", str(sim_speed(2.0)),
                           "--report", str(report), "--png", ""],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     assert report.exists(), out.stderr[-3000:]
@@ -57,7 +59,7 @@ def test_demo_flies_a_two_waypoint_mission(tmp_path):
     mission.write_text(json.dumps({"format": "trilha-mission/1", "name": "dogleg",
                                    "waypoints": [[10.0, 2.0, 1.5], [18.0, 8.0, 2.0]], "end": "land"}))
     report = tmp_path / "report.json"
-    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d", "--speed", "3",
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d", "--speed", str(sim_speed(3.0)),
                           "--mission", str(mission), "--report", str(report), "--png", ""],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     assert report.exists(), out.stderr[-3000:]
@@ -92,7 +94,7 @@ def test_the_map_frame_holds_a_wandering_height_on_the_ground(tmp_path):
     (Collisions are not asserted here: the horizontal wander is not corrected, see issue 17.)"""
     report = tmp_path / "report.json"
     out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", "indoor-simple-3d",
-                          "--speed", "3", "--estimate-error", "px4", "--seed", "1", "--report", str(report), "--png", ""],
+                          "--speed", str(sim_speed(3.0)), "--estimate-error", "px4", "--seed", "1", "--report", str(report), "--png", ""],
                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     assert report.exists(), out.stderr[-3000:]
     data = json.loads(report.read_text())

@@ -18,6 +18,7 @@ from pymavlink import mavutil
 
 from mapping import render_depth, resolve_world
 from mapping.sensor_wire import HEADER, DepthFrame, decode_payload, parse_header
+from tests.integration.sim_speed import sim_speed
 from tests.integration.sitl_process import free_port, read_report
 
 WORLD = "indoor-unstructured-3d"
@@ -46,7 +47,7 @@ def leader(tmp_path, speed=2.0):
     ports = {"mav": free_port(), "gcs": free_port()}
     report = tmp_path / "leader.json"
     proc = _start(["sitl", "--world", "none", "--response", "ideal", "--mavlink", f"udpout:127.0.0.1:{ports['mav']}",
-                   "--gcs", f"udpout:127.0.0.1:{ports['gcs']}", "--sensors", "none", "--speed", str(speed),
+                   "--gcs", f"udpout:127.0.0.1:{ports['gcs']}", "--sensors", "none", "--speed", str(sim_speed(speed)),
                    "--report", str(report)])
     try:
         yield {**ports, "leader": proc, "leader_report": report}

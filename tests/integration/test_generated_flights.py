@@ -9,6 +9,8 @@ import os
 import subprocess
 import sys
 
+from tests.integration.sim_speed import sim_speed
+
 
 def _generate(tmp_path, family: str, seed: int):
     world = tmp_path / f"{family}-{seed}.json"
@@ -20,7 +22,7 @@ def _generate(tmp_path, family: str, seed: int):
 
 def _fly(tmp_path, world, speed: float = 2.0):
     report = tmp_path / "report.json"
-    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", str(world), "--speed", str(speed),
+    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", str(world), "--speed", str(sim_speed(speed)),
                           "--report", str(report), "--png", ""],
                          capture_output=True, text=True, timeout=900, env=dict(os.environ, PYTHONWARNINGS="ignore"))
     assert report.exists(), out.stderr[-3000:]

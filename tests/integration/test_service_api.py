@@ -11,6 +11,7 @@ import time
 import urllib.error
 import urllib.request
 
+from tests.integration.sim_speed import sim_speed
 from tests.integration.sitl_process import free_port, read_report, sitl
 
 
@@ -58,7 +59,7 @@ def _fly_a_mission_to_the_far_corner(api: int) -> None:
 
 def test_service_flies_a_posted_mission(tmp_path):
     api = free_port(socket.SOCK_STREAM)
-    with sitl("indoor-simple-3d", tmp_path, speed=3.0, camera=True) as (mav_port, sensor_port, report_path):
+    with sitl("indoor-simple-3d", tmp_path, speed=sim_speed(3.0), camera=True) as (mav_port, sensor_port, report_path):
         serve = _serve(mav_port, sensor_port, api)
         try:
             _wait_status(api, lambda s: s["state"] == "idle", 60)
