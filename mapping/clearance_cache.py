@@ -5,8 +5,14 @@ cells at 0.1 m) that was 0.6-1.2 s of a 1-2 s plan on PX4, for a map of which a 
 changes a few metres round the vehicle. `ClearanceCache.clearance` gives what
 `raster.clearance_lower_bound(occupied, res, max_m)` gives, exactly, but from the last
 result it computed: it diffs the occupancy against the one it last saw, stamps the added
-cells, and recomputes only the blocks within `max_m` of removed ones (each from the
-occupied cells within reach of it, which are all that can be nearest to it).
+cells, and recomputes only the cells whose value came from a removed one, each by a search
+outwards for the nearest cell still occupied.
+
+Why not boxes round the removed cells (as before): plans grow what was seen long ago and
+shade unseen space beside obstacles in a window round the vehicle, so the grid a plan sees
+loses 5-20% of its occupied cells between plans (forest-3d with a PX4-like estimate,
+`trilha bench cycle`), all over the window. Restamping every box round them was most of the
+planning cycle (0.4-0.5 s of 0.5-0.6 s on PX4 SIH, this machine).
 """
 
 from __future__ import annotations
@@ -17,12 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scipy import ndimage
+from mapping.inflate_kernels import ball_offsets, restamp_marked, stamp_cells, stamp_clearance, unstamp_cells
 
-from mapping.inflate_kernels import ball_offsets, stamp_cells, stamp_clearance
-
-BLOCK_CELLS = 16  # the side of the blocks recomputed round removed cells
-FULL_SHARE = 0.6  # boxes to recompute (with their reach) of more of the grid than this: all of it
+FULL_SHARE = 0.6  # more cells removed than this share of those occupied: recompute all of the grid
 
 
 @dataclass
@@ -99,33 +102,15 @@ class ClearanceCache:
             return
         removed = np.argwhere(changed & entry.occupied)
         added = np.argwhere(changed & new)
-        reach = int(math.floor(entry.max_m / entry.key[2] + 1e-9)) + 1  # an offset's largest component
-        shape = np.array(new.shape)
+        if len(removed) > FULL_SHARE * max(int(np.count_nonzero(new)), 1):
+            full = self._full(entry.key, new, entry.key[2], entry.max_m)
+            entry.occupied, entry.cells = full.occupied, full.cells
+            return
         if len(removed):
-            # The cells a removed one may have been nearest to are within `reach` of it: the
-            # blocks that hold removed cells and their neighbours, recomputed box by box
-            # (each group of touching blocks as one box) from the occupancy within reach.
-            n_blocks = -(-shape // BLOCK_CELLS)
-            dirty = np.zeros(n_blocks, dtype=bool)
-            dirty[tuple((removed // BLOCK_CELLS).T)] = True
-            spread = -(-reach // BLOCK_CELLS)
-            dirty = ndimage.binary_dilation(dirty, structure=np.ones((3, 3, 3), dtype=bool), iterations=spread)
-            labels, _ = ndimage.label(dirty)
-            boxes = []
-            for box in ndimage.find_objects(labels):
-                lo = np.array([b.start for b in box]) * BLOCK_CELLS
-                hi = np.minimum(np.array([b.stop for b in box]) * BLOCK_CELLS, shape)
-                boxes.append((lo, hi, np.maximum(lo - reach, 0), np.minimum(hi + reach, shape)))
-            if sum(float(np.prod(b - a)) for _, _, a, b in boxes) > FULL_SHARE * new.size:
-                full = self._full(entry.key, new, entry.key[2], entry.max_m)
-                entry.occupied, entry.cells = full.occupied, full.cells
-                return
-            for lo, hi, pad_lo, pad_hi in boxes:
-                sub = np.ascontiguousarray(new[tuple(slice(a, b) for a, b in zip(pad_lo, pad_hi))])
-                sub_cells = np.full(sub.shape, np.inf, dtype=np.float32)
-                stamp_clearance(sub, entry.offsets, entry.gaps, sub_cells)
-                inner = tuple(slice(a, b) for a, b in zip(lo - pad_lo, hi - pad_lo))
-                entry.cells[tuple(slice(a, b) for a, b in zip(lo, hi))] = sub_cells[inner]
+            # A cell's value came from a removed cell only if it is exactly the gap to it:
+            # those are marked, then searched outwards for what is left (`restamp_marked`).
+            unstamp_cells(removed.astype(np.int64), entry.offsets, entry.gaps, entry.cells)
+            restamp_marked(new, entry.offsets, entry.gaps, entry.cells)
         if len(added):
             stamp_cells(added.astype(np.int64), new, entry.offsets, entry.gaps, entry.cells)
         entry.occupied = new.copy()

@@ -80,3 +80,51 @@ def stamp_cells(cells, occupied, offsets, gaps, out):
             continue
         _stamp_ball(x, y, z, offsets, gaps, out)
 
+
+
+@njit(cache=True, nogil=True)
+def unstamp_cells(cells, offsets, gaps, out) -> int:
+    """Mark every cell of `out` whose value may have come from one of `cells` (int64,
+    (n, 3); cells no longer occupied): those whose value is exactly the gap to one. A mark
+    is the value v kept as -(v + 1), for `restamp_marked`. The others keep a value that a
+    cell still occupied gives them. Returns how many were marked."""
+    nx, ny, nz = out.shape
+    marked = 0
+    for i in range(cells.shape[0]):
+        x, y, z = cells[i, 0], cells[i, 1], cells[i, 2]
+        for k in range(offsets.shape[0]):
+            xx = x + offsets[k, 0]
+            yy = y + offsets[k, 1]
+            zz = z + offsets[k, 2]
+            if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+                continue
+            if out[xx, yy, zz] == gaps[k]:
+                out[xx, yy, zz] = -(gaps[k] + 1.0)
+                marked += 1
+    return marked
+
+
+@njit(cache=True, nogil=True)
+def restamp_marked(occupied, offsets, gaps, out) -> None:
+    """Give every marked cell of `out` (`unstamp_cells`) its smallest gap to an occupied
+    cell (inf beyond the offsets), searched outwards from the cell in order of gap, so that
+    the first occupied one found is the nearest. The search starts at the cell's old value:
+    with cells only removed nothing is nearer (cells added since are stamped after this)."""
+    nx, ny, nz = out.shape
+    for x in range(nx):
+        for y in range(ny):
+            for z in range(nz):
+                mark = out[x, y, z]
+                if mark >= 0.0:
+                    continue
+                value = np.inf
+                for k in range(np.searchsorted(gaps, -mark - 1.0 - 1e-3), offsets.shape[0]):  # (the mark rounds)
+                    xx = x + offsets[k, 0]
+                    yy = y + offsets[k, 1]
+                    zz = z + offsets[k, 2]
+                    if xx < 0 or yy < 0 or zz < 0 or xx >= nx or yy >= ny or zz >= nz:
+                        continue
+                    if occupied[xx, yy, zz]:
+                        value = gaps[k]
+                        break
+                out[x, y, z] = value

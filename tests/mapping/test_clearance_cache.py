@@ -48,6 +48,39 @@ def test_it_matches_a_whole_grid_computation_after_additions_and_removals(seed):
     assert cache.stats.incremental >= 3, cache.stats
 
 
+def test_cells_that_only_a_removed_interior_cell_was_nearest_are_recomputed():
+    """A solid block hollowed out from inside (the map's voxels inside a grown obstacle
+    cleared, the growth kept): no removed cell was on the surface, yet the hollow's cells
+    are now clear of what is left by up to half its width."""
+    occupied = np.zeros((40, 40, 30), dtype=bool)
+    occupied[5:35, 5:35, 5:25] = True
+    cache = ClearanceCache()
+    _assert_same(cache, occupied, 0.8)
+    hollowed = occupied.copy()
+    hollowed[9:31, 9:31, 9:21] = False
+    _assert_same(cache, hollowed, 0.8)
+    assert cache.stats.incremental == 1 and cache.clearance(hollowed, RES, 0.8)[20, 20, 15] > 0.3
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_it_matches_when_growth_comes_and_goes_all_over_the_grid(seed):
+    """As plans see it in flight: each update removes a tenth of the cells scattered over
+    the grid (growth round what the camera saw again) and grows others."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    shape = (80, 60, 30)
+    core = _random_surfaces(rng, shape, n_boxes=20)
+    cache = ClearanceCache()
+    occupied = core.copy()
+    _assert_same(cache, occupied, 0.6)
+    for _ in range(4):
+        grown = ndimage.binary_dilation(core, iterations=int(rng.integers(1, 4)))
+        occupied = core | (grown & (rng.random(shape) < 0.9))
+        _assert_same(cache, occupied, 0.6)
+    assert cache.stats.incremental >= 2, cache.stats
+
+
 def test_a_smaller_radius_is_served_from_a_larger_one_with_the_same_cut_off():
     rng = np.random.default_rng(7)
     occupied = _random_surfaces(rng, (50, 40, 20))
