@@ -48,9 +48,10 @@ def register(sub) -> None:
     rp.add_argument("dir", metavar="DIR")
     rp.add_argument("--no-figures", action="store_true")
     rp.set_defaults(handler=run_report)
-    from companion import bench_compare, bench_flights, bench_inflation, bench_mapping, bench_sitl, bench_stress
+    from companion import bench_compare, bench_cycle, bench_flights, bench_inflation, bench_mapping, bench_sitl, bench_stress
 
     bench_mapping.register_into(bsub)
+    bench_cycle.register_into(bsub)
     bench_inflation.register_into(bsub)
     bench_sitl.register_into(bsub)
     bench_flights.register_into(bsub)
