@@ -24,7 +24,7 @@ from companion.cli import UserError
 FRAME_PERIOD_S = 1.0 / 15  # the SITL camera's rate, size and field (`sitl.camera.Camera`)
 CAMERA_SIZE = (320, 240)
 CAMERA_FOV_DEG = (87.0, 58.0)
-PX4_TRIES = [(0.5, True), (0.375, True), (0.25, True), (0.25, False)]  # tracking error p95 ~0.5 m (PX4 SIH)
+PX4_TRIES = [(0.5, True, True), (0.375, True, True), (0.25, True, True), (0.25, True, False), (0.25, False, False)]  # tracking error p95 ~0.5 m (PX4 SIH)
 
 
 def wander_m(count: int, period_s: float, rng: np.random.Generator) -> np.ndarray:
@@ -124,9 +124,9 @@ def cycle_times(world, poses, planner: str, plan_every: int, cycles: int, estima
         tries = flight._margins_with_a_route(start, PX4_TRIES, view=view)
         t2 = time.perf_counter()
         status = "ok"
-        for margin_m, shadowed in tries:
+        for margin_m, shadowed, en_route in tries:
             try:
-                flight._plan_sync(start, planner, view=view, margin_m=margin_m, shadowed=shadowed)
+                flight._plan_sync(start, planner, view=view, margin_m=margin_m, shadowed=shadowed, en_route=en_route)
                 break
             except PlanningError as exc:
                 status = exc.status.value
@@ -134,7 +134,7 @@ def cycle_times(world, poses, planner: str, plan_every: int, cycles: int, estima
             status = f"failed ({status})"
         t3 = time.perf_counter()
         rows.append({"frame": i + 1, "snapshot_s": t1 - t0, "route_check_s": t2 - t1, "search_s": t3 - t2,
-                     "cycle_s": t3 - t0, "rung": f"{tries[0][0]:.2f}{'' if tries[0][1] else ' bare'}",
+                     "cycle_s": t3 - t0, "rung": tries[0],
                      "status": status,
                      "full_recomputes": [c.stats.full - f for c, f in zip(caches, fulls)]})
         if progress is not None:

@@ -27,9 +27,9 @@ MISSION_FIELDS = {"bounds_min", "bounds_max", "planner", "replanner", "speed_m_s
                   "horizon_m", "takeoff_altitude_m", "unreachable_action"}
 NON_NEGATIVE = {"dynamic_margin_m", "tracking_margin_m", "seed", "max_tracking_margin_m", "tracking_correction_gain",
                 "tracking_correction_integral_gain", "guard_trip_margin_m", "unseen_shadow_m",
-                "blind_sweep_cost_per_m"}  # (0: off)
+                "blind_sweep_cost_per_m", "area_room_en_route_m"}  # (0: off)
 AT_MOST = {"tracking_correction_gain": 3.0, "tracking_correction_integral_gain": 2.0, "max_tracking_margin_m": 2.0,
-           "guard_lookahead_s": 3.0, "unseen_shadow_m": 1.0}  # beyond these the outer loop oscillates or nothing fits the margin
+           "guard_lookahead_s": 3.0, "unseen_shadow_m": 1.0, "area_room_en_route_m": 2.0}  # beyond these the outer loop oscillates or nothing fits the margin
 SHARES = {"low_battery"}  # 0..1
 EXTRA_FIELDS = {"prior_map": str}  # not FlightConfig fields: read by the service
 CHOICES = {"horizontal_correction": ("auto", "keyframes", "none")}

@@ -117,11 +117,14 @@ def _from_braked(braked_at: np.ndarray, path: np.ndarray, within_m: float = 1.5)
     return np.vstack([braked_at, path])
 
 
-def _try_text(attempt: tuple[float, bool], shadows_on: bool) -> str:
-    """A rung of the margin ladder, for events."""
-    margin_m, shadowed = attempt
-    return f"a {margin_m:.2f} m tracking margin" + \
-        (" and unseen space beside obstacles as free" if shadows_on and not shadowed else "")
+def _try_text(attempt: tuple[float, bool, bool], shadows_on: bool) -> str:
+    """A rung of the margin ladder (tracking margin, unseen shadows, en-route room), for events."""
+    margin_m, shadowed, en_route = attempt
+    if not shadows_on:
+        return f"a {margin_m:.2f} m tracking margin"
+    less = "" if en_route else " and the area's sides at their least room" if shadowed else \
+        ", the area's sides at their least room and unseen space beside obstacles as free"
+    return f"a {margin_m:.2f} m tracking margin{less}"
 
 
 def _start_step_m(swept) -> float:
@@ -221,6 +224,10 @@ class FlightConfig:
     # Kept from the operating area's sides and ceiling beyond the planning margin: they are
     # known only through the position estimate (`within_area_margin`).
     area_margin_m: float = 0.3
+    # More kept from the sides by plans that can afford it (the rungs with
+    # unseen shadows), away from the waypoints and the start: the estimate's error across,
+    # which the tracking margin does not hold (`en_route_insets`).
+    area_room_en_route_m: float = 0.5
     # The ground's height, onto which the height is corrected (`align_frames`); None: the
     # area's floor, or the take-off spot where the vehicle stood clearly below that floor
     # (a mission whose floor is a minimum height, `ground_height_m`).
@@ -422,6 +429,53 @@ def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
     return dataclasses.replace(config, bounds_min=tuple(lo), bounds_max=tuple(hi))
 
 
+EN_ROUTE_FULL_FROM_M = 1.5  # how far along a face from a waypoint the en-route room is all kept ...
+EN_ROUTE_RAMP_M = 1.5  # ... after growing to it over this much
+
+
+def en_route_insets(config: FlightConfig, keep_points, shape, origin_m, resolution_m: float):
+    """(low, high) per-axis insets of the area's faces for `mapping.raster.with_walls`: the
+    sides moved in by `area_room_en_route_m`, less near each of `keep_points` (waypoints, the
+    take-off spot), where they come no nearer the point than the robot radius, the largest
+    tracking margin and a cell; None when nothing is moved in. Each side varies along its
+    length. The floor and the ceiling stay: the height's wander has its own band
+    (`Flight._height_band_m`), and a route over a wall often needs what room there is below
+    the ceiling.
+
+    Why: PX4 SIH's estimate stands off its truth by up to 0.5-1 m across, and no camera sees
+    the area's faces (they are the bounds, not walls). A route along one, kept by the tracking
+    margin and `area_margin_m`, put the truth through it while the estimate kept the margin
+    (indoor-simple-3d, astar, seed 1, judged at the truth, f33de21: -0.16 m from the north side,
+    mid-route, 4.3 m up). A face near a goal cannot be kept further off than the goal allows;
+    elsewhere it can, whenever the map leaves the room (the fallback rung does not ask it)."""
+    room = float(config.area_room_en_route_m)
+    if room <= 0:
+        return None
+    points = np.array([p for p in keep_points if np.all(np.isfinite(p))], dtype=float).reshape(-1, 3)
+    spare = config.robot_radius_m + max(config.max_tracking_margin_m, config.tracking_margin_m) + resolution_m
+    centres = [np.asarray(origin_m, dtype=float)[a] + (np.arange(n) + 0.5) * resolution_m for a, n in enumerate(shape)]
+    lo_face = np.asarray(origin_m, dtype=float)
+    hi_face = lo_face + np.asarray(shape) * resolution_m
+
+    def kept(allowed_at_point, distance_along):
+        """The inset over the face: `room`, except within reach of the points along it."""
+        inset = np.full(distance_along.shape[1:], room)
+        for allowed, along in zip(allowed_at_point, distance_along):
+            ramp = np.clip((along - EN_ROUTE_FULL_FROM_M) / EN_ROUTE_RAMP_M, 0.0, 1.0)
+            np.minimum(inset, allowed + (room - allowed) * ramp, out=inset)
+        return inset
+
+    low, high = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    for axis in (0, 1):
+        other = 1 - axis
+        along = np.abs(centres[other][None, :] - points[:, other][:, None])  # (points, cells along the face)
+        for side, out in ((0, low), (1, high)):
+            gap = points[:, axis] - lo_face[axis] if side == 0 else hi_face[axis] - points[:, axis]
+            inset = kept(np.clip(gap - spare, 0.0, room), along)  # over the other horizontal axis
+            out[axis] = inset[:, None]  # (and the same at every height)
+    return low, high
+
+
 class Flight:
     def __init__(self, link: VehicleLink, sensors_url: str, goal_enu, config: FlightConfig, end: str = "land",
                  prior_points: np.ndarray | None = None):
@@ -522,6 +576,8 @@ class Flight:
         self._handed_over: str | None = None  # why the mission ended with nothing more commanded (`_hand_over`)
         self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
+        self._start_spot_m = np.asarray(getattr(link, "position_m", goals[0]), dtype=float).copy()
+        self._en_route_cache: tuple | None = None  # (goal, insets) of `_en_route_insets`
         self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
         self.log = FlightLog()
         if prior_points is not None and len(prior_points):
@@ -831,17 +887,31 @@ class Flight:
         elif band < 0.1:
             self._height_band_reported = False
 
-    def _walls_inset_m(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def _en_route_insets(self):
+        """`en_route_insets` for the waypoints, the goal being flown to and the take-off spot."""
+        goal = tuple(float(v) for v in self.goal)
+        cached = self._en_route_cache
+        if cached is None or cached[0] != goal:
+            insets = en_route_insets(self.config, [*self.waypoints, self.goal, self._start_spot_m],
+                                     self.map.shape, self.map.origin_m, self.config.resolution_m)
+            self._en_route_cache = cached = (goal, insets)
+        return cached[1]
+
+    def _walls_inset_m(self, en_route: bool = False):
         """How far inside the map's grid the area's faces are now (`_area_m`), for
-        `mapping.raster.with_walls`; None where they are the grid's."""
+        `mapping.raster.with_walls`; None where they are the grid's. With `en_route`, the
+        sides and the ceiling further in away from the waypoints (`en_route_insets`)."""
         offset = self._across_offset_m()
         band = self._height_band_m()
-        if not offset.any() and band <= 0.0:
+        extra = self._en_route_insets() if en_route else None
+        if not offset.any() and band <= 0.0 and extra is None:
             return None
         lo_in, hi_in = np.maximum(offset, 0.0), np.maximum(-offset, 0.0)
         lo_in[2] += band
         hi_in[2] += band
-        return lo_in, hi_in
+        if extra is None:
+            return lo_in, hi_in
+        return [lo_in[a] + extra[0][a] for a in range(3)], [hi_in[a] + extra[1][a] for a in range(3)]
 
     def _goal_m(self) -> np.ndarray:
         """The waypoint being flown to, in the map's frame: carried by the correction across,
@@ -1000,7 +1070,7 @@ class Flight:
     def _plan_sync(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
                    view=None, margin_m: float | None = None, shadowed: bool = True,
-                   goal_m: np.ndarray | None = None) -> "PlannedPath":
+                   goal_m: np.ndarray | None = None, en_route: bool | None = None) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -1020,6 +1090,8 @@ class Flight:
         `margin_m`: the tracking margin to plan with (default: the flown trajectory's).
         `shadowed`: unseen space beside mapped obstacles counts as occupied (`unseen_shadow_m`).
         `goal_m`: where to plan to instead of the waypoint (a gap look's viewpoint).
+        `en_route`: keep the en-route room from the area's sides (`en_route_insets`; default:
+        when `shadowed`).
         """
         c = self.config
         view = view or self.map
@@ -1038,7 +1110,8 @@ class Flight:
             blind = self._blind_sweep_cost(view, radius, start)
             if blind is not None:
                 blind_cost = blind if blind_cost is None else blind_cost + blind
-        goal, inset = (self._goal_m() if goal_m is None else goal_m), self._walls_inset_m()
+        goal = self._goal_m() if goal_m is None else goal_m
+        inset = self._walls_inset_m(en_route=(shadowed if en_route is None else en_route) and self._shadows_apply())
 
         def make(g, at):
             return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
@@ -1161,10 +1234,11 @@ class Flight:
         end = int(np.searchsorted(s, stop_m))
         return pts[:end + 1]
 
-    def _margins_with_a_route(self, start: np.ndarray, tries: list[tuple[float, bool]], swept=(),
+    def _margins_with_a_route(self, start: np.ndarray, tries: list[tuple[float, bool, bool]], swept=(),
                               movers: Movers | None = None, view=None,
-                              goal_m: np.ndarray | None = None) -> list[tuple[float, bool]]:
-        """Those of `tries` (tracking margin, with unseen shadows or not) at which the map,
+                              goal_m: np.ndarray | None = None) -> list[tuple[float, bool, bool]]:
+        """Those of `tries` (tracking margin, with unseen shadows or not, with the en-route
+        room from the area's sides or not) at which the map,
         as the planner will see it, joins `start` to the goal over face neighbours, in their
         order; the last one alone when none does, for the planner to fail on and the caller
         to report.
@@ -1175,18 +1249,19 @@ class Flight:
         c = self.config
         view = view or self.map
         snap = int(math.ceil(_start_step_m(swept) / view.resolution_m))  # as `_plan_sync` steps out
-        goal, inset = (self._goal_m() if goal_m is None else goal_m), self._walls_inset_m()
-        routed: list[tuple[float, bool]] = []
+        goal = self._goal_m() if goal_m is None else goal_m
+        routed: list[tuple[float, bool, bool]] = []
         # Grid by grid in the order tried (with unseen shadows, then without), and only as
         # far as a route is found: each grid is a clearance computation and labellings.
-        for shadowed in dict.fromkeys(s for _, s in tries):
+        for shadowed, en_route in dict.fromkeys((t[1], t[2]) for t in tries):
             grid = self._planning_grid(view, movers, shadowed, start)
             if swept:
                 grid = with_moving_obstacles(grid, swept)
-            rung = [t for t in tries if t[1] == shadowed]
+            rung = [t for t in tries if (t[1], t[2]) == (shadowed, en_route)]
             cells = [grid.cell_of(p) for p in (start, goal)]
+            inset = self._walls_inset_m(en_route=en_route and self._shadows_apply())
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
-            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + m for m, _ in rung],
+            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + t[0] for t in rung],
                                                                 cache=self._cache_for(shadowed), walls_inset_m=inset)):
                 end = self._snapped_goal_cell(free, cells[1])
                 if end is not None and joined(free, cells[0], end, diagonal=False, snap_a_cells=snap):
@@ -1272,11 +1347,13 @@ class Flight:
                 movers = self.tracker.snapshot(now)
                 least = self._least_margin_m(now)
                 # Too tight for the margin the vehicle's tracking asks for: halfway down, then
-                # the least margin, rather than not at all (the guard still watches); the
-                # last try takes unseen space beside obstacles as free.
+                # the least margin, rather than not at all (the guard still watches); then
+                # the area's sides at their least room; the last try takes unseen space
+                # beside obstacles as free.
                 shadowed = self._shadows_apply()
                 margins = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
-                tries = [(m, shadowed) for m in margins] + ([(least, False)] if shadowed else [])
+                tries = [(m, shadowed, shadowed) for m in margins] + \
+                    ([(least, True, False), (least, False, False)] if shadowed else [])
                 t_route = time.perf_counter()
                 if len(tries) > 1 and not len(evade):
                     routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,
@@ -1286,10 +1363,11 @@ class Flight:
                                                f"planning with {_try_text(routed[0], shadowed)}")
                     tries = routed
                 t_search = time.perf_counter()
-                for i, (tried, shadow) in enumerate(tries):
+                for i, (tried, shadow, en_route) in enumerate(tries):
                     try:
                         planned = await asyncio.to_thread(self._plan_sync, start, name, swept, evade,
-                                                          movers, heading, runout, view, tried, shadow, target)
+                                                          movers, heading, runout, view, tried, shadow, target,
+                                                          en_route)
                         planned_margin_m, planned_shadowed = tried, shadow
                         break
                     except PlanningError as exc:

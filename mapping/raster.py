@@ -234,19 +234,31 @@ def bounds_clearance(shape: tuple[int, ...], resolution_m: float) -> np.ndarray:
 
 def with_walls(clearance: np.ndarray, resolution_m: float, inset_m=None) -> np.ndarray:
     """`clearance` (changed in place and returned) no more than the distance to the grid's
-    faces, or, with `inset_m` = (low, high) (metres per axis, >= 0), to faces that far inside
-    the grid's: an operating area whose place in the grid moves (`companion.drift`: sides
-    known in the autopilot's frame, held in the map's)."""
-    lo_in = np.zeros(clearance.ndim) if inset_m is None else np.maximum(np.asarray(inset_m[0], dtype=float), 0.0)
-    hi_in = np.zeros(clearance.ndim) if inset_m is None else np.maximum(np.asarray(inset_m[1], dtype=float), 0.0)
+    faces, or, with `inset_m` = (low, high), to faces moved that far inside the grid's (metres,
+    >= 0): an operating area whose place in the grid moves (`companion.drift`: sides known in
+    the autopilot's frame, held in the map's). Per axis, an inset is one number or an array
+    over the other axes (their shape, or broadcastable to it): a face moved in by more in some
+    places than in others (`companion.flight`: more room from the sides kept away from the
+    waypoints)."""
+    ndim = clearance.ndim
     for axis, n in enumerate(clearance.shape):
-        index = np.arange(n)
-        gap = np.minimum(index * resolution_m - lo_in[axis], (n - 1 - index) * resolution_m - hi_in[axis])
-        gap = np.maximum(gap, 0.0)
-        view = [None] * clearance.ndim
-        view[axis] = slice(None)
-        np.minimum(clearance, gap[tuple(view)], out=clearance)
+        at = (np.arange(n) * resolution_m).reshape([n if a == axis else 1 for a in range(ndim)])
+        lo_in, hi_in = (_face_inset(inset_m, side, axis, ndim) for side in (0, 1))
+        gap = np.maximum(np.minimum(at - lo_in, (n - 1) * resolution_m - at - hi_in), 0.0)
+        np.minimum(clearance, gap, out=clearance)
     return clearance
+
+
+def _face_inset(inset_m, side: int, axis: int, ndim: int):
+    """The inset of one face for `with_walls`: 0.0, a number, or an array over the other axes
+    given the face's own axis back (length 1), so that it broadcasts along it."""
+    if inset_m is None:
+        return 0.0
+    value = inset_m[side][axis]
+    if np.ndim(value) == 0:
+        return max(float(value), 0.0)
+    return np.expand_dims(np.maximum(np.asarray(value, dtype=float), 0.0), axis) if np.ndim(value) == ndim - 1 \
+        else np.maximum(np.asarray(value, dtype=float), 0.0)
 
 
 def planning_layers(

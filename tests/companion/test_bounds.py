@@ -277,3 +277,40 @@ def test_floor_and_ceiling_move_in_while_the_height_is_unseen_and_plans_and_the_
     link.velocity_m_s = np.array([0.0, 0.0, 0.1])
     f._guard(f.clock.now())
     assert f._guard_hold is not None and f._guard_hold[2] <= 3.0 - cap - f.config.robot_radius_m, f._guard_hold
+
+
+def test_plans_that_can_afford_it_keep_more_room_from_the_sides_away_from_the_waypoints():
+    """The area's faces are known only through the estimate: the rungs that can afford it keep
+    `area_room_en_route_m` more from the sides, except near the waypoints and
+    the start, where a face comes no nearer than the largest margin allows."""
+    f, _ = make_flight(area_room_en_route_m=0.5)  # area 10 x 5 x 3, start (1, 1, 1)-ish, goal (9, 1, 1)
+    low, high = f._en_route_insets()
+    res = f.config.resolution_m
+    north = high[1][:, 0]  # the high-y face along x
+    assert north[int(5.0 / res)] == 0.5, "mid-route, the whole room"
+    assert high[1].shape == (f.map.shape[0], 1) and low[0].shape == (f.map.shape[1], 1)
+    south = low[1][:, 0]  # the goal (9, 1) is 1 m from the south face: kept free at the largest margin
+    spare = f.config.robot_radius_m + f.config.max_tracking_margin_m + res
+    assert south[int(9.05 / res)] <= max(1.0 - spare, 0.0) + 1e-9 and south[int(5.0 / res)] == 0.5
+    assert low[2] == 0.0 and high[2] == 0.0, "the floor and the ceiling have their own band"
+    # the plan in the conservative rung keeps the room, the fallback rung does not ask it
+    f.goal = np.array([9.0, 4.4, 1.0])  # start and goal both by the north face: straight along it ...
+    wide = f._plan_sync(np.array([1.0, 4.4, 1.0]), "astar", margin_m=0.1, shadowed=True).path
+    narrow = f._plan_sync(np.array([1.0, 4.4, 1.0]), "astar", margin_m=0.1, shadowed=False).path
+    mid = lambda p: p[(p[:, 0] > 4.0) & (p[:, 0] < 6.0)]  # noqa: E731
+    assert mid(wide)[:, 1].max() <= 5.0 - 0.5 - f.config.robot_radius_m - 0.1 + res
+    assert mid(narrow)[:, 1].min() > 4.3, "... unless the rung keeps the room"
+
+
+def test_a_way_past_a_wall_by_a_side_is_flown_with_the_side_at_its_least_room_not_without_shadows():
+    """The en-route room may close a gap between a wall and a side (a switchback's turn):
+    the ladder then drops the room before it drops the unseen shadows."""
+    f, _ = make_flight(area_room_en_route_m=0.5)
+    ys, zs = np.meshgrid(np.arange(0.0, 3.6, 0.05), np.arange(0.0, 3.0, 0.05), indexing="ij")
+    f.map.add_prior(np.column_stack([np.full(ys.size, 5.0), ys.ravel(), zs.ravel()]))  # open 3.6-5 m
+    f.map.has_prior = False  # as if the camera had seen it: shadows count
+    start, f.goal = np.array([1.0, 2.0, 1.5]), np.array([9.0, 2.0, 1.5])
+    tries = [(0.1, True, True), (0.1, True, False), (0.1, False, False)]
+    assert f._margins_with_a_route(start, tries) == [(0.1, True, False)]
+    path = f._plan_sync(start, "astar", margin_m=0.1, shadowed=True, en_route=False).path
+    assert path[:, 1].max() > 3.6 + f.config.robot_radius_m  # round the wall's end, by the side

@@ -491,11 +491,12 @@ def test_margins_that_close_the_way_are_skipped_before_any_planner_runs():
     _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.4)  # open at 0.1 and 0.25 m, shut at 0.5 m (voxels cost ~0.15 m)
     start = np.array([1.0, 2.5, 1.5])
     f.goal = np.array([9.0, 2.5, 1.5])
-    assert f._margins_with_a_route(start, [(0.5, False), (0.25, False), (0.1, False)]) == [(0.25, False), (0.1, False)]
+    tries = [(0.5, False, False), (0.25, False, False), (0.1, False, False)]
+    assert f._margins_with_a_route(start, tries) == tries[1:]
     f2, _ = make_flight()
     f2.goal = f.goal
     _wall_with_a_hole(f2, 5.0, hole_half_m=0.0)
-    assert f2._margins_with_a_route(start, [(0.5, False), (0.25, False), (0.1, False)]) == [(0.1, False)]  # none: the last, to fail on
+    assert f2._margins_with_a_route(start, tries) == tries[-1:]  # none: the last, to fail on
 
 
 def test_a_plan_is_asked_only_at_margins_the_map_leaves_a_route_for(monkeypatch):
@@ -601,12 +602,12 @@ def test_a_goal_reachable_only_through_unseen_shadows_is_still_planned_for():
     assert not occupied.any()
     start = np.array([1.0, 2.5, 1.5])
     f.goal = np.array([9.0, 2.5, 1.5])
-    tries = [(0.1, True), (0.1, False)]
+    tries = [(0.1, True, True), (0.1, False, False)]
     _wall_with_a_hole(f, 5.0, hole_half_m=radius + 0.25)
     f.map.has_prior = False  # as if the camera had seen the wall (its hole unobserved): shadows count
-    assert f._margins_with_a_route(start, tries) == [(0.1, False)]
+    assert f._margins_with_a_route(start, tries) == [(0.1, False, False)]
     f.goal = np.array([1.0, 4.0, 1.5])  # on this side: the shadows leave a route
-    assert f._margins_with_a_route(start, tries) == [(0.1, True)]  # (and no grid without them is needed)
+    assert f._margins_with_a_route(start, tries) == [(0.1, True, True)]  # (and no grid without them is needed)
 
 
 def test_a_mover_passing_the_trajectory_within_the_vehicles_tracking_error_is_waited_for():
