@@ -44,8 +44,8 @@ from companion.tracking_error import MOVING_ABOVE_M_S, SetpointCorrector, Tracki
 from companion.vehicle_link import VehicleLink, yaw_towards_deg
 from mapping import OCCUPIED, UNKNOWN, Intrinsics, OccupancyGrid, VoxelMap, inflate, look_at
 from mapping.clearance_cache import ClearanceCache, compile_kernels
-from mapping.connectivity import joined, nearest_free_cell
-from mapping.raster import cell_window, free_at_radii, unseen_shadows
+from mapping.connectivity import joined, nearest_free_cell, widest_joined
+from mapping.raster import cell_window, free_at_radii, free_levels, unseen_shadows
 from mapping.sensor_wire import DepthFrame
 from mapping.stamp_kernels import grow_across
 from planners import PlanningError, create
@@ -1252,7 +1252,8 @@ class Flight:
         goal = self._goal_m() if goal_m is None else goal_m
         routed: list[tuple[float, bool, bool]] = []
         # Grid by grid in the order tried (with unseen shadows, then without), and only as
-        # far as a route is found: each grid is a clearance computation and labellings.
+        # far as a route is found: each grid is a clearance computation and one search,
+        # widest-first, that answers all of its rungs (`widest_joined`).
         for shadowed, en_route in dict.fromkeys((t[1], t[2]) for t in tries):
             grid = self._planning_grid(view, movers, shadowed, start)
             if swept:
@@ -1260,12 +1261,13 @@ class Flight:
             rung = [t for t in tries if (t[1], t[2]) == (shadowed, en_route)]
             cells = [grid.cell_of(p) for p in (start, goal)]
             inset = self._walls_inset_m(en_route=en_route and self._shadows_apply())
+            radii = [c.robot_radius_m + t[0] for t in rung]
+            levels = free_levels(grid, radii, cache=self._cache_for(shadowed), walls_inset_m=inset)
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
-            for attempt, free in zip(rung, free_at_radii(grid, [c.robot_radius_m + t[0] for t in rung],
-                                                                cache=self._cache_for(shadowed), walls_inset_m=inset)):
-                end = self._snapped_goal_cell(free, cells[1])
-                if end is not None and joined(free, cells[0], end, diagonal=False, snap_a_cells=snap):
-                    routed.append(attempt)
+            best = widest_joined(levels, cells[0], cells[1], snap_a_cells=snap, b_ball_cells=self._goal_snap_cells())
+            if best:
+                widest_m = sorted(radii)[best - 1]
+                routed += [t for t, r in zip(rung, radii) if r <= widest_m + 1e-12]
             if routed:
                 break
         return routed or tries[-1:]
@@ -2499,6 +2501,9 @@ class Flight:
         grid = with_moving_obstacles(grid, swept=[(np.array([target]), 0.3)], clear=[(target, 0.1)],
                                      trail=[(eye, 0.1, 1)], last_hit=scratch.last_hit_frames())
         start, goal = lo + size * [0.15, 0.5, 0.5], lo + size * [0.9, 0.5, 0.5]
+        free = ~grid.occupied
+        widest_joined(free.astype(np.uint8), grid.cell_of(start), grid.cell_of(goal), 1, 1)  # the route check's
+        joined(free, grid.cell_of(start), grid.cell_of(goal), diagonal=True)  # and the sealed-off check's
         for name in dict.fromkeys(n for n in (c.planner, c.replanner, c.fallback_planner) if n):
             problem = problem_from_grid(grid, start, goal, min(self._planning_radius_m(), 0.2), c.risk_zone_m,
                                         seed=0, time_limit_s=0.5, walls=False)  # (a scratch area: room to go round)

@@ -170,3 +170,92 @@ def descent(steps: np.ndarray, cell, max_cells: int) -> np.ndarray:
         here = down[int(np.argmin(np.abs(down - here).sum(axis=1)))]
         way.append(here.copy())
     return np.array(way, dtype=np.int64)
+
+
+def widest_joined(levels: np.ndarray, a_cell, b_cell, snap_a_cells: int = 0, b_ball_cells: int = 0) -> int:
+    """The highest level L at which free cells join `a_cell` to `b_cell` over face
+    neighbours, where `levels` (uint8) gives per cell how many rungs of a ladder it is free
+    at (0: at none; free at rung j means free at every rung below it, as a cell free for a
+    larger robot is free for a smaller one). The way may start at any cell within
+    `snap_a_cells` (a cube) of `a_cell` and end at any within `b_ball_cells` (a ball) of
+    `b_cell`. 0 when no way joins them at any level.
+
+    Why: a flight asks which margins of its ladder leave a route (`companion.flight`), and
+    asking each rung with `joined` searched the whole reachable component once per rung
+    that had none, the planning cycle's main cost on PX4. Searched widest-first (a bucket
+    per level, each cell settled when first reached), one pass answers every rung."""
+    grid = np.ascontiguousarray(levels if levels.ndim == 3 else levels[..., None], dtype=np.uint8)
+    shape = np.array(grid.shape)
+    a = np.clip(np.asarray((tuple(int(i) for i in a_cell) + (0,))[:3], dtype=np.int64), 0, shape - 1)
+    b = np.clip(np.asarray((tuple(int(i) for i in b_cell) + (0,))[:3], dtype=np.int64), 0, shape - 1)
+    flat = levels.ndim != 3
+    return int(_widest(grid, a, b, int(snap_a_cells), int(b_ball_cells), _moves(False), flat))
+
+
+@njit(cache=True, nogil=True)
+def _widest(levels, a, b, snap, ball, moves, flat):
+    """Highest level first; within a level, nearest the goal first (Manhattan distance, as
+    `_reach`): a level that has a way finds it after a small part of the grid."""
+    nx, ny, nz = levels.shape
+    n = nx * ny * nz
+    top = 0
+    for v in levels.ravel():
+        if v > top:
+            top = v
+    if top == 0:
+        return 0
+    far = nx + ny + nz
+    best = np.zeros(n, dtype=np.uint8)  # 0: not reached; else the level it was reached at
+    follow = np.empty(n, dtype=np.int64)
+    head = np.full((top + 1, far + 1), -1, dtype=np.int64)
+    lowest = np.full(top + 1, far + 1, dtype=np.int64)  # per level, the least distance queued
+    zs = 0 if flat else snap
+    for x in range(max(a[0] - snap, 0), min(a[0] + snap, nx - 1) + 1):
+        for y in range(max(a[1] - snap, 0), min(a[1] + snap, ny - 1) + 1):
+            for z in range(max(a[2] - zs, 0), min(a[2] + zs, nz - 1) + 1):
+                v = levels[x, y, z]
+                if v == 0:
+                    continue
+                k = (x * ny + y) * nz + z
+                d = abs(x - b[0]) + abs(y - b[1]) + abs(z - b[2])
+                best[k] = v
+                follow[k] = head[v, d]
+                head[v, d] = k
+                if d < lowest[v]:
+                    lowest[v] = d
+    ball2 = ball * ball
+    level = top
+    while level > 0:
+        while lowest[level] <= far and head[level, lowest[level]] == -1:
+            lowest[level] += 1
+        if lowest[level] > far:
+            level -= 1
+            continue
+        c = head[level, lowest[level]]
+        head[level, lowest[level]] = follow[c]
+        x = c // (ny * nz)
+        y = (c // nz) % ny
+        z = c % nz
+        # Each cell is settled when reached, and levels come off the queue highest first:
+        # the first cell of the goal's ball to come off has the best level any will.
+        if (x - b[0]) ** 2 + (y - b[1]) ** 2 + (z - b[2]) ** 2 <= ball2:
+            return level
+        for m in range(moves.shape[0]):
+            xx, yy, zz = x + moves[m, 0], y + moves[m, 1], z + moves[m, 2]
+            if xx < 0 or xx >= nx or yy < 0 or yy >= ny or zz < 0 or zz >= nz:
+                continue
+            v = levels[xx, yy, zz]
+            if v == 0:
+                continue
+            k = (xx * ny + yy) * nz + zz
+            if best[k]:
+                continue
+            if v > level:
+                v = level
+            d = abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2])
+            best[k] = v
+            follow[k] = head[v, d]
+            head[v, d] = k
+            if d < lowest[v]:
+                lowest[v] = d
+    return 0

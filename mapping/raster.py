@@ -172,6 +172,24 @@ def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None,
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
 
 
+def free_levels(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None, walls_inset_m=None) -> np.ndarray:
+    """Per cell, at how many of `radii_m` the robot's centre may be there (uint8): a cell
+    free at a radius is free at every smaller one, so level >= k means free at the k
+    smallest. For `mapping.connectivity.widest_joined`; one clearance computation, as
+    `free_at_radii`."""
+    radii = sorted(float(r) for r in radii_m)
+    levels = np.zeros(grid.occupied.shape, dtype=np.uint8)
+    if not radii:
+        return levels
+    clearance = _clearance(grid, radii[-1] + 1e-6, cache)
+    if walls:
+        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
+    clearance[grid.occupied] = -np.inf
+    for r in radii:
+        levels += clearance > r + 1e-9
+    return levels
+
+
 def cell_window(origin_m, resolution_m: float, shape, lo_m, hi_m) -> tuple[np.ndarray, np.ndarray]:
     """The cells (first, one past the last, per axis) of a grid at `origin_m` with cells of
     `resolution_m` and `shape` that the box `lo_m`..`hi_m` touches, clipped to the grid

@@ -80,3 +80,50 @@ def test_steps_from_count_breadth_first_and_descent_walks_back_to_the_source():
     assert all(free[tuple(c)] for c in way) and any(tuple(c) == (5, 7, 0) for c in way)  # through the gap
     assert (np.abs(np.diff(way, axis=0)).max(axis=1) == 1).all()
     assert (steps_from(free, (5, 0, 0)) == -1).all()  # from a blocked cell: nothing reached
+
+
+def test_the_widest_search_answers_every_rung_as_one_search_per_rung_does():
+    """`widest_joined` over a ladder's levels gives the highest rung at which `joined` (face
+    neighbours, the start snapped within a cube, the goal within a ball) finds a way."""
+    from mapping.connectivity import nearest_free_cell, widest_joined
+    from mapping.raster import OccupancyGrid, free_at_radii, free_levels
+
+    rng = np.random.default_rng(0)
+    seen = set()
+    for trial in range(120):
+        shape = (40, 30, 12)
+        occupied = np.zeros(shape, dtype=bool)
+        for _ in range(rng.integers(5, 40)):
+            lo = rng.integers(0, np.array(shape) - 2)
+            hi = np.minimum(lo + rng.integers(1, 10, size=3), shape)
+            occupied[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
+        grid = OccupancyGrid(occupied, np.zeros(3), 0.1)
+        radii = [0.3, 0.1, 0.2]  # (in any order)
+        frees = free_at_radii(grid, sorted(radii))
+        candidates = np.argwhere(frees[0] | (rng.random(shape) < 0.02))
+        a, b = (tuple(candidates[rng.integers(len(candidates))]) for _ in range(2))
+        snap, ball = (0, 0) if trial % 2 else (2, 1)
+        rung_by_rung = 0
+        for k, free in enumerate(frees):
+            end = nearest_free_cell(free, b, ball, ball=True)
+            if end is not None and joined(free, a, end, diagonal=False, snap_a_cells=snap):
+                rung_by_rung = k + 1
+        widest = widest_joined(free_levels(grid, radii), a, b, snap_a_cells=snap, b_ball_cells=ball)
+        assert widest == rung_by_rung, (trial, a, b)
+        seen.add(widest)
+    assert seen == {0, 1, 2, 3}, "every answer came up"
+
+
+def test_a_slot_that_only_the_smaller_robots_pass_is_their_level():
+    from mapping.connectivity import widest_joined
+    from mapping.raster import OccupancyGrid, free_levels
+
+    occupied = np.zeros((40, 20, 20), dtype=bool)
+    occupied[20, :, :] = True
+    occupied[20, 6:14, 6:14] = False  # a 0.8 m square hole: 0.3 m clear at its middle (a cell's lower bound)
+    levels = free_levels(OccupancyGrid(occupied, np.zeros(3), 0.1), [0.05, 0.2, 0.35], walls=False)
+    assert widest_joined(levels, (5, 10, 10), (35, 10, 10)) == 2
+    assert widest_joined(levels, (5, 10, 10), (10, 10, 10)) == 3  # on this side, every rung
+    occupied[20, 6:14, 6:14] = True
+    levels = free_levels(OccupancyGrid(occupied, np.zeros(3), 0.1), [0.05, 0.2, 0.35], walls=False)
+    assert widest_joined(levels, (5, 10, 10), (35, 10, 10)) == 0
