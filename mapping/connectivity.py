@@ -216,13 +216,8 @@ def _widest(levels, a, b, snap, ball, moves, flat):
                 v = levels[x, y, z]
                 if v == 0:
                     continue
-                k = (x * ny + y) * nz + z
-                d = abs(x - b[0]) + abs(y - b[1]) + abs(z - b[2])
-                best[k] = v
-                follow[k] = head[v, d]
-                head[v, d] = k
-                if d < lowest[v]:
-                    lowest[v] = d
+                _queue((x * ny + y) * nz + z, v, abs(x - b[0]) + abs(y - b[1]) + abs(z - b[2]),
+                       best, follow, head, lowest)
     ball2 = ball * ball
     level = top
     while level > 0:
@@ -250,12 +245,15 @@ def _widest(levels, a, b, snap, ball, moves, flat):
             k = (xx * ny + yy) * nz + zz
             if best[k]:
                 continue
-            if v > level:
-                v = level
-            d = abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2])
-            best[k] = v
-            follow[k] = head[v, d]
-            head[v, d] = k
-            if d < lowest[v]:
-                lowest[v] = d
+            _queue(k, min(v, level), abs(xx - b[0]) + abs(yy - b[1]) + abs(zz - b[2]), best, follow, head, lowest)
     return 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _queue(k, level, distance, best, follow, head, lowest):
+    """Settle cell `k` at `level` and queue it in that level's bucket for `distance`."""
+    best[k] = level
+    follow[k] = head[level, distance]
+    head[level, distance] = k
+    if distance < lowest[level]:
+        lowest[level] = distance
