@@ -1567,7 +1567,8 @@ class Flight:
             if self._waiting_since is not None:
                 self.log.waited_s += now - self._waiting_since
                 if self._waiting_for in self.tracker.tracks or not self.config.look_along_lanes:
-                    self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing")
+                    self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing"
+                                           f"{self._track_text(self.tracker.tracks[self._waiting_for], now)}")
                 else:
                     # Out of view is not passed: it went where the camera does not look, and
                     # may be coming still. Its lane is looked along again before crossing.
@@ -1594,6 +1595,16 @@ class Flight:
             self._moving_plan, self._detour_pending = ("avoid", track), True
             self._need_plan.set()
         return True  # hold the trajectory (`_held`)
+
+    @staticmethod
+    def _track_text(track, now: float) -> str:
+        """Where a track was last seen, how long ago and how it moved then, for an event: the
+        give-way decisions are judged afterwards by it (a mover called passed came back from a
+        bounce off a side, on PX4, twice in 12 flights)."""
+        seen_s, at = track.history[-1]
+        v = track.velocity_m_s
+        return (f" (last seen {now - seen_s:.1f} s ago at {np.round(at, 2).tolist()}, "
+                f"moving {np.round(v, 2).tolist()} m/s over {len(track.history)} sightings)")
 
     def _evade_while_held(self, now: float) -> None:
         """A trajectory held for a stall is not checked for conflicts along it (`_give_way`):

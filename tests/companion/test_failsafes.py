@@ -633,6 +633,24 @@ def test_a_mover_passing_the_trajectory_within_the_vehicles_tracking_error_is_wa
     assert waits(0.4)  # but not beyond 0.3 + 0.4 m for a vehicle that strays 0.4 m
 
 
+def test_a_wait_that_ends_says_where_the_mover_was_and_how_it_moved():
+    """"passed: continuing" names the track's last sighting and velocity, so that a give-way
+    decision can be judged afterwards from the report."""
+    from mapping.sensor_wire import Detection
+
+    f, _ = make_flight()
+    now = 10.0
+    f.trajectory_t0 = now
+    for k in range(5):  # a sphere well north of the path, going on north
+        t = now - 0.4 + 0.1 * k
+        f.tracker.update(t, [Detection(1, np.array([3.5, 4.0 + 0.8 * (t - now), 1.0]), 0.4)])
+    f._waiting_since, f._waiting_for = now - 2.0, 1
+    assert not f._give_way(now)
+    passed = [e for e in f.log.events if "passed: continuing" in e]
+    assert len(passed) == 1 and "last seen 0.0 s ago at [3.5, 4.0, 1.0]" in passed[0], passed
+    assert "moving [0.0, 0.8, 0.0] m/s over 5 sightings" in passed[0], passed
+
+
 def test_a_vehicle_taken_out_of_offboard_ends_the_mission_without_more_commands():
     """Its own failsafe or an operator switched the autopilot out of the OFFBOARD that the
     companion held: the companion does not take it back; it ends the mission."""
