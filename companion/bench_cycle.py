@@ -24,7 +24,7 @@ from companion.cli import UserError
 FRAME_PERIOD_S = 1.0 / 15  # the SITL camera's rate, size and field (`sitl.camera.Camera`)
 CAMERA_SIZE = (320, 240)
 CAMERA_FOV_DEG = (87.0, 58.0)
-PX4_TRIES = [(0.5, True, True), (0.375, True, True), (0.25, True, True), (0.25, True, False), (0.25, False, False)]  # tracking error p95 ~0.5 m (PX4 SIH)
+PX4_MARGINS_M = (0.5, 0.25)  # the measured and the least margin for a tracking error p95 ~0.5 m (PX4 SIH)
 
 
 def wander_m(count: int, period_s: float, rng: np.random.Generator) -> np.ndarray:
@@ -86,7 +86,7 @@ def cycle_times(world, poses, planner: str, plan_every: int, cycles: int, estima
     """Per planning cycle along `poses` (camera poses, world frame): the seconds each phase
     took and whether each clearance cache recomputed the whole grid. With `estimate_wander`,
     frames are stamped with a PX4-like estimate (`wander_m`) and the map moves as in flight."""
-    from companion.flight import Flight, FlightConfig
+    from companion.flight import Flight, FlightConfig, margin_ladder
     from mapping.depth import render_depth
     from mapping.sensor_wire import DepthFrame
     from mapping.voxel_map import warm_up
@@ -121,7 +121,7 @@ def cycle_times(world, poses, planner: str, plan_every: int, cycles: int, estima
         t0 = time.perf_counter()
         view = flight.map.snapshot()
         t1 = time.perf_counter()
-        tries = flight._margins_with_a_route(start, PX4_TRIES, view=view)
+        tries = flight._margins_with_a_route(start, margin_ladder(*PX4_MARGINS_M, True), view=view)
         t2 = time.perf_counter()
         status = "ok"
         for margin_m, shadowed, en_route in tries:

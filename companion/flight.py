@@ -127,6 +127,15 @@ def _try_text(attempt: tuple[float, bool, bool], shadows_on: bool) -> str:
     return f"a {margin_m:.2f} m tracking margin{less}"
 
 
+def margin_ladder(margin_m: float, least_m: float, shadows_on: bool) -> list[tuple[float, bool, bool]]:
+    """The rungs a plan tries, in order, as (tracking margin, unseen shadows, en-route room
+    from the area's sides): the measured margin, halfway down and the least one with both;
+    then, with shadows on, the least margin without the room, and last without the shadows."""
+    margins = [margin_m] + ([round((margin_m + least_m) / 2, 3), least_m] if margin_m > least_m else [])
+    return [(m, shadows_on, shadows_on) for m in margins] + \
+        ([(least_m, True, False), (least_m, False, False)] if shadows_on else [])
+
+
 def _start_step_m(swept) -> float:
     """How far a plan whose start inflation covers may step to a free cell (farther off a mover's sweep)."""
     return 1.5 if len(swept) else 1.0
@@ -900,10 +909,11 @@ class Flight:
     def _walls_inset_m(self, en_route: bool = False):
         """How far inside the map's grid the area's faces are now (`_area_m`), for
         `mapping.raster.with_walls`; None where they are the grid's. With `en_route`, the
-        sides and the ceiling further in away from the waypoints (`en_route_insets`)."""
+        sides further in away from the waypoints (`en_route_insets`), where unseen shadows
+        apply (a prior map is taken as complete, and its ladder has no rung without the room)."""
         offset = self._across_offset_m()
         band = self._height_band_m()
-        extra = self._en_route_insets() if en_route else None
+        extra = self._en_route_insets() if en_route and self._shadows_apply() else None
         if not offset.any() and band <= 0.0 and extra is None:
             return None
         lo_in, hi_in = np.maximum(offset, 0.0), np.maximum(-offset, 0.0)
@@ -1111,7 +1121,7 @@ class Flight:
             if blind is not None:
                 blind_cost = blind if blind_cost is None else blind_cost + blind
         goal = self._goal_m() if goal_m is None else goal_m
-        inset = self._walls_inset_m(en_route=(shadowed if en_route is None else en_route) and self._shadows_apply())
+        inset = self._walls_inset_m(en_route=shadowed if en_route is None else en_route)
 
         def make(g, at):
             return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
@@ -1260,7 +1270,7 @@ class Flight:
                 grid = with_moving_obstacles(grid, swept)
             rung = [t for t in tries if (t[1], t[2]) == (shadowed, en_route)]
             cells = [grid.cell_of(p) for p in (start, goal)]
-            inset = self._walls_inset_m(en_route=en_route and self._shadows_apply())
+            inset = self._walls_inset_m(en_route=en_route)
             radii = [c.robot_radius_m + t[0] for t in rung]
             levels = free_levels(grid, radii, cache=self._cache_for(shadowed), walls_inset_m=inset)
             # Face neighbours: a way only through diagonal squeezes is none for a voxel walk.
@@ -1353,9 +1363,7 @@ class Flight:
                 # the area's sides at their least room; the last try takes unseen space
                 # beside obstacles as free.
                 shadowed = self._shadows_apply()
-                margins = [margin] + ([round((margin + least) / 2, 3), least] if margin > least else [])
-                tries = [(m, shadowed, shadowed) for m in margins] + \
-                    ([(least, True, False), (least, False, False)] if shadowed else [])
+                tries = margin_ladder(margin, least, shadowed)
                 t_route = time.perf_counter()
                 if len(tries) > 1 and not len(evade):
                     routed = await asyncio.to_thread(self._margins_with_a_route, start, tries, swept,

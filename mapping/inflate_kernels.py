@@ -81,7 +81,6 @@ def stamp_cells(cells, occupied, offsets, gaps, out):
         _stamp_ball(x, y, z, offsets, gaps, out)
 
 
-
 @njit(cache=True, nogil=True)
 def unstamp_cells(cells, offsets, gaps, out) -> int:
     """Mark every cell of `out` whose value may have come from one of `cells` (int64,

@@ -147,14 +147,20 @@ def _risk(clearance: np.ndarray, robot_radius_m: float, risk_zone_m: float, weig
     return cost
 
 
+def _walled_clearance(grid: OccupancyGrid, radius_m: float, walls: bool, cache, walls_inset_m) -> np.ndarray:
+    """`_clearance` up to just past `radius_m`, no more than the distance to the grid's
+    (or the moved) faces when `walls`: what `inflate`, `free_at_radii` and `free_levels`
+    compare radii against."""
+    clearance = _clearance(grid, radius_m + 1e-6, cache)
+    return with_walls(clearance, grid.resolution_m, walls_inset_m) if walls else clearance
+
+
 def inflate(grid: OccupancyGrid, robot_radius_m: float, walls: bool = True, cache=None,
             walls_inset_m=None) -> OccupancyGrid:
     """Configuration-space grid: True where the robot's centre may not be (within the
     robot radius of an occupied cell or, with `walls`, of the grid's faces). `cache` and
     `walls_inset_m`: as for `planning_layers`."""
-    clearance = _clearance(grid, robot_radius_m + 1e-6, cache)
-    if walls:
-        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
+    clearance = _walled_clearance(grid, robot_radius_m, walls, cache, walls_inset_m)
     return OccupancyGrid(_blocked(clearance, grid.occupied, robot_radius_m), grid.origin_m, grid.resolution_m)
 
 
@@ -166,9 +172,7 @@ def free_at_radii(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None,
     radii = [float(r) for r in radii_m]
     if not radii:
         return []
-    clearance = _clearance(grid, max(radii) + 1e-6, cache)
-    if walls:
-        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
+    clearance = _walled_clearance(grid, max(radii), walls, cache, walls_inset_m)
     return [~_blocked(clearance, grid.occupied, r) for r in radii]
 
 
@@ -181,9 +185,7 @@ def free_levels(grid: OccupancyGrid, radii_m, walls: bool = True, cache=None, wa
     levels = np.zeros(grid.occupied.shape, dtype=np.uint8)
     if not radii:
         return levels
-    clearance = _clearance(grid, radii[-1] + 1e-6, cache)
-    if walls:
-        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
+    clearance = _walled_clearance(grid, radii[-1], walls, cache, walls_inset_m)
     clearance[grid.occupied] = -np.inf
     for r in radii:
         levels += clearance > r + 1e-9
@@ -293,9 +295,7 @@ def planning_layers(
     `walls_inset_m` = (low, high) inside them (`with_walls`).
     `cache`: a `mapping.clearance_cache.ClearanceCache` that keeps the clearance between
     calls on the same grid and updates it where the occupancy changed (same values)."""
-    clearance = _clearance(grid, robot_radius_m + max(risk_zone_m, 0.0) + 1e-6, cache)
-    if walls:
-        clearance = with_walls(clearance, grid.resolution_m, walls_inset_m)
+    clearance = _walled_clearance(grid, robot_radius_m + max(risk_zone_m, 0.0), walls, cache, walls_inset_m)
     blocked = _blocked(clearance, grid.occupied, robot_radius_m)
     cost = _risk(clearance, robot_radius_m, risk_zone_m, risk_weight)
     return PlanningLayers(OccupancyGrid(blocked, grid.origin_m, grid.resolution_m), cost)
