@@ -1574,9 +1574,13 @@ class Flight:
         if track is None:
             if self._waiting_since is not None:
                 self.log.waited_s += now - self._waiting_since
-                if self._waiting_for in self.tracker.tracks or not self.config.look_along_lanes:
+                waited = self.tracker.tracks.get(self._waiting_for)
+                if waited is not None:
                     self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} passed: continuing"
-                                           f"{self._track_text(self.tracker.tracks[self._waiting_for], now)}")
+                                           f"{self._track_text(waited, now)}")
+                elif not self.config.look_along_lanes:
+                    self.log.events.append(f"t={now:.1f}s: moving obstacle {self._waiting_for} is no longer "
+                                           f"tracked: continuing")
                 else:
                     # Out of view is not passed: it went where the camera does not look, and
                     # may be coming still. Its lane is looked along again before crossing.

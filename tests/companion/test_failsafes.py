@@ -651,6 +651,24 @@ def test_a_wait_that_ends_says_where_the_mover_was_and_how_it_moved():
     assert "moving [0.0, 0.8, 0.0] m/s over 5 sightings" in passed[0], passed
 
 
+def test_a_wait_whose_mover_is_no_longer_tracked_ends_with_an_event_not_an_error():
+    """The track waited for may be dropped (not seen where the camera would have seen it):
+    the wait ends with an event that says so, not with a lookup of the missing track."""
+    from mapping.sensor_wire import Detection
+
+    f, _ = make_flight()
+    now = 10.0
+    f.trajectory_t0 = now
+    for k in range(5):
+        t = now - 0.4 + 0.1 * k
+        f.tracker.update(t, [Detection(1, np.array([3.5, 4.0 + 0.8 * (t - now), 1.0]), 0.4)])
+    f._waiting_since, f._waiting_for = now - 2.0, 1
+    f.tracker.update(now + 3.0, [])  # not seen for 3 s, with no camera model: dropped
+    assert 1 not in f.tracker.tracks
+    assert not f._give_way(now + 3.0)
+    assert any("moving obstacle 1 is no longer tracked: continuing" in e for e in f.log.events), f.log.events
+
+
 def test_a_vehicle_taken_out_of_offboard_ends_the_mission_without_more_commands():
     """Its own failsafe or an operator switched the autopilot out of the OFFBOARD that the
     companion held: the companion does not take it back; it ends the mission."""
