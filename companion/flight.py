@@ -151,6 +151,7 @@ GUARD_SAME_POINT_M = 0.05  # a guard hold this near the vehicle holds it where i
 GUARD_STEADY_M = 0.15  # ... which is skipped while it keeps this beyond its radius ...
 GUARD_CLOSING_M = 0.05  # ... and its course comes less than this nearer anything (`Flight._hold_is_useless`)
 MOVER_OCCLUDED_M = 0.3  # a return this much nearer than a mover's near side hides it (`_mover_in_view`)
+EVASION_KEPT_S = 5.0  # a side-step out of a mover's way keeps to the side last taken for this long (`_evasion_order`)
 HOLD_THREAT_LOOKAHEAD_S = 4.0  # a hold point a mover is predicted to reach within this is left (`_step_aside`)
 GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, however tight the plan
 # The floor and ceiling move in by at most this share of the area's height (`Flight._height_band_m`);
@@ -411,24 +412,38 @@ def ground_height_m(config: FlightConfig, takeoff_z_m: float | None) -> float:
     return floor
 
 
+def face_spare_m(config: FlightConfig) -> float:
+    """How near the area's faces, moved in, may come to a waypoint or the start: the robot
+    radius, the largest tracking margin and two cells, so that a plan at any margin the
+    vehicle's tracking asks for can still end there. (Two cells: the planning grid's faces
+    stand at its outermost cells' centres, `mapping.raster.with_walls`, and a point is
+    judged by its cell's centre, each up to a half cell nearer; and the clearance must
+    exceed the radius, not equal it.)"""
+    return config.robot_radius_m + max(config.max_tracking_margin_m, config.tracking_margin_m) \
+        + 2 * config.resolution_m
+
+
 def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
     """`config` with the operating area's sides and ceiling moved in by `area_margin_m` (the
     floor stays: the camera sees the ground, and the height is corrected by it), but never
-    past a point of `keep_inside` (the waypoints, the vehicle's start) less the robot radius
-    and 0.2 m: a mission whose goal lies near a face can still reach it.
+    past a point of `keep_inside` (the waypoints, the vehicle's start) less `face_spare_m`:
+    a mission whose goal lies near a face can still reach it at every margin.
 
     Why: no camera sees the area's faces; the vehicle knows where they are only as well as
     it knows where it is, and PX4 SIH's estimate stands off its truth by 0.2-0.5 m across
     (boot offset and wander), so plans that kept the tracking margin from a face took the
     vehicle over it, by the truth (5 of 16 PX4 flights at 17e35d6, to -0.58 m; one at
-    dbfe507, 0.012 m short of it, in cruise)."""
+    dbfe507, 0.012 m short of it, in cruise). Why the spare: with the robot radius and 0.2 m,
+    a goal 1 m from two faces came 0.7 m from them, blocked at the margins of 0.45-0.5 m that
+    PX4's tracking asked for, and the vehicle replanned there for 70 s (indoor-dynamic-3d,
+    astar, at 5815442)."""
     margin = float(config.area_margin_m)
     if margin <= 0:
         return config
     lo = np.asarray(config.bounds_min, dtype=float).copy()
     hi = np.asarray(config.bounds_max, dtype=float).copy()
     points = np.array([p for p in keep_inside if np.all(np.isfinite(p))], dtype=float).reshape(-1, 3)
-    spare = config.robot_radius_m + 0.2
+    spare = face_spare_m(config)
     for axis in range(3):
         room_lo = (points[:, axis].min() - lo[axis] - spare) if len(points) else margin
         room_hi = (hi[axis] - points[:, axis].max() - spare) if len(points) else margin
@@ -442,7 +457,7 @@ EN_ROUTE_FULL_FROM_M = 1.5  # how far along a face from a waypoint the en-route 
 EN_ROUTE_RAMP_M = 1.5  # ... after growing to it over this much
 
 
-def en_route_insets(config: FlightConfig, keep_points, shape, origin_m, resolution_m: float):
+def en_route_insets(config: FlightConfig, keep_points, shape, origin_m):
     """(low, high) per-axis insets of the area's faces for `mapping.raster.with_walls`: the
     sides moved in by `area_room_en_route_m`, less near each of `keep_points` (waypoints, the
     take-off spot), where they come no nearer the point than the robot radius, the largest
@@ -461,7 +476,8 @@ def en_route_insets(config: FlightConfig, keep_points, shape, origin_m, resoluti
     if room <= 0:
         return None
     points = np.array([p for p in keep_points if np.all(np.isfinite(p))], dtype=float).reshape(-1, 3)
-    spare = config.robot_radius_m + max(config.max_tracking_margin_m, config.tracking_margin_m) + resolution_m
+    spare = face_spare_m(config)
+    resolution_m = config.resolution_m
     centres = [np.asarray(origin_m, dtype=float)[a] + (np.arange(n) + 0.5) * resolution_m for a, n in enumerate(shape)]
     lo_face = np.asarray(origin_m, dtype=float)
     hi_face = lo_face + np.asarray(shape) * resolution_m
@@ -512,6 +528,7 @@ class Flight:
         self._look = None  # [lane, began_s, yaw schedule or None]: a look along a lane before crossing it
         self._lanes_cleared: dict[int, float] = {}  # lane id -> until when a look lets the vehicle cross it
         self._moving_plan: tuple[str, object] | None = None  # ("evade" | "avoid", track) for the next plan
+        self._evaded: tuple[int, np.ndarray, float] | None = None  # (track id, step direction, when) of the last side-step
         self._detour_pending = False  # asked for until the planning job has answered it
         self._moved_goal_asked_for = None  # the trajectory a replan to a moved waypoint was asked for
         self._gap_look: gap_look.GapLook | None = None  # a look being flown to ("fly") or held ("look")
@@ -902,7 +919,7 @@ class Flight:
         cached = self._en_route_cache
         if cached is None or cached[0] != goal:
             insets = en_route_insets(self.config, [*self.waypoints, self.goal, self._start_spot_m],
-                                     self.map.shape, self.map.origin_m, self.config.resolution_m)
+                                     self.map.shape, self.map.origin_m)
             self._en_route_cache = cached = (goal, insets)
         return cached[1]
 
@@ -931,7 +948,7 @@ class Flight:
         lo, hi = self._area_m()
         # (not nearer a face than every margin a plan may keep: a goal carried to within 0.5 m
         # of one was blocked at each margin the PX4 vehicle's tracking asked for, at 81ffdfb)
-        spare = c.robot_radius_m + max(c.max_tracking_margin_m, c.tracking_margin_m) + c.resolution_m
+        spare = face_spare_m(c)
         carried = self.goal + self._across_offset_m()
         return np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
 
@@ -1345,7 +1362,7 @@ class Flight:
                 swept = self.tracker.swept(now + lead_s)
                 if kind == "evade":
                     clearance = track.radius_m + self.config.robot_radius_m + self._moving_margin(now) + 0.3
-                    evade = evasion_targets(track, start, now + lead_s, clearance)
+                    evade = evasion_targets(track, start, now + lead_s, clearance, **self._evasion_order(track, now))
             t0 = time.perf_counter()
             margin = self._measured_margin_m(now)
             target = self._gap_look.view_m if self._gap_look is not None and self._gap_look_phase == "fly" else None
@@ -1465,6 +1482,8 @@ class Flight:
                 old, old_t0 = self.trajectory, self.trajectory_t0
                 self.trajectory = splice(old, published - old_t0, now + lead_s - old_t0, traj)
                 self.trajectory_t0 = published
+            if len(evade) and len(path) > 1:  # the side taken is kept while it stays free (`_evasion_order`)
+                self._evaded = (moving[1].id, path[1] - path[0], now)
             self.hold_point = None
             self._guard_hold = None
             self._replan_asked = None
@@ -1591,8 +1610,12 @@ class Flight:
                 self._waiting_since = None
             return False
         # Waiting is only worth it if the obstacle will not come to where the vehicle waits
-        # within as long as it would wait.
-        threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=self.config.max_wait_s)
+        # within as long as it would wait: anywhere from where it is to where it stops.
+        threat = None
+        for point in self._braking_points_m():
+            threat = self.tracker.threatens(point, now, r, margin, lookahead_s=self.config.max_wait_s)
+            if threat is not None:
+                break
         if threat is not None:
             self._side_step(threat, now, "the vehicle")
         elif self._waiting_since is None:
@@ -1607,6 +1630,21 @@ class Flight:
             self._moving_plan, self._detour_pending = ("avoid", track), True
             self._need_plan.set()
         return True  # hold the trajectory (`_held`)
+
+    def _braking_points_m(self) -> list[np.ndarray]:
+        """Where the vehicle is, and points 0.2 m apart on to where it would stop from its
+        velocity now (`runway_needed_m`: braking at the acceleration limit after a latency).
+
+        Why: a wait was chosen because the spot where the vehicle was stayed clear of a mover,
+        while it was crossing the mover's lane at 0.9 m/s; it stopped 0.3 m on, in the lane
+        (PX4 SIH, indoor-dynamic-3d, astar, at 5815442)."""
+        position = np.asarray(self.link.position_m, dtype=float)
+        velocity = np.asarray(self.link.velocity_m_s, dtype=float)
+        speed = float(np.linalg.norm(velocity))
+        stop = velocity / max(speed, 1e-9) * runway_needed_m(speed, self.config.accel_m_s2) if speed > 0.05 \
+            else np.zeros(3)
+        steps = max(int(math.ceil(float(np.linalg.norm(stop)) / 0.2)), 0)
+        return [position + stop * k / steps for k in range(steps + 1)] if steps else [position]
 
     @staticmethod
     def _track_text(track, now: float) -> str:
@@ -1628,6 +1666,15 @@ class Flight:
         threat = self.tracker.threatens(self.link.position_m, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S)
         if threat is not None:
             self._side_step(threat, now, "the held vehicle")
+
+    def _evasion_order(self, track, now: float) -> dict:
+        """How `evasion_targets` orders the side-steps out of `track`'s way: soonest reached
+        from the vehicle's velocity first, the side last taken from the same track (within
+        `EVASION_KEPT_S`) before that."""
+        kept = self._evaded
+        prefer = kept[1] if kept is not None and kept[0] == track.id and now - kept[2] < EVASION_KEPT_S else None
+        return dict(velocity_m_s=np.asarray(self.link.velocity_m_s, dtype=float), accel_m_s2=self.config.accel_m_s2,
+                    prefer_direction=prefer)
 
     def _side_step(self, threat, now: float, what: str) -> None:
         """Ask the planning job for a side-step out of `threat`'s way (held meanwhile)."""
@@ -1996,7 +2043,7 @@ class Flight:
         clearance = threat.radius_m + r + margin + 0.3
         keep_m = r + self._least_margin_m(now)
         lo, hi = self._area_m()
-        for target in evasion_targets(threat, point, now, clearance):
+        for target in evasion_targets(threat, point, now, clearance, **self._evasion_order(threat, now)):
             target = np.clip(target, lo + keep_m, hi - keep_m)
             if self.tracker.threatens(target, now, r, margin, lookahead_s=HOLD_THREAT_LOOKAHEAD_S) is not None:
                 continue
@@ -2015,6 +2062,7 @@ class Flight:
                                    f"{np.round(target, 2).tolist()}")
             if self._guard_hold is not None:
                 self._guard_hold = target.copy()
+            self._evaded = (threat.id, target - point, now)
             return target
         return None
 

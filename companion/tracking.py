@@ -16,6 +16,8 @@ lasts too long turns into.
 
 from __future__ import annotations
 
+import math
+
 from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -284,12 +286,20 @@ class ObstacleTracker:
         return None
 
 
-def evasion_targets(track: Track, position_m: np.ndarray, now_s: float, clearance_m: float) -> list[np.ndarray]:
-    """Points `clearance_m` beyond the obstacle's predicted line, perpendicular to its motion.
+def evasion_targets(track: Track, position_m: np.ndarray, now_s: float, clearance_m: float,
+                    velocity_m_s: np.ndarray | None = None, accel_m_s2: float = 1.5,
+                    prefer_direction: np.ndarray | None = None) -> list[np.ndarray]:
+    """Points `clearance_m` beyond the obstacle's predicted line, perpendicular to its motion:
+    to either side, above and below; the caller keeps the first one its map says is free.
 
-    The side the vehicle already is on comes first, then the other side, then above and
-    below; the caller keeps the first one its map says is free.
-    """
+    They come soonest reached first, from `velocity_m_s` within `accel_m_s2` (`reach_time_s`),
+    except that one along `prefer_direction` (the side taken from this mover a moment ago)
+    comes first. Without a velocity, the side the vehicle is on comes first.
+
+    Why: a vehicle crossing a mover's lane at 0.9 m/s, 0.1-0.3 m past its line, was sent back
+    to "its" side, then forward, then back as the fitted velocity tilted the line, and was hit
+    1.8 s after it saw the mover (PX4 SIH, indoor-dynamic-3d, astar, at 5815442): the side its
+    momentum carries it to is reached sooner, and a side once taken is kept."""
     o = track.predict(now_s)
     u = track.velocity_m_s
     speed = float(np.linalg.norm(u))
@@ -314,4 +324,26 @@ def evasion_targets(track: Track, position_m: np.ndarray, now_s: float, clearanc
         # keep the offset across `direction`, set the one along it to the clearance
         keep = perp - direction * float(perp @ direction)
         out.append(nearest_on_line + keep + direction * clearance_m)
-    return out
+    if velocity_m_s is None and prefer_direction is None:
+        return out
+    v = np.zeros(3) if velocity_m_s is None else np.asarray(velocity_m_s, dtype=float)
+
+    def key(target):
+        step = target - position_m
+        preferred = prefer_direction is not None and float(step @ prefer_direction) > \
+            0.7 * float(np.linalg.norm(step)) * float(np.linalg.norm(prefer_direction))
+        return (not preferred, reach_time_s(step, v, accel_m_s2))
+
+    return sorted(out, key=key)  # (stable: ties keep the vehicle's own side first)
+
+
+def reach_time_s(step_m: np.ndarray, velocity_m_s: np.ndarray, accel_m_s2: float) -> float:
+    """How long a vehicle moving at `velocity_m_s` takes to cover `step_m`, accelerating at
+    `accel_m_s2` along it from the start (the velocity across the step is ignored): moving
+    the other way, it first stops."""
+    d = float(np.linalg.norm(step_m))
+    if d < 1e-9:
+        return 0.0
+    v = float(np.asarray(velocity_m_s, dtype=float) @ (step_m / d))
+    a = max(float(accel_m_s2), 1e-6)
+    return (math.sqrt(v * v + 2.0 * a * d) - v) / a

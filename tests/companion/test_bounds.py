@@ -9,6 +9,7 @@ import pytest
 
 from companion import guard
 from planners.trajectory import time_parametrise
+from companion.flight import face_spare_m
 from tests.companion.test_failsafes import make_flight
 
 
@@ -139,10 +140,13 @@ def test_the_areas_sides_and_ceiling_are_kept_further_off_but_not_past_a_goal():
     c = FlightConfig(bounds_min=(0.0, 0.0, 0.0), bounds_max=(20.0, 10.0, 5.0), robot_radius_m=0.3, area_margin_m=0.3)
     inner = within_area_margin(c, [np.array([2.0, 4.0, 0.1]), np.array([19.0, 9.0, 3.0])])
     np.testing.assert_allclose(inner.bounds_min, [0.3, 0.3, 0.0])  # the floor stays
-    np.testing.assert_allclose(inner.bounds_max, [19.7, 9.7, 4.7])
+    # a goal 1 m from two faces keeps the robot radius, the largest margin and two cells (1 m)
+    np.testing.assert_allclose(inner.bounds_max, [20.0, 10.0, 4.7])
+    inner = within_area_margin(c, [np.array([2.0, 4.0, 0.1]), np.array([18.0, 8.8, 3.0])])
+    np.testing.assert_allclose(inner.bounds_max, [19.7, 9.8, 4.7])
     near = within_area_margin(c, [np.array([2.0, 4.0, 0.1]), np.array([19.6, 9.0, 4.6])])
     # a goal 0.4 m from the east face and the ceiling: they move in only as far as it allows
-    np.testing.assert_allclose(near.bounds_max, [20.0, 9.7, 5.0])
+    np.testing.assert_allclose(near.bounds_max, [20.0, 10.0, 5.0])
     assert within_area_margin(FlightConfig(bounds_min=(0, 0, 0), bounds_max=(9, 9, 9), area_margin_m=0.0), []) \
         .bounds_max == (9, 9, 9)
 
@@ -181,9 +185,13 @@ def test_the_sides_and_the_goal_move_with_the_correction_across_and_plans_keep_o
     np.testing.assert_allclose(link.position_m[:2], goal[:2])
     assert f._at_goal(f.link.position_m)
     # a waypoint is not carried nearer a face than the robot radius, the largest tracking
-    # margin and a cell (0.9 m), or than it was if it was nearer
-    f.drift.offset_m = np.array([0.9, -0.9, 0.0])
-    np.testing.assert_allclose(f._goal_m(), [9.1, 0.9, 1.0])  # (carried: 9.9, 0.1; the area: x to 10, y from 0)
+    # margin and two cells (1 m), or than it was if it was nearer
+    f.drift.offset_m = np.array([0.6, -0.6, 0.0])
+    np.testing.assert_allclose(f._goal_m(), [9.0, 1.0, 1.0])  # (carried: 9.6, 0.4; the area: x to 10, y from 0)
+    f.goal = np.array([8.0, 2.0, 1.0])
+    np.testing.assert_allclose(f._goal_m(), [8.6, 1.4, 1.0])  # (room enough: carried all the way)
+    f.drift.offset_m = np.array([1.5, -1.5, 0.0])
+    np.testing.assert_allclose(f._goal_m(), [9.0, 1.0, 1.0])  # (carried no nearer than 1 m)
 
 
 def test_a_waypoint_too_near_a_face_for_the_margin_is_reached_within_its_tolerance():
@@ -290,7 +298,7 @@ def test_plans_that_can_afford_it_keep_more_room_from_the_sides_away_from_the_wa
     assert north[int(5.0 / res)] == 0.5, "mid-route, the whole room"
     assert high[1].shape == (f.map.shape[0], 1) and low[0].shape == (f.map.shape[1], 1)
     south = low[1][:, 0]  # the goal (9, 1) is 1 m from the south face: kept free at the largest margin
-    spare = f.config.robot_radius_m + f.config.max_tracking_margin_m + res
+    spare = face_spare_m(f.config)
     assert south[int(9.05 / res)] <= max(1.0 - spare, 0.0) + 1e-9 and south[int(5.0 / res)] == 0.5
     assert low[2] == 0.0 and high[2] == 0.0, "the floor and the ceiling have their own band"
     # the plan in the conservative rung keeps the room, the fallback rung does not ask it
@@ -314,3 +322,26 @@ def test_a_way_past_a_wall_by_a_side_is_flown_with_the_side_at_its_least_room_no
     assert f._margins_with_a_route(start, tries) == [(0.1, True, False)]
     path = f._plan_sync(start, "astar", margin_m=0.1, shadowed=True, en_route=False).path
     assert path[:, 1].max() > 3.6 + f.config.robot_radius_m  # round the wall's end, by the side
+
+
+def test_a_goal_one_metre_from_two_faces_can_be_planned_to_at_the_largest_margin():
+    """The faces move in by the area margin, but not so far that a goal near them is blocked
+    at a margin the vehicle's tracking may ask for, even carried by the correction across.
+
+    Why: with the robot radius and 0.2 m of spare, such a goal came 0.7 m from the faces and
+    every plan at the 0.45-0.5 m margins PX4's tracking asked for failed, for 70 s
+    (indoor-dynamic-3d, astar, at 5815442)."""
+    from companion.flight import Flight, FlightConfig
+    from tests.companion.test_failsafes import FakeClock, FakeLink
+
+    link = FakeLink()
+    config = FlightConfig((0, 0, 0), (10, 5, 3), max_lead_m=1e9, unseen_speed_share=1.0)  # default area margins
+    f = Flight(link, "tcp:127.0.0.1:1", [9.0, 4.0, 1.5], config)
+    f.clock = FakeClock()
+    for offset in ([0.0, 0.0], [0.3, 0.3], [-0.3, 0.2]):
+        f.drift.offset_m = np.array([*offset, 0.0])
+        goal = f._goal_m()
+        lo, hi = f._area_m()
+        assert np.all(hi[:2] - goal[:2] >= f.config.robot_radius_m + f.config.max_tracking_margin_m), (offset, goal, hi)
+        path = f._plan_sync(np.array([2.0, 2.0, 1.5]), "astar", margin_m=f.config.max_tracking_margin_m).path
+        assert path is not None and np.linalg.norm(path[-1] - goal) < f.config.goal_tolerance_m, offset

@@ -651,6 +651,32 @@ def test_a_wait_that_ends_says_where_the_mover_was_and_how_it_moved():
     assert "moving [0.0, 0.8, 0.0] m/s over 5 sightings" in passed[0], passed
 
 
+def test_a_vehicle_that_would_stop_in_a_movers_way_side_steps_rather_than_waits():
+    """Waiting brakes the vehicle along its path: if where it stops is in the mover's way, it
+    side-steps, though where it is now stays clear."""
+    from mapping.sensor_wire import Detection
+
+    def decision(speed_m_s):
+        f, link = make_flight()
+        now = 10.0
+        link.position_m = np.array([3.0, 1.0, 1.0])
+        link.velocity_m_s = np.array([speed_m_s, 0.0, 0.0])
+        f.trajectory = time_parametrise(np.array([[3.0, 1.0, 1.0], [9.0, 1.0, 1.0]]), speed_m_s=1.0,
+                                        start_speed_m_s=speed_m_s)
+        f.trajectory_t0 = now
+        reach = f.config.robot_radius_m + 0.4 + f._moving_margin(now)
+        lane_x = 3.0 + reach + 0.15  # clear of where the vehicle is by 0.15 m, not of where it stops
+        arrives_s = 1.5
+        for k in range(5):
+            t = now - 0.4 + 0.1 * k
+            f.tracker.update(t, [Detection(1, np.array([lane_x, 1.0 - 0.8 * (now + arrives_s - t), 1.0]), 0.4)])
+        assert f._give_way(now)
+        return f.log.events[-1]
+
+    assert "side-stepping" in decision(0.9), "at 0.9 m/s it stops 0.55 m on, in the lane"
+    assert "waiting" in decision(0.0), "at rest where it is stays clear: it waits"
+
+
 def test_a_wait_whose_mover_is_no_longer_tracked_ends_with_an_event_not_an_error():
     """The track waited for may be dropped (not seen where the camera would have seen it):
     the wait ends with an event that says so, not with a lookup of the missing track."""

@@ -67,6 +67,33 @@ def test_evasion_targets_clear_the_obstacle_line_by_the_clearance():
         assert np.hypot(t[1] - 5.0, t[2] - 1.5) >= 1.3 - 1e-6
 
 
+def test_evasion_targets_come_soonest_reached_first_and_keep_a_side_once_taken():
+    """A vehicle crossing a mover's lane, just short of its line, is sent on across (its
+    momentum carries it there sooner), not back to the side it is still on; a side taken
+    a moment ago comes first while it is offered."""
+    from companion.tracking import evasion_targets, reach_time_s
+
+    tracker = ObstacleTracker()
+    _feed(tracker, [9.5, 0.0, 1.2], [0.0, 0.8, 0.0], np.arange(0, 0.5, 0.1))  # paces north along x = 9.5
+    track = tracker.tracks[1]
+    vehicle = np.array([9.3, 3.0, 1.2])  # 0.2 m short of the line, flying east at 0.9 m/s
+    still = evasion_targets(track, vehicle, 0.4, clearance_m=1.5)
+    assert still[0][0] < 9.5, "without a velocity: its own side first"
+    moving = evasion_targets(track, vehicle, 0.4, clearance_m=1.5, velocity_m_s=np.array([0.9, 0.0, 0.0]),
+                             accel_m_s2=1.5)
+    assert moving[0][0] == pytest.approx(9.5 + 1.5), "flying east: the east side first"
+    kept = evasion_targets(track, vehicle, 0.4, clearance_m=1.5, velocity_m_s=np.array([0.9, 0.0, 0.0]),
+                           accel_m_s2=1.5, prefer_direction=np.array([-1.0, 0.0, 0.0]))
+    assert kept[0][0] < 9.5, "the side taken a moment ago first"
+    assert sorted(map(tuple, kept)) == sorted(map(tuple, moving)), "the same targets, reordered"
+    # from rest, 1.5 m at 1.5 m/s^2: sqrt(2 d / a) = 1.41 s; at 1 m/s the other way it first
+    # turns round (2 v / a), then goes as if it had started at 1 m/s towards it
+    step = np.array([1.5, 0.0, 0.0])
+    assert reach_time_s(step, np.zeros(3), 1.5) == pytest.approx(2 ** 0.5)
+    assert reach_time_s(step, np.array([-1.0, 0, 0]), 1.5) == \
+        pytest.approx(reach_time_s(step, np.array([1.0, 0, 0]), 1.5) + 2 * 1.0 / 1.5)
+
+
 def test_moving_obstacle_sweep_is_marked_occupied():
     from companion.planning import with_moving_obstacles
     from mapping import OccupancyGrid
