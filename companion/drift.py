@@ -107,6 +107,14 @@ class DriftConfig:
     # 3.6 m in the map's frame for 15 s while the truth rose 1.0 m into the area's ceiling.
     height_wander_m_per_sqrt_s: float = 0.3
     max_height_uncertainty_m: float = 1.0
+    # Whether the band grows before the ground has shown the estimate wandering: a wander is
+    # only seen on the ground, and one that starts high up (where a forward camera sees no
+    # ground) comes unannounced. Measured on PX4 SIH in real time, judged at the truth
+    # (indoor-unstructured-3d, astar, at 4d6ac2b): the height estimate held until the vehicle
+    # climbed to 4.2 m, then the truth rose 0.55 m in 2 s while the estimate stayed, into the
+    # area's 5 m ceiling; no band, for the wander had not been seen yet. False: only once seen
+    # (an estimate known to hold its height).
+    height_band_before_wander: bool = True
     # How far the map's frame may have moved across since a voxel last returned, so that the
     # vehicle, placed by the estimate now, stands that much nearer the surface than the map
     # says: `across_wander_m_per_sqrt_s` x sqrt(seconds since), up to
@@ -246,11 +254,11 @@ class EstimateDrift:
                     self._keyframe_due = True
 
     def height_uncertainty_m(self, now_s: float) -> float:
-        """How far the map's frame may stand off in height by now (`DriftConfig`): 0 until the
-        estimate has been seen to wander, then growing with the time since a frame was last
-        laid onto the ground."""
+        """How far the map's frame may stand off in height by now (`DriftConfig`): 0 until a
+        frame has been laid onto the ground (and, with `height_band_before_wander` off, until
+        the estimate has been seen to wander), then growing with the time since one last was."""
         c = self.config
-        if self.wander_seen_s is None or self.ground_seen_s is None:
+        if self.ground_seen_s is None or (self.wander_seen_s is None and not c.height_band_before_wander):
             return 0.0
         age_s = max(float(now_s) - self.ground_seen_s, 0.0)
         return float(min(c.height_wander_m_per_sqrt_s * np.sqrt(age_s), c.max_height_uncertainty_m))

@@ -147,5 +147,20 @@ def test_the_height_uncertainty_grows_while_no_frame_sees_the_ground_once_the_es
     assert drift.height_uncertainty_m(last) == 0.0
     np.testing.assert_allclose(drift.height_uncertainty_m(last + 4.0), 2.0 * c.height_wander_m_per_sqrt_s)
     assert drift.height_uncertainty_m(last + 1e4) == c.max_height_uncertainty_m
-    exact, _ = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(horizontal="auto"))
+    exact, _ = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(horizontal="auto", height_band_before_wander=False))
     assert exact.wander_seen_s is None and exact.height_uncertainty_m(1e4) == 0.0
+
+
+def test_the_height_band_grows_before_any_wander_is_seen_by_default():
+    """A wander that begins high up, where the camera sees no ground, is never seen before it
+    matters: by default an estimate that has held its height so far gets the band too, from
+    the last frame laid onto the ground; none before the ground was ever seen."""
+    held, _ = _fly(lambda i: np.zeros(3), frames=120, config=DriftConfig(horizontal="auto"))
+    assert held.wander_seen_s is None, held.summary()
+    last = held.ground_seen_s
+    assert last is not None
+    c = held.config
+    assert held.height_uncertainty_m(last) == 0.0
+    np.testing.assert_allclose(held.height_uncertainty_m(last + 4.0), 2.0 * c.height_wander_m_per_sqrt_s)
+    assert held.height_uncertainty_m(last + 1e4) == c.max_height_uncertainty_m
+    assert EstimateDrift().height_uncertainty_m(1e4) == 0.0  # (no ground seen yet: nothing to grow from)
