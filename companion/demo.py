@@ -87,7 +87,7 @@ async def _fly(world, args, mav_url: str, sensor_port: int, mission=None, settin
     """Fly `world` (or `mission`) through the vehicle at `mav_url`, whose local frame has its
     origin at `origin` in the world: the companion only ever sees that local frame."""
     from companion.flight import Flight, FlightConfig
-    from companion.vehicle_link import VehicleLink
+    from companion.vehicle_link import VehicleLink, VehicleRefused
 
     lo, hi = world.bounds_min - origin, world.bounds_max - origin
     takeoff_m = float(world.start[2] - origin[2])
@@ -109,6 +109,9 @@ async def _fly(world, args, mav_url: str, sensor_port: int, mission=None, settin
                             prior_points=prior)
         try:
             return await flight.fly(), flight, None
+        except VehicleRefused as exc:  # (the autopilot said no: its words, not a bug report)
+            flight.log.events.append(f"the autopilot refused: {exc}")
+            return flight.log, flight, f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # the flight failed: keep what it logged for the report
             import traceback
 

@@ -230,8 +230,10 @@ class VehicleLink:
                     self.offboard_held = True
                     return
                 await asyncio.sleep(0.05)
+        said = self.said_since(asked - 0.5)
         raise VehicleRefused(f"the autopilot acknowledged OFFBOARD {OFFBOARD_TRIES} times, but its mode stayed "
-                             f"{self.flight_mode.name}")
+                             f"{self.flight_mode.name}; the autopilot says: "
+                             f"{'; '.join(said[-3:]) if said else 'no reason given'}")
 
     def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """Position, velocity and (if given) acceleration feed-forward, ENU, and yaw; from any

@@ -746,7 +746,11 @@ def test_an_acknowledged_offboard_that_the_mode_never_shows_is_asked_again_then_
     asyncio.run(link.start_offboard())
     assert len(asked) == 2 and link.offboard_held
     link.flight_mode, link.offboard_held, asked[:], shows = FlightMode.HOLD, False, [], False
-    with pytest.raises(vl.VehicleRefused, match="acknowledged OFFBOARD 3 times, but its mode stayed HOLD"):
+    import time
+
+    link.status_texts.append((time.monotonic(), "Switching to Offboard is currently not available"))
+    with pytest.raises(vl.VehicleRefused, match="acknowledged OFFBOARD 3 times, but its mode stayed HOLD; the "
+                                                "autopilot says: Switching to Offboard is currently not available"):
         asyncio.run(link.start_offboard())
     assert len(asked) == vl.OFFBOARD_TRIES and not link.offboard_held
 
