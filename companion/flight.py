@@ -158,11 +158,6 @@ GUARD_LEAST_TRIP_M = 0.05  # the guard's trip margin beyond the robot radius, ho
 # a band this wide (or as wide as it may be) is logged, once until the ground is seen again.
 HEIGHT_BAND_SHARE = 0.2
 HEIGHT_BAND_REPORT_M = 0.5
-# Where no spot within `landing_search_m` has the room wanted, the search goes this many times
-# as far: a spot 0.56 m across in the 2 m between a block and a side of the area, 0.31 m
-# clear beyond the robot, was landed on, into the block, with the map's frame 0.5 m off the
-# truth (PX4 SIH, indoor-unstructured-3d, rrtconnect, at 119a04c).
-LANDING_WIDER_SEARCH = 2.0
 LANDING_SPEED_M_S = 0.5  # across to the landing spot and down to the hand-over height
 LANDING_SETTLE_S = 5.0  # at most this long past the descent's end for the vehicle to come within ...
 LANDING_REACHED_M = 0.3  # ... this of its end
@@ -2422,21 +2417,6 @@ class Flight:
         self.log.events.append(f"t={self.clock.now():.1f}s: {why}")
         self._done.set()
 
-    def _landing_spot(self, here: np.ndarray, margin_m: float) -> landing.LandingSpot:
-        """Where to land from `here` (`landing.choose_spot`, in `_landing_area_m`): within
-        `landing_search_m`, or `LANDING_WIDER_SEARCH` times as far where no spot that near
-        has the robot radius plus `margin_m`. A planning-thread call: it reads the map."""
-        c = self.config
-        floor = float(np.asarray(c.bounds_min, dtype=float)[2])
-        for search_m in (c.landing_search_m, LANDING_WIDER_SEARCH * c.landing_search_m):
-            reach = search_m + c.robot_radius_m + margin_m + 0.5
-            centres = self.map.occupied_centres_near(here, reach + here[2] - floor)
-            spot = landing.choose_spot(here, centres, self.map.resolution_m, c.robot_radius_m, margin_m,
-                                       *self._landing_area_m(), c.landing_handover_m, search_m)
-            if not spot.clearance_m < c.robot_radius_m + margin_m:  # (the room wanted, or none to judge)
-                break
-        return spot
-
     async def _descend_to_land(self) -> None:
         """Fly to a landing spot whose column is clear (`companion.landing`) and down to
         `landing_handover_m` under the companion's own setpoints and their outer loop, the
@@ -2457,7 +2437,11 @@ class Flight:
         error = self.tracking.percentile_m(now, 99.0)
         margin = float(np.clip(error if error is not None else c.landing_least_margin_m,
                                c.landing_least_margin_m, c.landing_max_margin_m))
-        spot = await asyncio.to_thread(self._landing_spot, here, margin)
+        reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
+        centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
+        spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
+                                       margin, *self._landing_area_m(), c.landing_handover_m,
+                                       c.landing_search_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
             if math.isfinite(spot.clearance_m) else None

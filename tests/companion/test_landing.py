@@ -175,21 +175,3 @@ def test_the_touchdown_asks_for_its_descent_whatever_the_vertical_bias_measured(
     f._touching_down = True
     f._send_setpoint(np.array([4.0, 2.0, 0.3]), np.array([0.0, 0.0, -0.3]), 0.0)
     np.testing.assert_allclose(link.sent[-1][1], [-0.1, -0.2, -0.3])
-
-
-def test_with_no_room_near_the_vehicle_the_landing_looks_twice_as_far():
-    """In a corridor 1.2 m wide no spot within `landing_search_m` has the room a landing
-    wants (0.3 + 0.6 m): the spot is chosen past the corridor's end, 3.5-6 m on, along a way
-    across that keeps clear; with room near, it stays near."""
-    from companion.flight import LANDING_WIDER_SEARCH
-    from tests.companion.test_failsafes import make_flight
-
-    f, _ = make_flight()  # a 10 x 5 x 3 m room
-    f.map.add_prior(np.vstack([_block([0.0, 0.0, 0.0], [5.5, 1.9, 3.0]), _block([0.0, 3.1, 0.0], [5.5, 5.0, 3.0])]))
-    here = np.array([2.0, 2.5, 2.0])
-    spot = f._landing_spot(here, 0.6)
-    assert spot.clearance_m >= 0.3 + 0.6 - 1e-9, spot
-    assert f.config.landing_search_m < spot.moved_m <= LANDING_WIDER_SEARCH * f.config.landing_search_m + 1e-9
-    assert spot.point_m[0] > 5.5 + 0.9 - 1e-9
-    near = f._landing_spot(np.array([8.0, 2.5, 2.0]), 0.6)  # past the corridor: room where it is
-    assert near.moved_m < 0.5 and near.clearance_m >= 0.9 - 1e-9, near
