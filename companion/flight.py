@@ -523,7 +523,6 @@ class Flight:
             link.on_autopilot_time = self.clock.observe_autopilot
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
         self.tracker = ObstacleTracker(bounds_m=area_m)
-        self._area_given_m = area_m  # the mission's own area, before the margin (`_landing_area_m`)
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
         self._look = None  # [lane, began_s, yaw schedule or None]: a look along a lane before crossing it
@@ -882,28 +881,6 @@ class Flight:
             band = self._height_band_m()
             lo[2] += band
             hi[2] -= band
-        return lo, hi
-
-    def _landing_area_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """The area a landing spot is chosen in: `_area_m` without the height band, its sides
-        no nearer the mission's own than `area_margin_m` plus the most the map's frame may
-        have moved across (`DriftConfig.max_across_uncertainty_m`), whatever the waypoints.
-
-        Why: the sides yield to a goal near them (`within_area_margin`), but a landing spot is
-        free to move off the goal, and no camera sees the sides while the vehicle drifts on
-        the way down. PX4 SIH, judged at the truth: down at a spot 1.1 m from the side by the
-        map, the vehicle drifted 0.38 m toward it and the map's frame stood 0.79 m off the
-        truth; its centre went 0.06 m past the side (indoor-unstructured-3d, astar, at 4d6ac2b)."""
-        lo, hi = self._area_m(height_band=False)
-        inset = float(self.config.area_margin_m) + float(self.drift.config.max_across_uncertainty_m)
-        given_lo, given_hi = self._area_given_m
-        offset = self._across_offset_m()  # (the sides in the map's frame, as `_area_m` has them)
-        given_lo, given_hi = np.maximum(given_lo, given_lo + offset), np.minimum(given_hi, given_hi + offset)
-        lo[:2] = np.maximum(lo[:2], given_lo[:2] + inset)
-        hi[:2] = np.minimum(hi[:2], given_hi[:2] - inset)
-        # (a room too narrow for the inset keeps its middle)
-        middle = (given_lo[:2] + given_hi[:2]) / 2
-        lo[:2], hi[:2] = np.minimum(lo[:2], middle), np.maximum(hi[:2], middle)
         return lo, hi
 
     def _height_band_m(self) -> float:
@@ -2440,7 +2417,7 @@ class Flight:
         reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
-                                       margin, *self._landing_area_m(), c.landing_handover_m,
+                                       margin, *self._area_m(height_band=False), c.landing_handover_m,
                                        c.landing_search_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \

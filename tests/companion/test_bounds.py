@@ -346,17 +346,3 @@ def test_a_goal_one_metre_from_two_faces_can_be_planned_to_at_the_largest_margin
         path = f._plan_sync(np.array([2.0, 2.0, 1.5]), "astar", margin_m=f.config.max_tracking_margin_m).path
         assert path is not None and np.linalg.norm(path[-1] - goal) < f.config.goal_tolerance_m, offset
 
-
-def test_a_landing_spot_keeps_the_full_margin_from_the_sides_even_by_a_goal_near_them():
-    """The sides yield to a goal 1 m from two of them, but the landing, free to move off the
-    goal, keeps `area_margin_m` plus the most the map's frame may move across from them."""
-    f, _ = make_flight(area_margin_m=0.3)  # goal (9, 1, 1) in a 10 x 5 x 3 room
-    lo, hi = f._area_m(height_band=False)
-    assert hi[0] > 9.0 - 1e-9 and lo[1] < 1.0 + 1e-9  # (yielded: the goal keeps its spare)
-    land_lo, land_hi = f._landing_area_m()
-    inset = 0.3 + f.drift.config.max_across_uncertainty_m
-    np.testing.assert_allclose([land_lo[0], land_lo[1], land_hi[0], land_hi[1]], [inset, inset, 10 - inset, 5 - inset])
-    np.testing.assert_allclose([land_lo[2], land_hi[2]], [lo[2], hi[2]])  # (the floor and ceiling as they are)
-    f.drift.offset_m = np.array([-0.4, 0.0, 0.0])  # the map's frame moved across: the sides with it
-    land_lo, land_hi = f._landing_area_m()
-    np.testing.assert_allclose([land_lo[0], land_hi[0]], [inset, 10 - inset - 0.4])
