@@ -1641,10 +1641,11 @@ class Flight:
         position = np.asarray(self.link.position_m, dtype=float)
         velocity = np.asarray(self.link.velocity_m_s, dtype=float)
         speed = float(np.linalg.norm(velocity))
-        stop = velocity / max(speed, 1e-9) * runway_needed_m(speed, self.config.accel_m_s2) if speed > 0.05 \
-            else np.zeros(3)
-        steps = max(int(math.ceil(float(np.linalg.norm(stop)) / 0.2)), 0)
-        return [position + stop * k / steps for k in range(steps + 1)] if steps else [position]
+        if speed <= 0.05:
+            return [position]
+        runway_m = runway_needed_m(speed, self.config.accel_m_s2)
+        steps = int(math.ceil(runway_m / 0.2))
+        return list(guard.course(position, velocity, runway_m / speed, samples=steps + 1))
 
     @staticmethod
     def _track_text(track, now: float) -> str:

@@ -153,9 +153,12 @@ class VehicleLink:
 
     async def _refused(self, what: str, exc: Exception, since_wall: float) -> VehicleRefused:
         await asyncio.sleep(0.3)  # the reason may arrive just after the COMMAND_ACK
+        return VehicleRefused(f"{what} refused ({exc}); the autopilot says: {self._reason_since(since_wall)}")
+
+    def _reason_since(self, since_wall: float) -> str:
+        """The autopilot's last words (up to three STATUSTEXTs) since just before `since_wall`."""
         said = self.said_since(since_wall - 0.5)
-        reason = "; ".join(said[-3:]) if said else "no reason given"
-        return VehicleRefused(f"{what} refused ({exc}); the autopilot says: {reason}")
+        return "; ".join(said[-3:]) if said else "no reason given"
 
     async def arm(self, armable_timeout_s: float = 30.0) -> None:
         """Arm as PX4 wants: out of LAND/RTL first, then once its pre-arm checks pass."""
@@ -230,10 +233,8 @@ class VehicleLink:
                     self.offboard_held = True
                     return
                 await asyncio.sleep(0.05)
-        said = self.said_since(asked - 0.5)
         raise VehicleRefused(f"the autopilot acknowledged OFFBOARD {OFFBOARD_TRIES} times, but its mode stayed "
-                             f"{self.flight_mode.name}; the autopilot says: "
-                             f"{'; '.join(said[-3:]) if said else 'no reason given'}")
+                             f"{self.flight_mode.name}; the autopilot says: {self._reason_since(asked)}")
 
     def send_setpoint_blocking(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """Position, velocity and (if given) acceleration feed-forward, ENU, and yaw; from any
