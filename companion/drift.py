@@ -80,7 +80,17 @@ class DriftConfig:
     # of 10 without (cda7745). Its face touches at a goal near two sides (3 of 4 at cb0ffe9)
     # came from holding the sides in the map's frame; the flight now moves them with the
     # correction (`companion.flight.Flight._area_m`).
-    horizontal: str = "auto"
+    #
+    # Why "none" is the default: in flight the keyframes did not steady the map's frame.
+    # Over 50 PX4 SIH flights judged at the truth with "auto" (the four shared 3D worlds,
+    # 4d6ac2b and 119a04c; `scripts/map_frame_error.py`), the map frame's change across
+    # (p95, mean over flights) within 2 / 5 / 10 / 20 s was 0.33 / 0.50 / 0.60 / 0.66 m,
+    # against 0.31 / 0.47 / 0.55 / 0.53 m for the estimate's own error, the frame without
+    # them; steadier in 13 of 49 flights within 20 s. (Replayed open loop, with the attitude
+    # exact, they had looked better, as above.) Flown "none" (6d47a29, indoor-unstructured-3d
+    # and forest-3d x astar, rrtconnect x 5 seeds): 15 of 20 clean, where "auto" gave 16 of
+    # 20 at 4d6ac2b, within noise; a keyframe slide of 0.6 m had put one landing into a block.
+    horizontal: str = "none"
     auto_height_wander_m: float = 0.15
     auto_frames: int = 10
     keyframe_s: float = 2.0

@@ -132,7 +132,10 @@ class SetpointCorrector:
     not wander; integrated, it wound up along the leg and then pushed the vehicle off the
     path after the turn that ended the leg. Measured on PX4 SIH (indoor-unstructured-3d, at
     ffd9bca): after a leg east, the integral still pushed 0.15 m east as the path turned
-    north, the vehicle came 0.13-0.22 m east of the path, and it met the shelf there."""
+    north, the vehicle came 0.13-0.22 m east of the path, and it met the shelf there. Nor
+    is what one leg took in across pushed along the next: on PX4 SIH (indoor-unstructured-3d,
+    at 6d47a29) the integral from a leg east pushed 0.2 m ahead along the last leg north to
+    a goal 1 m from the north face, and the vehicle stopped 0.33 m past the goal, toward it."""
 
     def __init__(self, gain: float, integral_gain: float = 0.0, max_m: float = 0.5, integral_max_m: float = 0.3,
                  reset_above_m: float = 1.0):
@@ -158,6 +161,8 @@ class SetpointCorrector:
                 if np.isfinite(speed) and speed > MOVING_ABOVE_M_S:
                     along = velocity / speed
                     integrated = error - float(error @ along) * along
+                    # What an earlier leg took in across is along this one: dropped too.
+                    self._integral -= float(self._integral @ along) * along
             self._integral += self.integral_gain * integrated * dt
             norm = float(np.linalg.norm(self._integral))
             if norm > self.integral_max_m:

@@ -8,6 +8,9 @@ clock. The clocks are matched by the estimate (the map's frame less the correcti
 then the map's frame less the truth is the error that turns into lost clearance: an obstacle
 mapped at one moment and passed at another is off by that error's change in between.
 
+With several flights it also pools, per window, the p95 change of the map's frame against
+that of the estimate's own error (the frame without the correction across).
+
 Usage: .venv/bin/python scripts/map_frame_error.py REPORTS_DIR/NAME [NAME ...] [--origin X,Y,Z]
 (`--origin`: the world's point that is the flight's local origin; by default the start's x
 and y on the ground, as Trilha's benchmark flies its worlds.)
@@ -32,7 +35,12 @@ def _interp(track: np.ndarray, t: np.ndarray, first_column: int) -> np.ndarray:
     return np.column_stack([np.interp(t, track[:, 0], track[:, first_column + k]) for k in range(3)])
 
 
-def analyse(stem: str, origin: np.ndarray | None) -> None:
+WINDOWS_S = (2.0, 5.0, 10.0, 20.0)
+
+
+def analyse(stem: str, origin: np.ndarray | None) -> dict:
+    """Print the flight's map-frame error and collisions; return, per window (s), the p95
+    change across of the map's frame and of the estimate's own error."""
     report = json.load(open(stem + ".json"))
     referee = json.load(open(stem + "-referee.json"))
     track = np.array(report["track"], dtype=float)  # t, map-frame x y z
@@ -55,12 +63,22 @@ def analyse(stem: str, origin: np.ndarray | None) -> None:
     print(f"{stem}: clocks {best_shift:+.2f} s apart (estimate matched within {best_fit:.3f} m); map frame - truth: "
           f"across p50 {np.median(across):.2f} p95 {np.percentile(across, 95):.2f} m, "
           f"height p95 {np.percentile(np.abs(error[:, 2]), 95):.2f} m")
-    for window_s in (5.0, 10.0, 20.0):
+    # The estimate's own error at the same moments: the map's frame without the correction
+    # across (what `horizontal_correction = "none"` would have had; the estimate is the
+    # autopilot's, whatever the companion does with it).
+    raw = _interp(truth, track[:, 0] - best_shift, 4) - _interp(truth, track[:, 0] - best_shift, 1)
+    airborne = at_truth[:, 2] > 0.3
+    changes = {}
+    for window_s in WINDOWS_S:
         later = np.searchsorted(track[:, 0], track[:, 0] + window_s)
-        ok = later < len(track)
+        ok = (later < len(track)) & airborne
+        ok[ok] &= airborne[later[ok]]
         change = np.linalg.norm(error[later[ok], :2] - error[ok, :2], axis=1)
+        uncorrected = np.linalg.norm(raw[later[ok], :2] - raw[ok, :2], axis=1)
         if len(change):
-            print(f"  its change across within {window_s:.0f} s: p50 {np.median(change):.2f} p95 {np.percentile(change, 95):.2f} m")
+            changes[window_s] = (float(np.percentile(change, 95)), float(np.percentile(uncorrected, 95)))
+            print(f"  its change across within {window_s:.0f} s: p50 {np.median(change):.2f} p95 {changes[window_s][0]:.2f} m "
+                  f"(the estimate's own: p50 {np.median(uncorrected):.2f} p95 {changes[window_s][1]:.2f} m)")
     events = report.get("events", []) + report.get("failsafes", [])
     for hit in referee.get("collisions", []):
         t = float(hit["t_s"]) + best_shift
@@ -72,6 +90,7 @@ def analyse(stem: str, origin: np.ndarray | None) -> None:
                 t - 8.0 <= _event_time(e) <= t + 0.5]
         for e in near[-8:]:
             print(f"    {e[:160]}")
+    return changes
 
 
 def _event_time(event: str) -> float:
@@ -87,8 +106,14 @@ def main() -> None:
     ap.add_argument("--origin", default=None, help="X,Y,Z: the world point that is the flight's local origin")
     args = ap.parse_args()
     origin = None if args.origin is None else np.array([float(v) for v in args.origin.split(",")])
-    for stem in args.stems:
-        analyse(stem.removesuffix(".json"), origin)
+    pooled = [analyse(stem.removesuffix(".json"), origin) for stem in args.stems]
+    if len(pooled) > 1:
+        print(f"{len(pooled)} flights, the mean of their p95 change across (map's frame / the estimate's own):")
+        for window_s in WINDOWS_S:
+            pairs = np.array([p[window_s] for p in pooled if window_s in p])
+            if len(pairs):
+                print(f"  within {window_s:.0f} s: {pairs[:, 0].mean():.2f} / {pairs[:, 1].mean():.2f} m "
+                      f"(the map's frame the steadier in {int((pairs[:, 0] < pairs[:, 1]).sum())} of {len(pairs)})")
 
 
 if __name__ == "__main__":

@@ -121,6 +121,9 @@ def test_corrector_integral_leaves_the_lag_along_a_moving_setpoint_and_takes_the
     # Turned north: the first setpoint of the new leg gets no push east.
     out = c(2.0, [1.95, 0.05, 1.0], [1.95, -0.05, 1.0], [0.0, 1.0, 0.0])
     assert abs(out[0] - 1.95) < 1e-9
+    # Nor is what the leg east took in across (north) pushed along the leg north: at the
+    # stop that ends it, that push would carry the vehicle past (PX4 SIH: 0.33 m past a goal).
+    assert abs(out[1] - 0.05) < 1e-9
     # A setpoint at rest (or one whose velocity is not given) integrates all of the error.
     hold = SetpointCorrector(gain=0.0, integral_gain=1.0, integral_max_m=0.3)
     for i in range(20):
