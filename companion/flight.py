@@ -529,7 +529,6 @@ class Flight:
             link.on_autopilot_time = self.clock.observe_autopilot
         self.sensors = SensorLink(sensors_url, self._on_depth, self._on_detections, clock=self.clock)
         self.tracker = ObstacleTracker(bounds_m=area_m)
-        self._mission_area_m = area_m
         self._waiting_since: float | None = None
         self._waiting_for = None  # id of the moving obstacle being given way to
         self._look = None  # [lane, began_s, yaw schedule or None]: a look along a lane before crossing it
@@ -2426,7 +2425,7 @@ class Flight:
         reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self._landing_obstacles_m, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
-                                       margin, *self._landing_area_m(), c.landing_handover_m,
+                                       margin, *self._area_m(height_band=False), c.landing_handover_m,
                                        c.landing_search_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
@@ -2468,26 +2467,6 @@ class Flight:
         finally:
             mapping.cancel()
             self._stream.stop()
-
-    def _landing_area_m(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where a landing may come down: the area in the map's frame (`_area_m`, no height
-        band: it goes down to the floor) with the mission's sides moved in by `area_margin_m`,
-        as the plans keep them away from the waypoints (`within_area_margin`), whatever the
-        goal: a landing may move off from it.
-
-        Why with `_landing_obstacles_m`: the sides and the obstacles are judged alike, or the
-        spot moves toward whichever counts less. With the obstacles as the plans see them and
-        the bare sides, two PX4 landings by indoor-unstructured-3d's goal (in a 2 m slot
-        between a block and the east side) moved 0.5 m east, to 0.2 m beyond the robot from the
-        side, and hit it by the truth (23f561c); with the sides' margin and only the returned
-        voxels, they had moved onto the block's unseen side (d047326)."""
-        lo, hi = self._area_m(height_band=False)
-        mission_lo, mission_hi = self._mission_area_m
-        offset = self._across_offset_m()
-        inset = min(float(self.config.area_margin_m), float(np.min(mission_hi[:2] - mission_lo[:2])) / 4)
-        lo[:2] = np.maximum(lo[:2], mission_lo[:2] + inset + offset[:2])
-        hi[:2] = np.minimum(hi[:2], mission_hi[:2] - inset + offset[:2])
-        return lo, hi
 
     def _landing_obstacles_m(self, here_m: np.ndarray, half_extent_m: float) -> np.ndarray:
         """Centres of what the landing keeps off, within `half_extent_m` of `here_m`: the map

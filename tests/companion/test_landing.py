@@ -227,26 +227,3 @@ def test_the_landing_keeps_off_what_was_seen_long_ago_once_the_estimate_wanders(
     spot = choose_spot(here, f._landing_obstacles_m(here, 6.0), *LANDING)
     grown = f.drift.config.max_across_uncertainty_m
     assert 5.0 - grown - spot.point_m[0] >= 0.3 + 0.6 - 1e-9 and spot.moved_m <= 0.6
-
-
-def test_the_landing_keeps_the_areas_margin_from_its_sides_as_the_plans_do():
-    """In a 2 m slot between a block's unseen east face and the area's east side, the
-    obstacles counted as the plans see them and the side bare would move the spot toward the
-    side (PX4 SIH: to 0.2 m beyond the robot from it, and into it by the truth). The side keeps
-    `area_margin_m` as in the plans, so the spot keeps that from both."""
-    from companion.flight import Flight, FlightConfig
-    from tests.companion.test_failsafes import FakeClock, FakeLink
-
-    f = Flight(FakeLink(), "tcp:127.0.0.1:1", [7.0, 2.5, 2.8],
-               FlightConfig((0, 0, 0), (8, 5, 3), unseen_shadow_m=0.3, area_margin_m=0.3))
-    f.clock = FakeClock()
-    _observed_block(f, [5.0, 0.0, 0.0], [6.0, 5.0, 2.2], eye=[3.0, 2.5, 3.0], time_s=10.0)
-    here = np.array([7.0, 2.5, 2.8])
-    lo, hi = f._landing_area_m()
-    assert np.allclose(lo[:2], [0.3, 0.3]) and np.allclose(hi[:2], [7.7, 4.7])  # (the plans' east side stays: the goal)
-    spot = choose_spot(here, f._landing_obstacles_m(here, 6.0), RES, 0.3, 0.6, lo, hi, 0.45, 3.0)
-    assert 8.0 - spot.point_m[0] >= 0.3 + 0.3 - 1e-9, "the side's margin is kept"
-    assert spot.point_m[0] - 6.3 >= 0.3 - 1e-9, "and the block's unseen face"
-    bare = choose_spot(here, f._landing_obstacles_m(here, 6.0), RES, 0.3, 0.6, *f._area_m(height_band=False),
-                       0.45, 3.0)
-    assert bare.point_m[0] > spot.point_m[0], "with the side bare it would have moved toward it"
