@@ -184,12 +184,6 @@ class FlightConfig:
     speed_m_s: float = 1.0
     accel_m_s2: float = 1.5  # along the path; PX4's MPC_ACC_HOR default is 3
     lateral_accel_m_s2: float = 1.5  # in turns: a 1 m/s cruise keeps its speed on a 0.7 m radius
-    # The braking into the stop at a plan's end (the goal): a vehicle that lags its setpoint
-    # overshoots a stop by about its braking times the square of its lag. PX4 SIH, braking
-    # at 1.5 m/s2 from 1 m/s, stopped past the goal by 0.125 m (median; p90 0.22, max 0.43 m)
-    # in 58 flights (4d6ac2b-6d47a29), toward the area's faces 1 m beyond it in the indoor
-    # worlds, which were touched at the truth. Half that braking costs 1/3 s per stop at 1 m/s.
-    arrival_accel_m_s2: float = 0.75
     robot_radius_m: float = 0.3
     # Kept beyond the robot radius when planning and checking: the vehicle tracks its
     # trajectory within a few centimetres, and a path on the inflated boundary grazed a
@@ -1468,8 +1462,7 @@ class Flight:
             cap = await asyncio.to_thread(self._near_obstacle_speed_cap, path, now, movers)
             traj = time_parametrise(path, speed_m_s=self.config.speed_m_s, accel_m_s2=self.config.accel_m_s2,
                                     lateral_accel_m_s2=self.config.lateral_accel_m_s2,
-                                    start_speed_m_s=0.0 if late else speed, speed_cap=cap,
-                                    arrival_accel_m_s2=self.config.arrival_accel_m_s2)
+                                    start_speed_m_s=0.0 if late else speed, speed_cap=cap)
             self.log.plan_phases_s.append((t_search - t_route, t_after - t_search, time.perf_counter() - t_after))
             self.log.planned_lengths_m.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
             if not self.log.first_path_m:
@@ -2423,7 +2416,7 @@ class Flight:
         margin = float(np.clip(error if error is not None else c.landing_least_margin_m,
                                c.landing_least_margin_m, c.landing_max_margin_m))
         reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
-        centres = await asyncio.to_thread(self._landing_obstacles_m, here, reach + here[2] - floor)
+        centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
                                        margin, *self._area_m(height_band=False), c.landing_handover_m,
                                        c.landing_search_m)
@@ -2467,36 +2460,6 @@ class Flight:
         finally:
             mapping.cancel()
             self._stream.stop()
-
-    def _landing_obstacles_m(self, here_m: np.ndarray, half_extent_m: float) -> np.ndarray:
-        """Centres of what the landing keeps off, within `half_extent_m` of `here_m`: the map
-        as the plans see it (`_planning_grid`), not only what returned. Unseen shadows count
-        (unobserved cells beside mapped ones: a block's side that the camera never saw), and
-        every mapped voxel grows across by how far the map's frame may have moved since it
-        last returned. Shadows within `unseen_shadow_m` of the floor do not: a level camera
-        never sees the ground under it, and that is where it lands.
-
-        Why: measured on PX4 SIH judged at the truth (indoor-unstructured-3d at 119a04c), two
-        landings by the goal's block came down on its side with 0.31 and 0.51 m of room
-        counted from mapped voxels only, and the map's frame 0.6 m off there."""
-        m = self.map
-        lo, hi = cell_window(m.origin_m, m.resolution_m, m.shape, np.asarray(here_m) - half_extent_m,
-                             np.asarray(here_m) + half_extent_m)
-        if np.any(hi <= lo):
-            return np.zeros((0, 3))
-        window = tuple(slice(a, b) for a, b in zip(lo, hi))
-        mapped = m.occupied_grid().occupied[window]
-        out = mapped.copy()
-        reach = int(round(self.config.unseen_shadow_m / m.resolution_m))
-        if reach > 0 and self._shadows_apply():
-            shadows = unseen_shadows(mapped, m.known_grid()[window], reach)
-            floor_cells = int(math.ceil((float(self.config.bounds_min[2]) + self.config.unseen_shadow_m
-                                         + m.resolution_m - m.origin_m[2]) / m.resolution_m)) - lo[2]
-            shadows[:, :, :max(floor_cells, 0)] = False
-            out |= shadows
-        if self.drift.wander_seen_s is not None and self.drift.config.max_across_uncertainty_m > 0:
-            out = self._grown_for_wander(mapped, m.last_hit_frames()[window], out, m.resolution_m)
-        return m.origin_m + (np.argwhere(out) + lo + 0.5) * m.resolution_m
 
     def _link_silent(self) -> bool:
         """No telemetry for `link_timeout_s` wall seconds: the autopilot is lost."""

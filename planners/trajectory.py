@@ -114,15 +114,12 @@ def time_parametrise(
     lateral_accel_m_s2: float = DEFAULT_LATERAL_ACCEL_M_S2,
     start_speed_m_s: float = 0.0,
     speed_cap: Callable[[np.ndarray], np.ndarray] | None = None,
-    arrival_accel_m_s2: float | None = None,
 ) -> Trajectory:
     """A trajectory along `path_m` within the speed and acceleration limits, ending at rest.
 
     It starts at rest, or at `start_speed_m_s` (capped by the limits) when it continues a
     motion, as a replan spliced into a flight does. `speed_cap`: a further limit per point
     (points (N, 3) in, speeds (N,) out), such as a slower speed near obstacles.
-    `arrival_accel_m_s2`: a gentler braking for the stop at the end (a vehicle that lags its
-    setpoint overshoots a stop by about its braking times the square of its lag).
     """
     if speed_m_s <= 0 or accel_m_s2 <= 0 or lateral_accel_m_s2 <= 0:
         raise ValueError("speed and acceleration limits must be positive")
@@ -138,10 +135,6 @@ def time_parametrise(
     v_max = np.minimum(speed_m_s, np.sqrt(lateral_accel_m_s2 / np.maximum(kappa, 1e-9)))
     if speed_cap is not None:
         v_max = np.minimum(v_max, np.maximum(np.asarray(speed_cap(pts), dtype=float), 1e-3))
-    arrival_cap = None
-    if arrival_accel_m_s2 is not None and 0 < arrival_accel_m_s2 < accel_m_s2:
-        arrival_cap = np.sqrt(2.0 * arrival_accel_m_s2 * np.concatenate([np.cumsum(ds[::-1])[::-1], [0.0]]))
-        v_max[1:] = np.minimum(v_max[1:], arrival_cap[1:])
     # A point where the path turns back (by more than 90 degrees) is a stop: the curvature
     # of three nearly collinear points that reverse is ~0, which would pass it at speed.
     steps = np.diff(pts, axis=0) / ds[:, None]
@@ -156,10 +149,7 @@ def time_parametrise(
     # Uniform acceleration between the points' speeds; a segment between two stops (a path
     # that hooks back and forth, each turn a stop) has no such speed, and took 1e8 s: the
     # vehicle parked there. It is flown accelerating and braking over its length instead.
-    segment_accel = np.full(len(ds), accel_m_s2)
-    if arrival_cap is not None:  # (the arrival's own braking where it is what binds)
-        segment_accel[arrival_cap[1:] <= v[1:] + 1e-9] = arrival_accel_m_s2
-    dt = np.minimum(2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9), 2.0 * np.sqrt(ds / segment_accel))
+    dt = np.minimum(2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9), 2.0 * np.sqrt(ds / accel_m_s2))
     times = np.concatenate([[0.0], np.cumsum(dt)])
     tangents = np.gradient(pts, axis=0)
     norms = np.linalg.norm(tangents, axis=1, keepdims=True)

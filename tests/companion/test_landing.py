@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 
 from companion.landing import choose_spot
-from tests.companion.test_failsafes import make_flight
 
 RES = 0.1
-LANDING = (RES, 0.3, 0.6, [0, 0, 0], [10, 5, 3], 0.45, 3.0)  # radius, margin, the area, hand-over, search
 
 
 def _block(lo, hi):
@@ -177,53 +175,3 @@ def test_the_touchdown_asks_for_its_descent_whatever_the_vertical_bias_measured(
     f._touching_down = True
     f._send_setpoint(np.array([4.0, 2.0, 0.3]), np.array([0.0, 0.0, -0.3]), 0.0)
     np.testing.assert_allclose(link.sent[-1][1], [-0.1, -0.2, -0.3])
-
-
-def _observed_block(f, lo, hi, eye, time_s):
-    """Integrate the faces of the box lo..hi that a camera at `eye` sees (its top, and its
-    sides facing the eye) as one map frame taken at `time_s`: the far sides stay unseen."""
-    lo, hi, eye = (np.asarray(v, dtype=float) for v in (lo, hi, eye))
-    faces = [_block([lo[0], lo[1], hi[2] - RES], hi)]  # the top
-    for axis in range(2):
-        if eye[axis] < lo[axis]:
-            far = hi.copy(); far[axis] = lo[axis] + RES
-            faces.append(_block(lo, far))
-        elif eye[axis] > hi[axis]:
-            near = lo.copy(); near[axis] = hi[axis] - RES
-            faces.append(_block(near, hi))
-    f.map.insert_points(np.vstack(faces), eye)
-    f._note_frame_time(f.map.frames_integrated, time_s)
-
-
-def test_the_landing_keeps_off_a_blocks_unseen_side():
-    """A 2.2 m block seen only from the west and above; the vehicle hovers 1.05 m east of its
-    unseen east face. Counting only the voxels that returned, its column has 0.75 m beyond
-    the robot, more than the 0.6 m wanted, and it would land there (PX4 SIH judged at the
-    truth: two landings by indoor-unstructured-3d's goal block came down on its side). The
-    landing sees the map as the plans do: the block's unseen side is a shadow."""
-    f, _ = make_flight(unseen_shadow_m=0.3)
-    _observed_block(f, [5.0, 1.0, 0.0], [6.0, 4.0, 2.2], eye=[3.0, 2.5, 3.0], time_s=10.0)
-    here = np.array([7.05, 2.5, 2.8])
-    returned_only = choose_spot(here, f.map.occupied_centres_near(here, 6.0), *LANDING)
-    assert returned_only.moved_m == 0.0, "counting what returned only, it lands where it is"
-    spot = choose_spot(here, f._landing_obstacles_m(here, 6.0), *LANDING)
-    assert spot.point_m[0] - 6.3 >= 0.3 + 0.6 - 1e-9, "the shadow of the unseen east face keeps the room wanted"
-    assert spot.moved_m <= 0.5
-    floor = f._landing_obstacles_m(np.array([8.5, 2.5, 1.0]), 0.6)
-    assert not len(floor) or floor[:, 2].min() > 0.3, "no shadow of the ground is in the way"
-
-
-def test_the_landing_keeps_off_what_was_seen_long_ago_once_the_estimate_wanders():
-    """The vehicle hovers 1.05 m west of the block's seen west face, seen 10 s ago: once the
-    estimate is seen to wander, the face may stand nearer by now, and the spot moves away."""
-    f, _ = make_flight(unseen_shadow_m=0.3)
-    _observed_block(f, [5.0, 1.0, 0.0], [6.0, 4.0, 2.2], eye=[3.0, 2.5, 3.0], time_s=10.0)
-    f.map.insert_points(np.array([[0.5, 0.5, 0.05]]), [1.0, 1.0, 1.0])  # a later frame, of the floor far off
-    f._note_frame_time(f.map.frames_integrated, 20.0)
-    here = np.array([3.95, 2.5, 2.8])
-    fresh = choose_spot(here, f._landing_obstacles_m(here, 6.0), *LANDING)
-    assert fresh.moved_m == 0.0, "an estimate not seen to wander: the map as it is"
-    f.drift.wander_seen_s = 12.0
-    spot = choose_spot(here, f._landing_obstacles_m(here, 6.0), *LANDING)
-    grown = f.drift.config.max_across_uncertainty_m
-    assert 5.0 - grown - spot.point_m[0] >= 0.3 + 0.6 - 1e-9 and spot.moved_m <= 0.6

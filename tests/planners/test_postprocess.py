@@ -162,22 +162,6 @@ def test_trajectory_respects_limits_and_rests_at_the_ends(speed, accel):
     assert np.linalg.norm(mid.velocity_m_s) > 0
 
 
-def test_the_stop_at_the_end_brakes_gently_when_asked_and_the_rest_is_unchanged():
-    """A lagging vehicle overshoots a stop by about its braking times its lag squared: the
-    arrival's braking may be gentler than the acceleration limit, for the last stop only."""
-    line = np.array([[0.0, 0.0, 1.0], [10.0, 0.0, 1.0]])
-    sharp = time_parametrise(line, speed_m_s=1.0, accel_m_s2=1.5)
-    gentle = time_parametrise(line, speed_m_s=1.0, accel_m_s2=1.5, arrival_accel_m_s2=0.5)
-    v = np.linalg.norm(gentle.velocities_m_s, axis=1)
-    to_end = 10.0 - gentle.positions_m[:, 0]
-    assert np.all(v <= np.sqrt(2 * 0.5 * to_end) + 1e-9)
-    assert v.max() == pytest.approx(1.0) and v[-1] == 0.0
-    early = gentle.positions_m[:, 0] < 8.0  # the start and the cruise as before
-    np.testing.assert_allclose(gentle.times_s[early], sharp.times_s[early])
-    # stopping from 1 m/s over 1 m instead of 1/3 m: 2/3 s longer
-    assert gentle.duration_s - sharp.duration_s == pytest.approx(2 / 3, abs=0.05)
-
-
 def test_a_path_that_hooks_back_and_forth_is_flown_in_seconds_not_parked_on():
     """Two turn-backs in a row are two stops with nothing between them: the segment took
     1e8 s, and a vehicle on it hovered silently until the mission timed out."""
