@@ -75,7 +75,7 @@ class DriftConfig:
     # took 0.18 m across (5 s change p95 0.09 m), where on PX4's own estimate they cut that
     # change from 0.53 to 0.28 m (indoor-unstructured-3d, scripts/drift_replay.py). A
     # vehicle whose height is exact (a rangefinder) but whose position drifts (optical
-    # flow) is not caught by this. The default: flown on PX4 SIH and judged at the truth,
+    # flow) is not caught by this. The default until 23f561c: flown on PX4 SIH at the truth,
     # forest-3d was clean in 8 of 8 flights with it (cb0ffe9, 81ffdfb) and hit a trunk in 3
     # of 10 without (cda7745). Its face touches at a goal near two sides (3 of 4 at cb0ffe9)
     # came from holding the sides in the map's frame; the flight now moves them with the
@@ -89,7 +89,7 @@ class DriftConfig:
     # them; steadier in 13 of 49 flights within 20 s. (Replayed open loop, with the attitude
     # exact, they had looked better, as above.) Flown "none" (6d47a29, indoor-unstructured-3d
     # and forest-3d x astar, rrtconnect x 5 seeds): 15 of 20 clean, where "auto" gave 16 of
-    # 20 at 4d6ac2b, within noise; a keyframe slide of 0.6 m had put one landing into a block.
+    # 20 at 4d6ac2b, within noise; a keyframe slide of 0.68 m had put one landing into a block.
     horizontal: str = "none"
     auto_height_wander_m: float = 0.15
     auto_frames: int = 10

@@ -66,7 +66,7 @@ def analyse(stem: str, origin: np.ndarray | None) -> dict:
     # The estimate's own error at the same moments: the map's frame without the correction
     # across (what `horizontal_correction = "none"` would have had; the estimate is the
     # autopilot's, whatever the companion does with it).
-    raw = _interp(truth, track[:, 0] - best_shift, 4) - _interp(truth, track[:, 0] - best_shift, 1)
+    raw = _interp(truth, track[:, 0] - best_shift, 4) - origin - at_truth
     airborne = at_truth[:, 2] > 0.3
     changes = {}
     for window_s in WINDOWS_S:
