@@ -1551,7 +1551,8 @@ class Flight:
             return position
         now = self.clock.now()
         want = c.robot_radius_m + self._measured_margin_m(now) + PUSH_EXTRA_M
-        centres = self._obstacle_centres_near(position, want + HOLD_PUSH_MAX_M + self.map.resolution_m, now)
+        centres = self._obstacle_centres_near(position, guard.hold_reach_m(want, HOLD_PUSH_MAX_M) + self.map.resolution_m,
+                                              now)
         held = guard.pushed_out(position, centres, self.map.resolution_m, want, max_move_m=HOLD_PUSH_MAX_M)
         if np.linalg.norm(held - position) > 0.05:
             self.log.events.append(f"t={self.clock.now():.1f}s: holding {np.linalg.norm(held - position):.2f} m "
@@ -1999,15 +2000,18 @@ class Flight:
         position, velocity = self.link.position_m.copy(), self.link.velocity_m_s.copy()
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             return
-        reach = float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0
-        centres = self._obstacle_centres_near(position, reach, now)
         # Trip inside the margin the plan kept (or every plan near a wall trips it: measured,
         # 34 trips in one PX4 flight planned with 0.2 m), and hold out beyond that margin, as
         # far as paths are pushed (a vehicle held at the margin's edge sat 0.26 m nearer the
         # wall than its hold point, where its velocity estimate's bias left it: 0.04 m clear).
         trip_m = max(GUARD_LEAST_TRIP_M, min(c.guard_trip_margin_m, self._margin_m - 0.1))
+        hold_m = max(self._margin_m, trip_m + 0.05) + PUSH_EXTRA_M
+        # (what the course ahead comes near, and what the hold, up to 1 m away, has round it)
+        reach = max(float(np.linalg.norm(velocity)) * c.guard_lookahead_s + c.robot_radius_m + 1.0,
+                    guard.hold_reach_m(c.robot_radius_m + hold_m) + self.map.resolution_m)
+        centres = self._obstacle_centres_near(position, reach, now)
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
-                              trip_m, max(self._margin_m, trip_m + 0.05) + PUSH_EXTRA_M, c.guard_lookahead_s)
+                              trip_m, hold_m, c.guard_lookahead_s)
         if verdict.escape_point_m is None or self._hold_is_useless(position, verdict):
             return
         self.log.guard_trips += 1

@@ -20,6 +20,9 @@ from scipy.spatial import cKDTree
 # The autopilot answers a new hold point this late (PX4 SIH): a guard hold at 0.41 m/s toward
 # a wall, pushed on by the braking distance alone (0.06 m), was overshot by 0.25 m, into it.
 BRAKE_DELAY_S = 0.4
+# ... and overshoots a hold point it flies to by about this much along the way it came (PX4
+# SIH, above; Trilha's SITL with its PX4-calibrated response: 0.22 m past a hold 1.5 m back).
+HOLD_OVERSHOOT_M = 0.25
 
 
 @dataclass(frozen=True)
@@ -132,12 +135,19 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     return GuardVerdict(clearance, point, here_m)
 
 
+def hold_reach_m(want_m: float, max_move_m: float = 1.0) -> float:
+    """How far around the vehicle `pushed_out` must see what is mapped: a hold may move
+    `max_move_m`, is overshot by `HOLD_OVERSHOOT_M`, and wants `want_m` of room there."""
+    return max_move_m + HOLD_OVERSHOOT_M + want_m
+
+
 def pushed_out(position_m, centres: np.ndarray, resolution_m: float, want_m: float, max_move_m: float = 1.0,
                velocity_m_s=None, brake_m_s2: float = 1.5) -> np.ndarray:
     """`position_m` pushed out to `want_m` from the voxels (`centres`, boxes of
     `resolution_m`) near it, and on by the distance needed to stop (at `brake_m_s2`, after
     `BRAKE_DELAY_S`) from `velocity_m_s` toward them, at most `max_move_m` in all; where it
-    is when that has no more room: a hold point."""
+    is when that has no more room: a hold point. `centres` must cover `max_move_m` plus
+    `HOLD_OVERSHOOT_M` plus `want_m` around `position_m` (`hold_reach_m`)."""
     here = np.asarray(position_m, dtype=float)
     if not len(centres):
         return here.copy()
@@ -156,10 +166,18 @@ def pushed_out(position_m, centres: np.ndarray, resolution_m: float, want_m: flo
         away = out[0] / d[0]
         closing = max(0.0, -float(np.asarray(velocity_m_s, dtype=float) @ away))
         candidates.append(point + away * (closing * BRAKE_DELAY_S + closing ** 2 / (2 * brake_m_s2)))
-    candidates = [here + (c - here) / max(1.0, float(np.linalg.norm(c - here)) / max_move_m) for c in candidates]
+    candidates = np.array([here + (c - here) / max(1.0, float(np.linalg.norm(c - here)) / max_move_m)
+                           for c in candidates])
     # The one with the most room, up to what is wanted (later ones, pushed further, win ties):
     # a push away from one wall must not end at another (measured: a hold 0.29 m from a side
-    # of the area, pushed there from an obstacle across a narrow gap).
-    room = np.minimum(box_distances(np.array(candidates), centres, half)[0], want_m)
+    # of the area, pushed there from an obstacle across a narrow gap). The room counts where
+    # the vehicle overshoots the hold, along its way there: a hold pushed 1 m back for the
+    # braking, 0.49 m from a trunk behind it, was overshot by 0.22 m into that trunk
+    # (generated forest, Trilha's SITL with its PX4-calibrated response, at 3185e39).
+    moves = candidates - here
+    lengths = np.linalg.norm(moves, axis=1)
+    past = candidates + moves / np.maximum(lengths, 1e-9)[:, None] * np.minimum(lengths, HOLD_OVERSHOOT_M)[:, None]
+    room = box_distances(np.vstack([candidates, past]), centres, half)[0]
+    room = np.minimum(np.minimum(room[:len(candidates)], room[len(candidates):]), want_m)
     best = int(len(room) - 1 - np.argmax(room[::-1]))
     return candidates[best]

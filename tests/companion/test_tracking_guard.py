@@ -164,3 +164,25 @@ def test_the_flight_slows_near_walls_only_when_slowing_shrinks_the_error():
             assert cap is not None and cap(path[:1])[0] < f.config.speed_m_s
         else:
             assert cap is None and any("not slowing near obstacles" in e for e in f.log.events)
+
+
+
+def test_a_guard_hold_pushed_back_for_the_braking_leaves_room_for_its_overshoot():
+    """At 1.3 m/s toward a wall 0.45 m ahead, with a post 1.6 m behind: the hold pushed back
+    for the braking must keep room where the vehicle overshoots it on the way back, not only
+    at the hold point itself.
+
+    Why: generated forest seed 7 (Trilha's SITL, PX4-calibrated response, x2, at 3185e39): a
+    hold pushed 1 m straight back, 0.49 m from a trunk behind (from the vehicle's centre),
+    was overshot by 0.22 m on the way back, into that trunk."""
+    def boxes(xs, ys):
+        return np.array([[x, y, z] for x in xs for y in ys for z in np.arange(0.55, 2.5, 0.1)])
+
+    here, velocity = np.array([5.0, 5.0, 1.5]), np.array([1.3, 0.0, 0.0])
+    centres = np.vstack([boxes([5.5], np.arange(4.05, 6.0, 0.1)), boxes([3.32], [4.95, 5.05])])
+    point = guard.pushed_out(here, centres, 0.1, 0.6, velocity_m_s=velocity)
+    move = point - here
+    assert move[0] < -0.1, point  # pushed back from the wall ...
+    past = point + guard.HOLD_OVERSHOOT_M * move / np.linalg.norm(move)
+    room, _ = guard.box_distances(np.array([point, past]), centres, 0.05)
+    assert room.min() >= 0.3 + 0.15, (point, room)  # ... with room for the robot where it overshoots
