@@ -272,6 +272,14 @@ class FlightConfig:
     takeoff_altitude_m: float | None = None
     plan_time_limit_s: float = 2.0
     goal_tolerance_m: float = 0.3
+    # A waypoint nearer the area's sides than this (the vehicle's centre from a side) is held
+    # further in, by at most the goal tolerance less 0.1 m (`Flight._goal_m`): the sides are
+    # known only through the position estimate, and a vehicle holding there stands off its
+    # estimate by its error. PX4 SIH, judged at the truth (indoor-unstructured-3d, whose goal
+    # lies 1 m from two sides, at da301d3): 2 of 10 flights touched the north side while
+    # holding at the goal (-0.055, -0.089 m), a third came within 0.034 m; the truth stood
+    # 0.41-0.49 m north of the estimate. 0 turns it off.
+    goal_side_room_m: float = 1.3
     # In a row, 0.5 s apart: then the known map is asked whether a route exists (also after
     # the first and third); none: the goal is unreachable; one: plan on, preferring known-free space.
     max_plan_failures: int = 20
@@ -451,6 +459,22 @@ def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
             lo[axis] += float(np.clip(room_lo, 0.0, margin))
         hi[axis] -= float(np.clip(room_hi, 0.0, margin))
     return dataclasses.replace(config, bounds_min=tuple(lo), bounds_max=tuple(hi))
+
+
+def side_room_step_m(point_m, low_m, high_m, room_m: float, max_step_m: float) -> np.ndarray:
+    """The step (x, y; z 0) that takes `point_m` to `room_m` from the area's sides (`low_m`,
+    `high_m` corners), no longer than `max_step_m` (its direction kept) and never past the
+    area's middle; zeros when it has the room or either bound is not positive."""
+    step = np.zeros(3)
+    if room_m <= 0 or max_step_m <= 0:
+        return step
+    point, low, high = (np.asarray(v, dtype=float) for v in (point_m, low_m, high_m))
+    for axis in (0, 1):
+        half = 0.5 * (high[axis] - low[axis])
+        need = min(room_m, half)
+        step[axis] = max(need - (point[axis] - low[axis]), 0.0) - max(need - (high[axis] - point[axis]), 0.0)
+    length = float(np.linalg.norm(step))
+    return step * (max_step_m / length) if length > max_step_m else step
 
 
 EN_ROUTE_FULL_FROM_M = 1.5  # how far along a face from a waypoint the en-route room is all kept ...
@@ -943,14 +967,17 @@ class Flight:
     def _goal_m(self) -> np.ndarray:
         """The waypoint being flown to, in the map's frame: carried by the correction across,
         as the sides are (`_area_m`), but never nearer the area's faces than the robot radius,
-        the largest tracking margin and a cell, unless the waypoint itself is."""
+        the largest tracking margin and a cell, unless the waypoint itself is; then moved in
+        from sides nearer than `goal_side_room_m`, within the goal tolerance less 0.1 m
+        (`side_room_step_m`)."""
         c = self.config
         lo, hi = self._area_m()
         # (not nearer a face than every margin a plan may keep: a goal carried to within 0.5 m
         # of one was blocked at each margin the PX4 vehicle's tracking asked for, at 81ffdfb)
         spare = face_spare_m(c)
         carried = self.goal + self._across_offset_m()
-        return np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
+        carried = np.clip(carried, np.minimum(self.goal, lo + spare), np.maximum(self.goal, hi - spare))
+        return carried + side_room_step_m(carried, lo, hi, c.goal_side_room_m, c.goal_tolerance_m - 0.1)
 
     def _at_goal(self, position_m: np.ndarray) -> bool:
         """Within the goal tolerance of the waypoint (`_goal_m`)."""

@@ -346,3 +346,26 @@ def test_a_goal_one_metre_from_two_faces_can_be_planned_to_at_the_largest_margin
         path = f._plan_sync(np.array([2.0, 2.0, 1.5]), "astar", margin_m=f.config.max_tracking_margin_m).path
         assert path is not None and np.linalg.norm(path[-1] - goal) < f.config.goal_tolerance_m, offset
 
+
+
+def test_a_waypoint_near_the_sides_is_held_further_in_within_its_tolerance():
+    """The sides are known only through the estimate: a waypoint nearer them than
+    `goal_side_room_m` is held further in, by no more than the goal tolerance less 0.1 m,
+    and plans end there; a waypoint with the room stays where it is."""
+    from companion.flight import side_room_step_m
+
+    f, link = make_flight(goal_side_room_m=1.3)  # area 10 x 5 x 3, waypoint (9, 1, 1): 1 m from two sides
+    held = f._goal_m()
+    step = held - np.array([9.0, 1.0, 1.0])
+    assert step[0] < -0.1 and step[1] > 0.1 and step[2] == 0.0, held  # in from the east and the south side
+    assert np.linalg.norm(step) <= f.config.goal_tolerance_m - 0.1 + 1e-9
+    planned = f._plan_sync(np.array([1.0, 1.5, 1.0]), "astar")
+    assert np.linalg.norm(planned.path[-1] - held) < 0.1 + 1e-6
+    link.position_m = held.copy()
+    assert f._at_goal(f.link.position_m)
+    f.goal = np.array([5.0, 2.5, 1.0])  # room on every side
+    np.testing.assert_allclose(f._goal_m(), f.goal)
+    # one side only: the whole step straight in; never past the middle of a narrow area
+    np.testing.assert_allclose(side_room_step_m([5.0, 4.5, 1.0], [0, 0, 0], [10, 5, 3], 1.3, 0.2), [0.0, -0.2, 0.0])
+    np.testing.assert_allclose(side_room_step_m([5.0, 0.9, 1.0], [0, 0, 0], [10, 2, 3], 1.3, 0.2), [0.0, 0.1, 0.0])
+    np.testing.assert_allclose(side_room_step_m([5.0, 0.2, 1.0], [0, 0, 0], [10, 5, 3], 0.0, 0.2), [0.0, 0.0, 0.0])

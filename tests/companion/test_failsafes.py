@@ -49,6 +49,7 @@ def make_flight(**config):
     config.setdefault("max_lead_m", 1e9)  # this fake vehicle never moves; most tests are not about that
     config.setdefault("unseen_speed_share", 1.0)  # its map is empty: all unseen; most tests are not about that
     config.setdefault("area_margin_m", 0.0)  # the area is the map these tests lay out (test_bounds tests the margin)
+    config.setdefault("goal_side_room_m", 0.0)  # (and the waypoints are where they are laid out; test_bounds tests it)
     f = Flight(link, "tcp:127.0.0.1:1", [9.0, 1.0, 1.0], FlightConfig((0, 0, 0), (10, 5, 3), **config))
     f.clock = FakeClock()
     f._yaw = 0.0
