@@ -464,7 +464,7 @@ def within_area_margin(config: FlightConfig, keep_inside) -> FlightConfig:
 def side_room_step_m(point_m, low_m, high_m, room_m: float, max_step_m: float) -> np.ndarray:
     """The step (x, y; z 0) that takes `point_m` to `room_m` from the area's sides (`low_m`,
     `high_m` corners), no longer than `max_step_m` (its direction kept) and never past the
-    area's middle; zeros when it has the room or either bound is not positive."""
+    area's middle; zeros when it has the room, or when `room_m` or `max_step_m` is not positive."""
     step = np.zeros(3)
     if room_m <= 0 or max_step_m <= 0:
         return step
