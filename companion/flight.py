@@ -2003,7 +2003,7 @@ class Flight:
     def _send_setpoint(self, position_m, velocity_m_s, yaw_deg: float, acceleration_m_s2=None) -> None:
         """The stream's send: the setpoint with the outer loop's correction (stream thread)."""
         now, position, velocity = self.clock.now(), self.link.position_m, self.link.velocity_m_s
-        corrected = self._corrector(now, position_m, position, velocity_m_s, velocity)
+        corrected = self._corrector(now, position_m, position, velocity_m_s)
         if self.config.velocity_bias_feed_forward:
             self._velocity_bias.add(now, position, velocity)
             bias = np.array(self._velocity_bias.bias_m_s(now), dtype=float)

@@ -204,12 +204,12 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         if msg is None:
             raise ConnectionError("the autopilot sends no LOCAL_POSITION_NED")
         t = msg.time_boot_ms / 1000.0
-        p, v = ned_to_enu([msg.x, msg.y, msg.z]), ned_to_enu([msg.vx, msg.vy, msg.vz])
-        velocity_bias.add(t, p, v)
-        return t, p, v
+        p = ned_to_enu([msg.x, msg.y, msg.z])
+        velocity_bias.add(t, p, ned_to_enu([msg.vx, msg.vy, msg.vz]))
+        return t, p
 
     for _ in range(25):  # let the estimate settle a little at rest; the sequence is relative to it
-        _, origin, _ = position()
+        _, origin = position()
 
     def send(p, v, a, feed_forward: bool, boot_ms: int) -> None:
         n = enu_to_ned(p + origin)
@@ -229,7 +229,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
     while True:
         if time.monotonic() > deadline:
             raise TimeoutError(f"the autopilot did not take OFFBOARD and arm ({state})")
-        t, p, v = position()
+        t, p = position()
         send(hover - [0, 0, hover[2]], np.zeros(3), np.zeros(3), True, int(t * 1000))
         if time.monotonic() - last_hb > 1.0:
             heartbeat()
@@ -255,7 +255,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
     while True:
         if time.monotonic() > deadline:
             raise TimeoutError("the sequence did not finish in time")
-        t, p, v = position()
+        t, p = position()
         if time.monotonic() - last_hb > 1.0:
             heartbeat()
             last_hb = time.monotonic()
@@ -278,7 +278,7 @@ def fly_manoeuvres(url: str, sequence: Sequence, timeout_s: float = 180.0, corre
         positions.append(p - origin)
         if t >= next_send:
             i = sequence.at(tau)
-            target_p = corrector(tau, sequence.position_m[i], p - origin, sequence.velocity_m_s[i], v)
+            target_p = corrector(tau, sequence.position_m[i], p - origin, sequence.velocity_m_s[i])
             target_v = sequence.velocity_m_s[i] - (velocity_bias.bias_m_s(t) if bias_feed_forward else 0.0)
             send(target_p, target_v, sequence.acceleration_m_s2[i],
                  bool(sequence.feed_forward[i]), int(t * 1000))

@@ -144,8 +144,7 @@ class SetpointCorrector:
         self._integral = np.zeros(3)
         self._last_t: float | None = None
 
-    def __call__(self, t_s: float, setpoint_m, position_m, setpoint_velocity_m_s=None,
-                 vehicle_velocity_m_s=None) -> np.ndarray:
+    def __call__(self, t_s: float, setpoint_m, position_m, setpoint_velocity_m_s=None) -> np.ndarray:
         setpoint = np.asarray(setpoint_m, dtype=float)
         error = setpoint - np.asarray(position_m, dtype=float)
         if not np.all(np.isfinite(error)) or (self.gain <= 0 and self.integral_gain <= 0):
@@ -169,40 +168,10 @@ class SetpointCorrector:
             if norm > self.integral_max_m:
                 self._integral *= self.integral_max_m / norm
         push = self.gain * error + self._integral
-        push = self._without_overshoot(push, error, setpoint_velocity_m_s, vehicle_velocity_m_s)
         norm = float(np.linalg.norm(push))
         if norm > self.max_m:
             push *= self.max_m / norm
         return setpoint + push
-
-    @staticmethod
-    def _without_overshoot(push: np.ndarray, error: np.ndarray, setpoint_velocity_m_s, vehicle_velocity_m_s) -> np.ndarray:
-        """`push` less what would only make the autopilot overshoot: along a moving
-        setpoint, a pull back on a vehicle ahead of it; toward a still one, a push along
-        the vehicle's way while it already flies there faster than `MOVING_ABOVE_M_S`.
-
-        Why: the push is for wander and lag, not for steps, which it overshoots (measured on
-        PX4 SIH, `companion.response`: a 2 m step overshot 0.15 / 0.34 / 0.65 m at gains 0 / 1
-        / 2; the companion's is 1.5). In a generated forest (seed 6, Trilha's SITL with its
-        PX4-calibrated response, x2, at b1f74b8) the vehicle ran 0.38 m ahead of a setpoint
-        slowing into a turn, the pull back (0.5 m, the bound) swung it off the path toward a
-        trunk, and it hit the trunk; at seed 7 (3185e39) a guard hold 1.5 m behind the vehicle
-        was overshot by 0.22 m, into another."""
-        if setpoint_velocity_m_s is not None:
-            velocity = np.asarray(setpoint_velocity_m_s, dtype=float)
-            speed = float(np.linalg.norm(velocity))
-            if np.isfinite(speed) and speed > MOVING_ABOVE_M_S:
-                along = velocity / speed
-                back = float(push @ along)
-                return push - back * along if back < 0.0 else push
-        if vehicle_velocity_m_s is not None:
-            velocity = np.asarray(vehicle_velocity_m_s, dtype=float)
-            speed = float(np.linalg.norm(velocity))
-            if np.isfinite(speed) and speed > MOVING_ABOVE_M_S and float(error @ velocity) > 0.0:
-                way = velocity / speed
-                ahead = float(push @ way)
-                return push - ahead * way if ahead > 0.0 else push
-        return push
 
 
 class VelocityBiasEstimator:

@@ -186,27 +186,3 @@ def test_a_guard_hold_pushed_back_for_the_braking_leaves_room_for_its_overshoot(
     past = point + guard.HOLD_OVERSHOOT_M * move / np.linalg.norm(move)
     room, _ = guard.box_distances(np.array([point, past]), centres, 0.05)
     assert room.min() >= 0.3 + 0.15, (point, room)  # ... with room for the robot where it overshoots
-
-
-def test_the_outer_loop_does_not_pull_back_a_vehicle_ahead_nor_push_one_already_on_its_way():
-    """The push is for wander and lag: a vehicle ahead of a moving setpoint is not pulled
-    back along the path (the error across still is), and one already flying to a still
-    setpoint is not pushed on along its way (it would overshoot); a slow one off a still
-    setpoint is pushed back to it as before."""
-    from companion.tracking_error import SetpointCorrector
-
-    c = SetpointCorrector(gain=1.5)
-    east = np.array([1.0, 0.0, 0.0])
-    # 0.4 m ahead of a setpoint moving east, 0.1 m north of it: only the 0.1 m is corrected
-    out = c(0.0, [5.0, 5.0, 1.0], [5.4, 5.1, 1.0], east)
-    assert abs(out[0] - 5.0) < 1e-9 and out[1] < 5.0 - 0.1
-    # 0.3 m behind it: pushed on, as before (the lag)
-    assert c(0.05, [5.0, 5.0, 1.0], [4.7, 5.0, 1.0], east)[0] > 5.3
-    # a hold 1.5 m west of a vehicle flying west at 1 m/s: no push on along its way
-    out = SetpointCorrector(gain=1.5)(0.0, [3.5, 5.0, 1.0], [5.0, 5.0, 1.0], [0.0, 0.0, 0.0], -east)
-    np.testing.assert_allclose(out, [3.5, 5.0, 1.0])
-    # ... nor while it drifts off slowly, or flies away from it: pushed back to it
-    out = SetpointCorrector(gain=1.5)(0.0, [3.5, 5.0, 1.0], [3.8, 5.0, 1.0], [0.0, 0.0, 0.0], [0.05, 0.0, 0.0])
-    assert out[0] < 3.5 - 0.4
-    out = SetpointCorrector(gain=1.5)(0.0, [3.5, 5.0, 1.0], [3.8, 5.0, 1.0], [0.0, 0.0, 0.0], east)
-    assert out[0] < 3.5 - 0.4
