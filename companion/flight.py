@@ -236,8 +236,13 @@ class FlightConfig:
     area_margin_m: float = 0.3
     # More kept from the sides by plans that can afford it (the rungs with
     # unseen shadows), away from the waypoints and the start: the estimate's error across,
-    # which the tracking margin does not hold (`en_route_insets`).
+    # which the tracking margin does not hold (`en_route_insets`). At least this much; as
+    # much as the autopilot reports its horizontal accuracy to be (GPS_RAW_INT h_acc), up to
+    # `area_room_en_route_max_m` (`Flight._en_route_room_m`). PX4 SIH reports 0.9 m; its
+    # estimate stood 0.62 m off the truth across when a plan that kept 0.5 m put the truth
+    # through the north side mid-route (indoor-unstructured-3d, astar, seed 2, at 563c204).
     area_room_en_route_m: float = 0.5
+    area_room_en_route_max_m: float = 1.0
     # The ground's height, onto which the height is corrected (`align_frames`); None: the
     # area's floor, or the take-off spot where the vehicle stood clearly below that floor
     # (a mission whose floor is a minimum height, `ground_height_m`).
@@ -481,9 +486,9 @@ EN_ROUTE_FULL_FROM_M = 1.5  # how far along a face from a waypoint the en-route 
 EN_ROUTE_RAMP_M = 1.5  # ... after growing to it over this much
 
 
-def en_route_insets(config: FlightConfig, keep_points, shape, origin_m):
+def en_route_insets(config: FlightConfig, keep_points, shape, origin_m, room_m: float | None = None):
     """(low, high) per-axis insets of the area's faces for `mapping.raster.with_walls`: the
-    sides moved in by `area_room_en_route_m`, less near each of `keep_points` (waypoints, the
+    sides moved in by `room_m` (default `area_room_en_route_m`), less near each of `keep_points` (waypoints, the
     take-off spot), where they come no nearer the point than the robot radius, the largest
     tracking margin and a cell; None when nothing is moved in. Each side varies along its
     length. The floor and the ceiling stay: the height's wander has its own band
@@ -496,7 +501,7 @@ def en_route_insets(config: FlightConfig, keep_points, shape, origin_m):
     (indoor-simple-3d, astar, seed 1, judged at the truth, f33de21: -0.16 m from the north side,
     mid-route, 4.3 m up). A face near a goal cannot be kept further off than the goal allows;
     elsewhere it can, whenever the map leaves the room (the fallback rung does not ask it)."""
-    room = float(config.area_room_en_route_m)
+    room = float(config.area_room_en_route_m if room_m is None else room_m)
     if room <= 0:
         return None
     points = np.array([p for p in keep_points if np.all(np.isfinite(p))], dtype=float).reshape(-1, 3)
@@ -627,7 +632,9 @@ class Flight:
         self._disarmed_since: float | None = None
         self.map = VoxelMap(config.bounds_min, config.bounds_max, config.resolution_m)
         self._start_spot_m = np.asarray(getattr(link, "position_m", goals[0]), dtype=float).copy()
-        self._en_route_cache: tuple | None = None  # (goal, insets) of `_en_route_insets`
+        self._en_route_cache: tuple | None = None  # ((goal, room), insets) of `_en_route_insets`
+        self._en_route_room_logged: float | None = None  # the en-route room last logged (`_en_route_room_m`)
+        self._en_route_room_short_logged = False
         self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
         self.log = FlightLog()
         if prior_points is not None and len(prior_points):
@@ -938,14 +945,42 @@ class Flight:
             self._height_band_reported = False
 
     def _en_route_insets(self):
-        """`en_route_insets` for the waypoints, the goal being flown to and the take-off spot."""
-        goal = tuple(float(v) for v in self.goal)
+        """`en_route_insets` for the waypoints, the goal being flown to and the take-off spot,
+        with the room the estimate's accuracy asks for (`_en_route_room_m`)."""
+        key = (tuple(float(v) for v in self.goal), self._en_route_room_m())
         cached = self._en_route_cache
-        if cached is None or cached[0] != goal:
+        if cached is None or cached[0] != key:
             insets = en_route_insets(self.config, [*self.waypoints, self.goal, self._start_spot_m],
-                                     self.map.shape, self.map.origin_m)
-            self._en_route_cache = cached = (goal, insets)
+                                     self.map.shape, self.map.origin_m, room_m=key[1])
+            self._en_route_cache = cached = (key, insets)
         return cached[1]
+
+    def _en_route_room_m(self) -> float:
+        """The en-route room kept from the area's sides: the autopilot's reported horizontal
+        accuracy (rounded up to 0.1 m), no less than `area_room_en_route_m` and no more than
+        `area_room_en_route_max_m`; `area_room_en_route_m` while it reports none. The sides are
+        known only through the estimate, so the estimate's own error bound is what keeps the
+        vehicle off them; a plan that cannot afford it drops to the least room (`margin_ladder`).
+        A change is logged, and an accuracy worse than the most kept, once."""
+        c = self.config
+        least, most = float(c.area_room_en_route_m), max(float(c.area_room_en_route_max_m), float(c.area_room_en_route_m))
+        accuracy = getattr(self.link, "horizontal_accuracy_m", None)
+        if least <= 0 or accuracy is None or not math.isfinite(accuracy) or accuracy <= 0:
+            room = max(least, 0.0)
+        else:
+            room = float(np.clip(math.ceil(round(accuracy, 6) * 10) / 10, least, most))
+        if room != self._en_route_room_logged:
+            if self._en_route_room_logged is not None or room != least:
+                self.log.events.append(f"t={self.clock.now():.1f}s: the area's sides are kept {room:.1f} m further "
+                                       f"en route (the estimate's reported horizontal accuracy: "
+                                       + (f"{accuracy:.2f} m)" if accuracy else "none)"))
+            if accuracy is not None and accuracy > most + 1e-9 and not self._en_route_room_short_logged:
+                self._en_route_room_short_logged = True
+                self.log.events.append(f"t={self.clock.now():.1f}s: the estimate's reported horizontal accuracy "
+                                       f"({accuracy:.2f} m) is worse than the most room kept from the area's sides "
+                                       f"({most:.1f} m, area_room_en_route_max_m): the sides may be nearer than they seem")
+            self._en_route_room_logged = room
+        return room
 
     def _walls_inset_m(self, en_route: bool = False):
         """How far inside the map's grid the area's faces are now (`_area_m`), for

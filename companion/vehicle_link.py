@@ -21,6 +21,16 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from mapping.frames import enu_to_ned, ned_to_enu  # noqa: F401  (re-exported: tests and callers use them here)
 
 
+def horizontal_accuracy_or_none(value_m) -> float | None:
+    """A reported horizontal accuracy (m), None where it says nothing: GPS_RAW_INT's h_acc is 0
+    when unknown, and a value that is not a finite positive number is no report either."""
+    try:
+        value = float(value_m)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) and value > 0 else None
+
+
 def yaw_enu_to_ned_deg(yaw_deg: float) -> float:
     return (90.0 - yaw_deg + 180.0) % 360.0 - 180.0
 
@@ -76,6 +86,9 @@ class VehicleLink:
         # until the companion itself leaves it (land, hold, return).
         self.offboard_held = False
         self.battery_remaining: float | None = None  # 0..1
+        # The position estimate's horizontal accuracy as the autopilot reports it (GPS_RAW_INT
+        # h_acc, m); None until it has, or while it reports it unknown (0).
+        self.horizontal_accuracy_m: float | None = None
         self.last_telemetry_wall = time.monotonic()  # when the autopilot was last heard
         self.armable: bool | None = None  # None until the autopilot has said
         self.status_texts: deque[tuple[float, str]] = deque(maxlen=20)  # (wall time, text)
@@ -98,7 +111,8 @@ class VehicleLink:
                        asyncio.create_task(self._watch_battery()), asyncio.create_task(self._watch_health()),
                        asyncio.create_task(self._watch_status_text()), asyncio.create_task(self._watch_flight_mode()),
                        asyncio.create_task(self._watch_autopilot_time()),
-                       asyncio.create_task(self._watch_landed_state())]
+                       asyncio.create_task(self._watch_landed_state()),
+                       asyncio.create_task(self._watch_raw_gps())]
         deadline = asyncio.get_running_loop().time() + timeout_s
         while np.isnan(self.position_m).any():
             if asyncio.get_running_loop().time() > deadline:
@@ -121,6 +135,10 @@ class VehicleLink:
             value = float(battery.remaining_percent)
             if math.isfinite(value):
                 self.battery_remaining = value / 100.0  # MAVSDK reports percent, 0-100
+
+    async def _watch_raw_gps(self) -> None:
+        async for gps in self.telemetry.subscribe_raw_gps():
+            self.horizontal_accuracy_m = horizontal_accuracy_or_none(gps.horizontal_uncertainty_m)
 
     async def _watch_armed(self) -> None:
         async for armed in self.telemetry.subscribe_armed():

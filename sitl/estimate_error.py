@@ -39,6 +39,19 @@ class EstimateErrorParams:
     def is_zero(self) -> bool:
         return not any(self.boot_offset_std_m) and not any(self.wander_std_m)
 
+    @property
+    def horizontal_accuracy_m(self) -> float:
+        """What an autopilot would report as the estimate's horizontal accuracy (GPS_RAW_INT
+        h_acc): three standard deviations of the worse horizontal axis of the error this model
+        makes (the boot offset and the low-passed wander, whose variance the low-pass cuts by
+        tau / (tau + smoothing)). PX4 SIH reports 0.9 m; `PX4_SIH_ESTIMATE` gives 0.80 m."""
+        spreads = []
+        for axis in (0, 1):
+            tau = max(self.wander_tau_s[axis], 1e-3)
+            kept = tau / (tau + max(self.smoothing_s[axis], 0.0))
+            spreads.append(self.boot_offset_std_m[axis] ** 2 + self.wander_std_m[axis] ** 2 * kept)
+        return 3.0 * max(spreads) ** 0.5
+
 
 PX4_SIH_ESTIMATE = EstimateErrorParams(boot_offset_std_m=(0.14, 0.20, 0.24),
                                        wander_std_m=(0.20, 0.20, 0.45),  # of the process before the low-pass

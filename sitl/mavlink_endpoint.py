@@ -38,6 +38,7 @@ DEFAULT_RATES_HZ = {
     "ATTITUDE": 20.0,
     "LOCAL_POSITION_NED": 30.0,
     "GLOBAL_POSITION_INT": 10.0,
+    "GPS_RAW_INT": 2.0,
     "HOME_POSITION": 0.5,
     "EXTENDED_SYS_STATE": 2.0,
 }
@@ -355,6 +356,12 @@ class MavlinkEndpoint:
             p = p + self.rng.standard_normal(3) * self.position_noise_m
         return p
 
+    @property
+    def horizontal_accuracy_m(self) -> float:
+        """The reported position's horizontal accuracy (GPS_RAW_INT h_acc), at least 0.01 m."""
+        model = self.estimate_error.params.horizontal_accuracy_m if self.estimate_error is not None else 0.0
+        return max(model, 3.0 * self.position_noise_m, 0.01)
+
     def _global(self, reported_enu: np.ndarray) -> tuple[int, int, int]:
         lat, lon, alt = enu_to_geodetic(reported_enu, self.home)
         return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
@@ -387,6 +394,16 @@ class MavlinkEndpoint:
             hdg = int(math.degrees(yaw_enu_to_ned(s.yaw_rad)) % 360 * 100)
             return self._pack(m.global_position_int_encode(t_ms, lat, lon, alt, int(reported[2] * 1000),
                                                            int(vn[0]), int(vn[1]), int(vn[2]), hdg))
+        if name == "GPS_RAW_INT":
+            # A 3D fix at the reported position, its h_acc what the estimate's error amounts to
+            # (`EstimateErrorParams.horizontal_accuracy_m`, or three times the reported noise):
+            # the companion keeps the area's sides by it. Dilutions and counts as PX4 SIH's.
+            reported = self._reported_position()
+            lat, lon, alt = self._global(reported)
+            speed_cm_s = int(np.linalg.norm(ap.reported_velocity_m_s[:2]) * 100)
+            return self._pack(m.gps_raw_int_encode(int(ap.time_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt,
+                                                   70, 110, min(speed_cm_s, 65534), 65535, 10, alt,
+                                                   int(round(self.horizontal_accuracy_m * 1000)), 0, 0, 0, 0))
         if name == "HOME_POSITION":
             lat0, lon0, alt0 = self.home
             h = enu_to_ned(ap.home)

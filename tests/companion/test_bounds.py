@@ -369,3 +369,41 @@ def test_a_waypoint_near_the_sides_is_held_further_in_within_its_tolerance():
     np.testing.assert_allclose(side_room_step_m([5.0, 4.5, 1.0], [0, 0, 0], [10, 5, 3], 1.3, 0.2), [0.0, -0.2, 0.0])
     np.testing.assert_allclose(side_room_step_m([5.0, 0.9, 1.0], [0, 0, 0], [10, 2, 3], 1.3, 0.2), [0.0, 0.1, 0.0])
     np.testing.assert_allclose(side_room_step_m([5.0, 0.2, 1.0], [0, 0, 0], [10, 5, 3], 0.0, 0.2), [0.0, 0.0, 0.0])
+
+
+def test_the_en_route_room_follows_the_estimates_reported_accuracy():
+    """The sides are known only through the estimate: en route they are kept by as much as the
+    autopilot says its horizontal position may be off (GPS_RAW_INT h_acc), between the least
+    room and the most, and said when it changes or is more than the most."""
+    f, link = make_flight(area_room_en_route_m=0.5, area_room_en_route_max_m=1.0)
+    res = f.config.resolution_m
+    mid_north = lambda: f._en_route_insets()[1][1][int(5.0 / res), 0]  # noqa: E731
+    assert f._en_route_room_m() == 0.5 and mid_north() == 0.5, "no report: the least room"
+    link.horizontal_accuracy_m = 0.82  # rounded up to 0.1 m
+    assert f._en_route_room_m() == pytest.approx(0.9) and mid_north() == pytest.approx(0.9)
+    south = f._en_route_insets()[0][1][:, 0]  # the goal (9, 1) is 1 m from the south face: still kept free there
+    assert south[int(9.05 / res)] <= max(1.0 - face_spare_m(f.config), 0.0) + 1e-9
+    link.horizontal_accuracy_m = 0.2  # better than the least: the least
+    assert f._en_route_room_m() == 0.5
+    link.horizontal_accuracy_m = 2.5  # worse than the most: the most, and said once
+    assert f._en_route_room_m() == 1.0 and f._en_route_room_m() == 1.0
+    said = [e for e in f.log.events if "worse than the most room" in e]
+    assert len(said) == 1 and "2.50 m" in said[0]
+    assert any("kept 0.9 m further en route" in e for e in f.log.events)
+    f2, link2 = make_flight(area_room_en_route_m=0.0)  # off: stays off whatever is reported
+    link2.horizontal_accuracy_m = 0.9
+    assert f2._en_route_room_m() == 0.0 and f2._en_route_insets() is None
+
+
+def test_a_plan_keeps_the_sides_by_the_reported_accuracy_mid_route():
+    """Start and goal both by the north face: mid-route the plan keeps the reported accuracy
+    (0.9 m) and the robot radius from it, where with no report it kept 0.5 m."""
+    f, link = make_flight(area_room_en_route_m=0.5)
+    f.goal = np.array([9.0, 4.4, 1.0])
+    start = np.array([1.0, 4.4, 1.0])
+    mid = lambda p: p[(p[:, 0] > 4.0) & (p[:, 0] < 6.0)]  # noqa: E731
+    at_least = mid(f._plan_sync(start, "astar", margin_m=0.1, shadowed=True).path)[:, 1].max()
+    link.horizontal_accuracy_m = 0.9
+    kept = mid(f._plan_sync(start, "astar", margin_m=0.1, shadowed=True).path)[:, 1].max()
+    assert kept <= 5.0 - 0.9 - f.config.robot_radius_m - 0.1 + f.config.resolution_m
+    assert kept < at_least - 0.3
