@@ -307,6 +307,8 @@ class FlightConfig:
     landing_least_margin_m: float = 0.6
     landing_max_margin_m: float = 1.0
     landing_search_m: float = 3.0
+    # ... widened, doubling, up to this where no column within it clears the robot (`landing.choose_spot`)
+    landing_search_most_m: float = 6.0
     # 0.45 m: a shorter landing of the autopilot's own drifts less (PX4 SIH: 0.4-0.6 m from
     # 0.8 m up); 0.15 m above the robot radius, it is still clear of the floor at the estimate.
     landing_handover_m: float = 0.45
@@ -2481,11 +2483,11 @@ class Flight:
         error = self.tracking.percentile_m(now, 99.0)
         margin = float(np.clip(error if error is not None else c.landing_least_margin_m,
                                c.landing_least_margin_m, c.landing_max_margin_m))
-        reach = c.landing_search_m + c.robot_radius_m + margin + 0.5
+        reach = max(c.landing_search_m, c.landing_search_most_m) + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
                                        margin, *self._area_m(height_band=False), c.landing_handover_m,
-                                       c.landing_search_m)
+                                       c.landing_search_m, c.landing_search_most_m)
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
             if math.isfinite(spot.clearance_m) else None
@@ -2501,7 +2503,10 @@ class Flight:
                                 lateral_accel_m_s2=c.lateral_accel_m_s2, speed_cap=slower_near_the_ground)
         self.log.events.append(f"t={now:.1f}s: landing: down at {np.round(spot.point_m[:2], 2).tolist()} "
                                f"({spot.moved_m:.2f} m across), its column {self.log.landing_clearance_m} m clear "
-                               f"beyond the robot (wanted {margin:.2f} m)")
+                               f"beyond the robot (wanted {margin:.2f} m)"
+                               + ("" if spot.clearance_m >= c.robot_radius_m else
+                                  f": no column within {max(c.landing_search_m, c.landing_search_most_m):.1f} m "
+                                  f"clears the robot, this is the roomiest"))
         for _ in range(40):  # the decision loop's last tick stops the stream: start it again after that
             if not self._stream.running:
                 break

@@ -38,6 +38,26 @@ class LandingSpot(NamedTuple):
 
 
 def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
+                bounds_min, bounds_max, handover_m: float, search_m: float = 3.0,
+                widen_to_m: float | None = None) -> LandingSpot:
+    """`spot_within` `search_m`; where its column would not clear the robot radius plus
+    `ACROSS_MARGIN_M` (or `margin_m`, if less), the search doubles, up to `widen_to_m`: a
+    vehicle under a wide overhang or in a cluttered corner must not land into what is over
+    or beside it when a clear column lies a little further off. The roomiest found wins."""
+    wanted = robot_radius_m + min(ACROSS_MARGIN_M, margin_m)
+    best = spot_within(position_m, centres, resolution_m, robot_radius_m, margin_m, bounds_min, bounds_max,
+                       handover_m, search_m)
+    reach = search_m
+    while widen_to_m is not None and reach < widen_to_m - 1e-9 and not best.clearance_m >= wanted:
+        reach = min(2.0 * reach, widen_to_m)
+        wider = spot_within(position_m, centres, resolution_m, robot_radius_m, margin_m, bounds_min, bounds_max,
+                            handover_m, reach)
+        if wider.clearance_m > best.clearance_m or not np.isfinite(best.clearance_m):
+            best = wider
+    return best
+
+
+def spot_within(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
                 bounds_min, bounds_max, handover_m: float, search_m: float = 3.0) -> LandingSpot:
     """The spot within `search_m` (horizontally) of `position_m` whose column, from the
     vehicle's altitude to the ground, has the most room (counted up to the robot radius

@@ -175,3 +175,19 @@ def test_the_touchdown_asks_for_its_descent_whatever_the_vertical_bias_measured(
     f._touching_down = True
     f._send_setpoint(np.array([4.0, 2.0, 0.3]), np.array([0.0, 0.0, -0.3]), 0.0)
     np.testing.assert_allclose(link.sent[-1][1], [-0.1, -0.2, -0.3])
+
+
+def test_over_a_wide_low_block_the_search_widens_to_a_clear_column():
+    """Flying 3 m up over the middle of a 7 x 7 m block 2 m high, no column within 3 m reaches
+    the ground; the search doubles until one does, rather than landing onto the block."""
+    block = _block([1.5, 1.5, 0.0], [8.5, 8.5, 2.0])
+    narrow = choose_spot([5.0, 5.0, 3.0], block, RES, 0.3, 0.6, [0, 0, 0], [14, 14, 4], handover_m=0.45)
+    assert narrow.clearance_m < 0.3, "within 3 m every column meets the block"
+    spot = choose_spot([5.0, 5.0, 3.0], block, RES, 0.3, 0.6, [0, 0, 0], [14, 14, 4], handover_m=0.45,
+                       widen_to_m=6.0)
+    assert spot.clearance_m >= 0.3 + 0.2 - 1e-9 and 3.0 < spot.moved_m <= 6.0
+    x, y = spot.point_m[:2]
+    assert not (1.5 - 0.3 < x < 8.5 + 0.3 and 1.5 - 0.3 < y < 8.5 + 0.3), "beside the block, not on it"
+    same = choose_spot([5.0, 5.0, 3.0], np.zeros((0, 3)), RES, 0.3, 0.6, [0, 0, 0], [14, 14, 4], handover_m=0.45,
+                       widen_to_m=6.0)
+    assert same.moved_m == 0.0, "open ground: the search is not widened"
