@@ -186,3 +186,58 @@ def test_a_guard_hold_pushed_back_for_the_braking_leaves_room_for_its_overshoot(
     past = point + guard.HOLD_OVERSHOOT_M * move / np.linalg.norm(move)
     room, _ = guard.box_distances(np.array([point, past]), centres, 0.05)
     assert room.min() >= 0.3 + 0.15, (point, room)  # ... with room for the robot where it overshoots
+
+
+def _turning_reference(samples=8, lookahead_s=0.5):
+    """A reference that has turned north at (1.15, 2.5), at 1 m/s."""
+    t = np.linspace(0.0, lookahead_s, samples)[:, None]
+    return np.array([1.15, 2.5, 1.5]) + t * np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])
+
+
+def test_the_guard_course_follows_a_turning_reference_only_as_far_as_it_asks():
+    """A vehicle still flying east at 1 m/s, 0.85 m from a wall, whose reference has turned
+    north: the straight course cuts the bend into the trip band, the tracking course turns with
+    the reference, by no more than half the bend's acceleration times the time squared."""
+    m = _wall_map()
+    centres = m.occupied_centres_near((1.15, 2.5, 1.5), 1.5)
+    here, east = np.array([1.15, 2.5, 1.5]), np.array([1.0, 0.0, 0.0])
+    ref, ref_v = _turning_reference()
+    straight = guard.check(here, east, centres, 0.1, 0.3, 0.1, 0.3, 0.5)
+    assert straight.escape_point_m is not None, "the straight course trips"
+    bent = guard.tracking_course(here, east, ref, ref_v, 0.5, 1.5)
+    assert guard.check(here, east, centres, 0.1, 0.3, 0.1, 0.3, 0.5, course_m=bent).escape_point_m is None
+    off_straight = np.linalg.norm(bent - guard.course(here, east, 0.5), axis=1)
+    t = np.linspace(0.0, 0.5, 8)
+    assert np.all(off_straight <= 0.5 * 1.5 * t ** 2 + 1e-9) and off_straight[-1] > 0.1
+    # A vehicle flying at the wall faster than any bend could take it off: it still trips.
+    fast = np.array([2.0, 0.0, 0.0])
+    course = guard.tracking_course(np.array([1.0, 2.5, 1.5]), fast, ref - [0.15, 0, 0], ref_v, 0.5, 1.5)
+    assert guard.check((1.0, 2.5, 1.5), fast, centres, 0.1, 0.3, 0.1, 0.3, 0.5, course_m=course).escape_point_m is not None
+
+
+def test_the_guard_course_of_a_vehicle_on_its_reference_is_the_straight_one():
+    here, v = np.array([1.0, 1.0, 1.0]), np.array([0.8, 0.2, 0.0])
+    t = np.linspace(0.0, 0.5, 8)[:, None]
+    on_it = guard.tracking_course(here, v, here + t * v, v, 0.5, 1.5)
+    assert np.allclose(on_it, guard.course(here, v, 0.5))
+    # behind a still setpoint (a hold 0.4 m ahead), not moving: it closes on it, no further
+    toward = guard.tracking_course(here, np.zeros(3), np.tile(here + [0.4, 0, 0], (8, 1)), np.zeros(3), 0.5, 1.5)
+    assert np.all(np.diff(toward[:, 0]) >= 0) and toward[-1, 0] <= here[0] + 0.4
+
+
+def test_the_flight_guard_bends_its_course_toward_what_it_published():
+    from companion.setpoint_stream import Reference
+    from planners.trajectory import time_parametrise
+    from tests.companion.test_failsafes import make_flight
+
+    f, link = make_flight()
+    link.position_m, link.velocity_m_s = np.array([2.0, 1.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    assert f._guard_course(link.position_m, link.velocity_m_s, 0.0) is None, "nothing published: the straight course"
+    turn = time_parametrise(np.array([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0], [2.0, 3.0, 1.0]]), speed_m_s=1.0)
+    at_corner = float(turn.times_s[np.argmin(np.linalg.norm(turn.positions_m - [2.0, 1.0, 1.0], axis=1))])
+    f._published_reference = Reference(turn, t0_s=-at_corner)
+    course = f._guard_course(link.position_m, link.velocity_m_s, 0.0)
+    straight = guard.course(link.position_m, link.velocity_m_s, f.config.guard_lookahead_s)
+    assert course is not None and course[-1, 0] < straight[-1, 0] - 0.05 and course[-1, 1] > straight[-1, 1] + 0.05
+    f.config = __import__("dataclasses").replace(f.config, guard_follows_reference=False)
+    assert f._guard_course(link.position_m, link.velocity_m_s, 0.0) is None
