@@ -219,9 +219,6 @@ class FlightConfig:
     # where the plan kept a smaller margin: 0.1 m inside it, at least 0.05): hold pushed
     # away from it, and replan. `guard = false` turns it off.
     guard: bool = True
-    # ... its course bent toward the setpoints the vehicle is following, as far as the
-    # trajectory's turns ask (`guard.tracking_course`); off: the straight course.
-    guard_follows_reference: bool = True
     # Lay every other depth frame onto the ground and correct the autopilot's wandering height
     # estimate by what that finds (`companion.drift`, `DriftConfig.axes = "z"`): the map, the
     # plans and the vehicle then share one height, the ground's. (Following x and y on the
@@ -598,7 +595,6 @@ class Flight:
         self._trajectory_answers_wall: float | None = None  # arrival of the frame the trajectory answers
         self._last_answered_wall: float | None = None  # ... the last one whose first setpoint went out
         self._stream: SetpointStream | None = None
-        self._published_reference: Reference | None = None  # what `_publish` last handed the stream (`_guard_course`)
         self._outlier_process: OutlierFilterProcess | None = None
         self._helper_failure_logged = False
         self._reported_send_error: str | None = None
@@ -2023,9 +2019,7 @@ class Flight:
             self.log.stalled_s += held_s
             self.log.events.append(f"t={self.clock.now():.1f}s: the decision loop was silent for {held_s:.2f}s: "
                                    f"the setpoint stream held meanwhile")
-        reference = self._reference()
-        self._published_reference = reference
-        stream.publish(reference)
+        stream.publish(self._reference())
 
     def _on_sent(self, wall_s: float, vehicle_s: float, reference: Reference) -> None:
         """The stream's log of each setpoint sent; runs on the stream's thread (appends only)."""
@@ -2081,7 +2075,7 @@ class Flight:
                     guard.hold_reach_m(c.robot_radius_m + hold_m) + self.map.resolution_m)
         centres = self._obstacle_centres_near(position, reach, now)
         verdict = guard.check(position, velocity, centres, self.map.resolution_m, c.robot_radius_m,
-                              trip_m, hold_m, c.guard_lookahead_s, course_m=self._guard_course(position, velocity, now))
+                              trip_m, hold_m, c.guard_lookahead_s)
         if verdict.escape_point_m is None or self._hold_is_useless(position, verdict):
             return
         self.log.guard_trips += 1
@@ -2096,24 +2090,6 @@ class Flight:
         self.hold_point = verdict.escape_point_m
         self._publish()
         self._need_plan.set()
-
-    def _guard_course(self, position: np.ndarray, velocity: np.ndarray, now: float) -> np.ndarray | None:
-        """The course the guard checks: bent toward the reference last published, as far as the
-        trajectory's own turns ask (`guard.tracking_course`, `lateral_accel_m_s2`); None (the
-        straight course) with nothing published or `guard_follows_reference` off."""
-        c, reference = self.config, self._published_reference
-        if not c.guard_follows_reference or reference is None:
-            return None
-        samples = 8
-        times = now + np.linspace(0.0, c.guard_lookahead_s, samples)
-        ahead = [reference.setpoint(t) for t in times]
-        if any(a[0] is None for a in ahead):
-            return None
-        points = np.array([a[0] for a in ahead], dtype=float)
-        if not np.all(np.isfinite(points)):
-            return None
-        return guard.tracking_course(position, velocity, points, np.asarray(ahead[0][1], dtype=float),
-                                     c.guard_lookahead_s, max(c.lateral_accel_m_s2, c.accel_m_s2), samples)
 
     def _step_aside(self, point: np.ndarray, now: float) -> np.ndarray | None:
         """Where to hold instead of `point` when a tracked mover is predicted to pass too close

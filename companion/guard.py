@@ -3,8 +3,7 @@
 Plans keep a margin from what is mapped, but a vehicle that tracks its setpoints loosely
 (PX4 SIH: 0.5-0.6 m p95 from a fixed setpoint) can still drift toward a wall. Every
 decision tick the companion checks the vehicle's own course, from where it is along its
-velocity for a short look-ahead, bent toward its reference as far as the reference asks
-(`tracking_course`); when that comes within the robot radius plus a margin of
+velocity for a short look-ahead; when that comes within the robot radius plus a margin of
 an occupied voxel, it holds at a point pushed away from the obstacle and replans from
 there. (The full stopping path, straight on, would trip in every turn near a wall: the
 trajectory bends where the velocity does not yet.)
@@ -37,41 +36,6 @@ def course(position_m, velocity_m_s, lookahead_s: float, samples: int = 8) -> np
     """Points from `position_m` along `velocity_m_s` for `lookahead_s`."""
     p = np.asarray(position_m, dtype=float)
     return p + np.linspace(0.0, lookahead_s, samples)[:, None] * np.asarray(velocity_m_s, dtype=float)
-
-
-# How a position-controlled multirotor closes on a moving setpoint (PX4's defaults: MPC_XY_P
-# 0.95 /s, MPC_XY_VEL_P_ACC 1.8 /s), for `tracking_course`.
-POSITION_TIME_S = 1.0
-VELOCITY_TIME_S = 0.55
-
-
-def tracking_course(position_m, velocity_m_s, reference_m, reference_velocity_m_s, lookahead_s: float,
-                    bend_accel_m_s2: float, samples: int = 8) -> np.ndarray:
-    """Points where a vehicle that follows its reference will be over `lookahead_s`:
-    `reference_m` (samples, 3) is the reference at `samples` even steps from now on, and the
-    vehicle's error from it decays as a position controller's does (its position error over
-    `POSITION_TIME_S`, what its velocity has beyond that over `VELOCITY_TIME_S`). The course
-    bends off the straight one (`course`) by at most half `bend_accel_m_s2` times the time
-    squared: no more than the reference asks of the vehicle is taken as done.
-
-    Why: the straight course cuts every bend of the plan and tripped the guard in turns near
-    obstacles that the plan and the vehicle both kept clear of (about 4 trips a flight in
-    generated forests, most of them false), and each trip is a hold and a stall; a vehicle that
-    does not follow its reference is still caught, because its course is the straight one
-    within the bound."""
-    p0, v0 = np.asarray(position_m, dtype=float), np.asarray(velocity_m_s, dtype=float)
-    ref = np.asarray(reference_m, dtype=float).reshape(samples, 3)
-    t = np.linspace(0.0, lookahead_s, samples)[:, None]
-    error0 = p0 - ref[0]
-    velocity_beyond = v0 - (np.asarray(reference_velocity_m_s, dtype=float) - error0 / POSITION_TIME_S)
-    modelled = ref + error0 * np.exp(-t / POSITION_TIME_S) \
-        + velocity_beyond * VELOCITY_TIME_S * (1.0 - np.exp(-t / VELOCITY_TIME_S))
-    straight = p0 + t * v0
-    bend = modelled - straight
-    most = 0.5 * bend_accel_m_s2 * t[:, 0] ** 2
-    length = np.linalg.norm(bend, axis=1)
-    scale = np.where(length > most, most / np.maximum(length, 1e-12), 1.0)
-    return straight + bend * scale[:, None]
 
 
 def box_distances(points: np.ndarray, centres: np.ndarray, half_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -153,10 +117,8 @@ class Clearance:
 
 
 def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, radius_m: float,
-          trip_margin_m: float, hold_margin_m: float, lookahead_s: float, brake_m_s2: float = 1.5,
-          course_m: np.ndarray | None = None) -> GuardVerdict:
-    """Trip when the course over `lookahead_s` (`course_m`, from where the vehicle is; default
-    the straight one, `course`) comes within `radius_m + trip_margin_m` of a
+          trip_margin_m: float, hold_margin_m: float, lookahead_s: float, brake_m_s2: float = 1.5) -> GuardVerdict:
+    """Trip when the course over `lookahead_s` comes within `radius_m + trip_margin_m` of a
     voxel (`centres`, boxes of `resolution_m`); the escape point is the vehicle's position
     pushed out to `radius_m + hold_margin_m` from what is near, and on by the distance it
     needs to stop (at `brake_m_s2`) from its speed toward it, at most 1 m in all: a hold
@@ -164,8 +126,7 @@ def check(position_m, velocity_m_s, centres: np.ndarray, resolution_m: float, ra
     if not len(centres):
         return GuardVerdict(np.inf, None)
     half = resolution_m / 2
-    points = course(position_m, velocity_m_s, lookahead_s) if course_m is None else np.asarray(course_m, dtype=float)
-    dist, _ = box_distances(points, centres, half)
+    dist, _ = box_distances(course(position_m, velocity_m_s, lookahead_s), centres, half)
     clearance, here_m = float(dist.min()), float(dist[0])
     if clearance >= radius_m + trip_margin_m:
         return GuardVerdict(clearance, None, here_m)
