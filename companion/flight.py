@@ -2487,7 +2487,7 @@ class Flight:
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
                                        margin, *self._area_m(height_band=False), c.landing_handover_m,
-                                       c.landing_search_m, c.landing_search_most_m)
+                                       c.landing_search_m, c.landing_search_most_m, self._en_route_room_m())
         self.log.landing_spot_m = np.round(spot.point_m, 3).tolist()
         self.log.landing_clearance_m = round(spot.clearance_m - c.robot_radius_m, 3) \
             if math.isfinite(spot.clearance_m) else None

@@ -39,32 +39,39 @@ class LandingSpot(NamedTuple):
 
 def choose_spot(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
                 bounds_min, bounds_max, handover_m: float, search_m: float = 3.0,
-                widen_to_m: float | None = None) -> LandingSpot:
+                widen_to_m: float | None = None, side_room_m: float = 0.0) -> LandingSpot:
     """`spot_within` `search_m`; where its column would not clear the robot radius plus
     `ACROSS_MARGIN_M` (or `margin_m`, if less), the search doubles, up to `widen_to_m`: a
     vehicle under a wide overhang or in a cluttered corner must not land into what is over
-    or beside it when a clear column lies a little further off. The roomiest found wins."""
+    or beside it when a clear column lies a little further off. The roomiest found wins.
+    `side_room_m`: as for `spot_within`."""
     wanted = robot_radius_m + min(ACROSS_MARGIN_M, margin_m)
     best = spot_within(position_m, centres, resolution_m, robot_radius_m, margin_m, bounds_min, bounds_max,
-                       handover_m, search_m)
+                       handover_m, search_m, side_room_m)
     reach = search_m
     while widen_to_m is not None and reach < widen_to_m - 1e-9 and not best.clearance_m >= wanted:
         reach = min(2.0 * reach, widen_to_m)
         wider = spot_within(position_m, centres, resolution_m, robot_radius_m, margin_m, bounds_min, bounds_max,
-                            handover_m, reach)
+                            handover_m, reach, side_room_m)
         if wider.clearance_m > best.clearance_m or not np.isfinite(best.clearance_m):
             best = wider
     return best
 
 
 def spot_within(position_m, centres: np.ndarray, resolution_m: float, robot_radius_m: float, margin_m: float,
-                bounds_min, bounds_max, handover_m: float, search_m: float = 3.0) -> LandingSpot:
+                bounds_min, bounds_max, handover_m: float, search_m: float = 3.0,
+                side_room_m: float = 0.0) -> LandingSpot:
     """The spot within `search_m` (horizontally) of `position_m` whose column, from the
     vehicle's altitude to the ground, has the most room (counted up to the robot radius
     plus `margin_m` plus `ROOM_SPARE_M`), less `ROOM_PER_METRE_MOVED_M` per metre across,
     among those whose way across at the current altitude clears the robot radius. The way across
     keeps `ACROSS_MARGIN_M` (or `margin_m`, if less) beyond the radius, or comes no nearer
     anything than the vehicle already is. Returns it at `handover_m` above the floor.
+
+    The area's sides count `side_room_m` nearer than they are: no camera sees them, and the
+    vehicle knows where they are only as well as its estimate knows where it is (PX4 SIH: a
+    spot moved 0.35 m toward the north side, 0.48 m beyond the robot from it by the estimate,
+    came down through it with the truth 0.49 m north; indoor-simple-3d, at 738bf66).
 
     Voxels on the floor itself (the ground the camera saw) do not count: that is where it
     lands. Space under the vehicle that the camera never saw counts as free: a level
@@ -77,7 +84,9 @@ def spot_within(position_m, centres: np.ndarray, resolution_m: float, robot_radi
     pts = pts[pts[:, 2] > floor + resolution_m]
     # The sides of the area count; the floor (where it lands) and the ceiling (above where
     # it already is) lie far away here.
-    clearance = guard.Clearance(pts, resolution_m, [lo[0], lo[1], floor - 1e6], [hi[0], hi[1], hi[2] + 1e6])
+    room = max(float(side_room_m), 0.0)
+    clearance = guard.Clearance(pts, resolution_m, [lo[0] + room, lo[1] + room, floor - 1e6],
+                                [hi[0] - room, hi[1] - room, hi[2] + 1e6])
     top, bottom = max(float(p[2]), floor + handover_m), floor
     heights = np.arange(bottom, top + 1e-9, resolution_m)
     steps = np.arange(-search_m, search_m + 1e-9, SEARCH_STEP_M)

@@ -191,3 +191,15 @@ def test_over_a_wide_low_block_the_search_widens_to_a_clear_column():
     same = choose_spot([5.0, 5.0, 3.0], np.zeros((0, 3)), RES, 0.3, 0.6, [0, 0, 0], [14, 14, 4], handover_m=0.45,
                        widen_to_m=6.0)
     assert same.moved_m == 0.0, "open ground: the search is not widened"
+
+
+def test_the_sides_count_nearer_by_the_estimates_error():
+    """Holding 0.8 m from the north side (the estimate's error 0.9 m): the spot moves in until
+    the side, taken 0.9 m nearer, leaves the column its room; without that, a step suffices."""
+    here = [10.0, 9.2, 2.0]
+    bare = choose_spot(here, np.zeros((0, 3)), RES, 0.3, 0.6, [0, 0, 0], [20, 10, 4], handover_m=0.45)
+    kept = choose_spot(here, np.zeros((0, 3)), RES, 0.3, 0.6, [0, 0, 0], [20, 10, 4], handover_m=0.45,
+                       side_room_m=0.9)
+    assert bare.point_m[1] >= 8.9 - 1e-9
+    assert kept.point_m[1] <= 10.0 - 0.9 - (0.3 + 0.6) + 1e-9 and kept.clearance_m >= 0.3 + 0.6 - 1e-9
+    assert kept.moved_m <= 1.5
