@@ -237,11 +237,14 @@ class FlightConfig:
     # More kept from the sides by plans that can afford it (the rungs with
     # unseen shadows), away from the waypoints and the start: the estimate's error across,
     # which the tracking margin does not hold (`en_route_insets`). At least this much; as
-    # much as the autopilot reports its horizontal accuracy to be (GPS_RAW_INT h_acc), up to
-    # `area_room_en_route_max_m` (`Flight._en_route_room_m`). PX4 SIH reports 0.9 m; its
-    # estimate stood 0.62 m off the truth across when a plan that kept 0.5 m put the truth
-    # through the north side mid-route (indoor-unstructured-3d, astar, seed 2, at 563c204).
+    # much as `area_room_accuracy_share` of the horizontal accuracy the autopilot reports
+    # (GPS_RAW_INT h_acc), up to `area_room_en_route_max_m` (`Flight._en_route_room_m`).
+    # PX4 SIH reports 0.9 m. Its estimate stood 0.62 m off the truth across when a plan that
+    # kept 0.5 m put the truth through the north side mid-route (indoor-unstructured-3d,
+    # astar, seed 2, at 563c204); the whole 0.9 m squeezed that world's routes (replans a flight,
+    # mean per planner, 21-24 against 16-18 at 563c204; cruise-time ratio 1.38-1.47 against 1.24-1.29).
     area_room_en_route_m: float = 0.5
+    area_room_accuracy_share: float = 0.75
     area_room_en_route_max_m: float = 1.0
     # The ground's height, onto which the height is corrected (`align_frames`); None: the
     # area's floor, or the take-off spot where the vehicle stood clearly below that floor
@@ -958,8 +961,8 @@ class Flight:
         return cached[1]
 
     def _en_route_room_m(self) -> float:
-        """The en-route room kept from the area's sides: the autopilot's reported horizontal
-        accuracy (rounded up to 0.1 m), no less than `area_room_en_route_m` and no more than
+        """The en-route room kept from the area's sides: `area_room_accuracy_share` of the
+        autopilot's reported horizontal accuracy (rounded up to 0.1 m), no less than `area_room_en_route_m` and no more than
         `area_room_en_route_max_m`; `area_room_en_route_m` while it reports none. The sides are
         known only through the estimate, so the estimate's own error bound is what keeps the
         vehicle off them; a plan that cannot afford it drops to the least room (`margin_ladder`).
@@ -970,17 +973,20 @@ class Flight:
         if least <= 0 or accuracy is None or not math.isfinite(accuracy) or accuracy <= 0:
             room = max(least, 0.0)
         else:
-            room = float(np.clip(math.ceil(round(accuracy, 6) * 10) / 10, least, most))
+            wanted = float(c.area_room_accuracy_share) * accuracy
+            room = float(np.clip(math.ceil(round(wanted, 6) * 10) / 10, least, most))
         if room != self._en_route_room_logged:
             if self._en_route_room_logged is not None or room != least:
                 self.log.events.append(f"t={self.clock.now():.1f}s: the area's sides are kept {room:.1f} m further "
                                        f"en route (the estimate's reported horizontal accuracy: "
                                        + (f"{accuracy:.2f} m)" if accuracy else "none)"))
-            if accuracy is not None and accuracy > most + 1e-9 and not self._en_route_room_short_logged:
+            if accuracy is not None and c.area_room_accuracy_share * accuracy > most + 1e-9 \
+                    and not self._en_route_room_short_logged:
                 self._en_route_room_short_logged = True
                 self.log.events.append(f"t={self.clock.now():.1f}s: the estimate's reported horizontal accuracy "
                                        f"({accuracy:.2f} m) is worse than the most room kept from the area's sides "
-                                       f"({most:.1f} m, area_room_en_route_max_m): the sides may be nearer than they seem")
+                                       f"({most:.1f} m, area_room_en_route_max_m, for "
+                                       f"{c.area_room_accuracy_share:g} of it): the sides may be nearer than they seem")
             self._en_route_room_logged = room
         return room
 

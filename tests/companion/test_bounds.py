@@ -373,9 +373,9 @@ def test_a_waypoint_near_the_sides_is_held_further_in_within_its_tolerance():
 
 def test_the_en_route_room_follows_the_estimates_reported_accuracy():
     """The sides are known only through the estimate: en route they are kept by as much as the
-    autopilot says its horizontal position may be off (GPS_RAW_INT h_acc), between the least
-    room and the most, and said when it changes or is more than the most."""
-    f, link = make_flight(area_room_en_route_m=0.5, area_room_en_route_max_m=1.0)
+    autopilot says its horizontal position may be off (GPS_RAW_INT h_acc), times a share,
+    between the least room and the most, and said when it changes or is more than the most."""
+    f, link = make_flight(area_room_en_route_m=0.5, area_room_en_route_max_m=1.0, area_room_accuracy_share=1.0)
     res = f.config.resolution_m
     mid_north = lambda: f._en_route_insets()[1][1][int(5.0 / res), 0]  # noqa: E731
     assert f._en_route_room_m() == 0.5 and mid_north() == 0.5, "no report: the least room"
@@ -398,7 +398,7 @@ def test_the_en_route_room_follows_the_estimates_reported_accuracy():
 def test_a_plan_keeps_the_sides_by_the_reported_accuracy_mid_route():
     """Start and goal both by the north face: mid-route the plan keeps the reported accuracy
     (0.9 m) and the robot radius from it, where with no report it kept 0.5 m."""
-    f, link = make_flight(area_room_en_route_m=0.5)
+    f, link = make_flight(area_room_en_route_m=0.5, area_room_accuracy_share=1.0)
     f.goal = np.array([9.0, 4.4, 1.0])
     start = np.array([1.0, 4.4, 1.0])
     mid = lambda p: p[(p[:, 0] > 4.0) & (p[:, 0] < 6.0)]  # noqa: E731
@@ -407,3 +407,13 @@ def test_a_plan_keeps_the_sides_by_the_reported_accuracy_mid_route():
     kept = mid(f._plan_sync(start, "astar", margin_m=0.1, shadowed=True).path)[:, 1].max()
     assert kept <= 5.0 - 0.9 - f.config.robot_radius_m - 0.1 + f.config.resolution_m
     assert kept < at_least - 0.3
+
+
+def test_the_en_route_room_is_a_share_of_the_reported_accuracy():
+    """By default three quarters: PX4 SIH reports 0.9 m and stood up to 0.62 m off across."""
+    f, link = make_flight(area_room_en_route_m=0.5)
+    link.horizontal_accuracy_m = 0.9
+    assert f._en_route_room_m() == pytest.approx(0.7)
+    link.horizontal_accuracy_m = 1.5  # 1.125 m wanted, 1.0 kept: said
+    assert f._en_route_room_m() == pytest.approx(1.0)
+    assert any("worse than the most room" in e for e in f.log.events)
