@@ -239,12 +239,16 @@ class FlightConfig:
     # which the tracking margin does not hold (`en_route_insets`). At least this much; as
     # much as `area_room_accuracy_share` of the horizontal accuracy the autopilot reports
     # (GPS_RAW_INT h_acc), up to `area_room_en_route_max_m` (`Flight._en_route_room_m`).
-    # PX4 SIH reports 0.9 m. Its estimate stood 0.62 m off the truth across when a plan that
-    # kept 0.5 m put the truth through the north side mid-route (indoor-unstructured-3d,
-    # astar, seed 2, at 563c204); the whole 0.9 m squeezed that world's routes (replans a flight,
-    # mean per planner, 21-24 against 16-18 at 563c204; cruise-time ratio 1.38-1.47 against 1.24-1.29).
+    # Off (0) by default. PX4 SIH reports 0.9 m, and its estimate stood 0.62 m off across when
+    # a plan that kept 0.5 m put the truth through the north side mid-route
+    # (indoor-unstructured-3d, astar, seed 2, at 563c204). But more room squeezed that world's
+    # routes: the margin ladder then gave up obstacle margin to keep it. With the whole 0.9 m
+    # (738bf66), 7/10 clean, replans 21-24 a flight (mean per planner) against 16-18, and
+    # cruise-time ratios 1.38-1.47 against 1.24-1.29. With 0.7 m (da24043), 5 of the first 8
+    # were clean: a column, a block's top and a hanging block hit at smaller obstacle margins,
+    # and no side was touched mid-route.
     area_room_en_route_m: float = 0.5
-    area_room_accuracy_share: float = 0.75
+    area_room_accuracy_share: float = 0.0
     area_room_en_route_max_m: float = 1.0
     # The ground's height, onto which the height is corrected (`align_frames`); None: the
     # area's floor, or the take-off spot where the vehicle stood clearly below that floor

@@ -410,8 +410,11 @@ def test_a_plan_keeps_the_sides_by_the_reported_accuracy_mid_route():
 
 
 def test_the_en_route_room_is_a_share_of_the_reported_accuracy():
-    """By default three quarters: PX4 SIH reports 0.9 m and stood up to 0.62 m off across."""
+    """Off by default (the least room whatever is reported); three quarters of PX4 SIH's 0.9 m is 0.7 m."""
     f, link = make_flight(area_room_en_route_m=0.5)
+    link.horizontal_accuracy_m = 0.9
+    assert f._en_route_room_m() == pytest.approx(0.5)
+    f, link = make_flight(area_room_en_route_m=0.5, area_room_accuracy_share=0.75)
     link.horizontal_accuracy_m = 0.9
     assert f._en_route_room_m() == pytest.approx(0.7)
     link.horizontal_accuracy_m = 1.5  # 1.125 m wanted, 1.0 kept: said
