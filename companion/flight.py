@@ -644,6 +644,7 @@ class Flight:
         self._en_route_cache: tuple | None = None  # ((goal, room), insets) of `_en_route_insets`
         self._en_route_room_logged: float | None = None  # the en-route room last logged (`_en_route_room_m`)
         self._en_route_room_short_logged = False
+        self._accuracy_logged = False  # the reported horizontal accuracy, said once (`_en_route_room_m`)
         self._ground_z_m = ground_height_m(config, None)  # (taken again at take-off)
         self.log = FlightLog()
         if prior_points is not None and len(prior_points):
@@ -979,6 +980,10 @@ class Flight:
         else:
             wanted = float(c.area_room_accuracy_share) * accuracy
             room = float(np.clip(math.ceil(round(wanted, 6) * 10) / 10, least, most))
+        if accuracy is not None and math.isfinite(accuracy) and not self._accuracy_logged:
+            self._accuracy_logged = True
+            self.log.events.append(f"t={self.clock.now():.1f}s: the autopilot reports its horizontal position "
+                                   f"accurate to {accuracy:.2f} m (GPS_RAW_INT h_acc)")
         if room != self._en_route_room_logged:
             if self._en_route_room_logged is not None or room != least:
                 self.log.events.append(f"t={self.clock.now():.1f}s: the area's sides are kept {room:.1f} m further "

@@ -414,6 +414,7 @@ def test_the_en_route_room_is_a_share_of_the_reported_accuracy():
     f, link = make_flight(area_room_en_route_m=0.5)
     link.horizontal_accuracy_m = 0.9
     assert f._en_route_room_m() == pytest.approx(0.5)
+    assert sum("accurate to 0.90 m" in e for e in f.log.events) == 1, "said once, even when not used"
     f, link = make_flight(area_room_en_route_m=0.5, area_room_accuracy_share=0.75)
     link.horizontal_accuracy_m = 0.9
     assert f._en_route_room_m() == pytest.approx(0.7)
