@@ -491,6 +491,20 @@ def side_room_step_m(point_m, low_m, high_m, room_m: float, max_step_m: float) -
     return step * (max_step_m / length) if length > max_step_m else step
 
 
+def en_route_room_m(config: FlightConfig, accuracy_m: float | None) -> float:
+    """The en-route room kept from the area's sides: `area_room_accuracy_share` of the
+    autopilot's reported horizontal accuracy (rounded up to 0.1 m), no less than
+    `area_room_en_route_m` and no more than `area_room_en_route_max_m`; `area_room_en_route_m`
+    while it reports none. The sides are known only through the estimate; a plan that cannot
+    afford the room drops to the least room (`margin_ladder`)."""
+    least = float(config.area_room_en_route_m)
+    most = max(float(config.area_room_en_route_max_m), least)
+    if least <= 0 or accuracy_m is None or not math.isfinite(accuracy_m) or accuracy_m <= 0:
+        return max(least, 0.0)
+    wanted = float(config.area_room_accuracy_share) * accuracy_m
+    return float(np.clip(math.ceil(round(wanted, 6) * 10) / 10, least, most))
+
+
 EN_ROUTE_FULL_FROM_M = 1.5  # how far along a face from a waypoint the en-route room is all kept ...
 EN_ROUTE_RAMP_M = 1.5  # ... after growing to it over this much
 
@@ -966,33 +980,26 @@ class Flight:
         return cached[1]
 
     def _en_route_room_m(self) -> float:
-        """The en-route room kept from the area's sides: `area_room_accuracy_share` of the
-        autopilot's reported horizontal accuracy (rounded up to 0.1 m), no less than `area_room_en_route_m` and no more than
-        `area_room_en_route_max_m`; `area_room_en_route_m` while it reports none. The sides are
-        known only through the estimate, so the estimate's own error bound is what keeps the
-        vehicle off them; a plan that cannot afford it drops to the least room (`margin_ladder`).
-        A change is logged, and an accuracy worse than the most kept, once."""
+        """`en_route_room_m` for the accuracy the autopilot reports now; what it reports is
+        logged once, a change of the room, and an accuracy worse than the most room, once."""
         c = self.config
-        least, most = float(c.area_room_en_route_m), max(float(c.area_room_en_route_max_m), float(c.area_room_en_route_m))
         accuracy = getattr(self.link, "horizontal_accuracy_m", None)
-        if least <= 0 or accuracy is None or not math.isfinite(accuracy) or accuracy <= 0:
-            room = max(least, 0.0)
-        else:
-            wanted = float(c.area_room_accuracy_share) * accuracy
-            room = float(np.clip(math.ceil(round(wanted, 6) * 10) / 10, least, most))
+        room = en_route_room_m(c, accuracy)
+        now = self.clock.now()
         if accuracy is not None and math.isfinite(accuracy) and not self._accuracy_logged:
             self._accuracy_logged = True
-            self.log.events.append(f"t={self.clock.now():.1f}s: the autopilot reports its horizontal position "
+            self.log.events.append(f"t={now:.1f}s: the autopilot reports its horizontal position "
                                    f"accurate to {accuracy:.2f} m (GPS_RAW_INT h_acc)")
         if room != self._en_route_room_logged:
-            if self._en_route_room_logged is not None or room != least:
-                self.log.events.append(f"t={self.clock.now():.1f}s: the area's sides are kept {room:.1f} m further "
+            if self._en_route_room_logged is not None or room != c.area_room_en_route_m:
+                self.log.events.append(f"t={now:.1f}s: the area's sides are kept {room:.1f} m further "
                                        f"en route (the estimate's reported horizontal accuracy: "
                                        + (f"{accuracy:.2f} m)" if accuracy else "none)"))
+            most = max(c.area_room_en_route_max_m, c.area_room_en_route_m)
             if accuracy is not None and c.area_room_accuracy_share * accuracy > most + 1e-9 \
                     and not self._en_route_room_short_logged:
                 self._en_route_room_short_logged = True
-                self.log.events.append(f"t={self.clock.now():.1f}s: the estimate's reported horizontal accuracy "
+                self.log.events.append(f"t={now:.1f}s: the estimate's reported horizontal accuracy "
                                        f"({accuracy:.2f} m) is worse than the most room kept from the area's sides "
                                        f"({most:.1f} m, area_room_en_route_max_m, for "
                                        f"{c.area_room_accuracy_share:g} of it): the sides may be nearer than they seem")
@@ -2498,7 +2505,8 @@ class Flight:
         error = self.tracking.percentile_m(now, 99.0)
         margin = float(np.clip(error if error is not None else c.landing_least_margin_m,
                                c.landing_least_margin_m, c.landing_max_margin_m))
-        reach = max(c.landing_search_m, c.landing_search_most_m) + c.robot_radius_m + margin + 0.5
+        search_most_m = max(c.landing_search_m, c.landing_search_most_m)
+        reach = search_most_m + c.robot_radius_m + margin + 0.5
         centres = await asyncio.to_thread(self.map.occupied_centres_near, here, reach + here[2] - floor)
         spot = await asyncio.to_thread(landing.choose_spot, here, centres, self.map.resolution_m, c.robot_radius_m,
                                        margin, *self._area_m(height_band=False), c.landing_handover_m,
@@ -2520,7 +2528,7 @@ class Flight:
                                f"({spot.moved_m:.2f} m across), its column {self.log.landing_clearance_m} m clear "
                                f"beyond the robot (wanted {margin:.2f} m)"
                                + ("" if spot.clearance_m >= c.robot_radius_m else
-                                  f": no column within {max(c.landing_search_m, c.landing_search_most_m):.1f} m "
+                                  f": no column within {search_most_m:.1f} m "
                                   f"clears the robot, this is the roomiest"))
         for _ in range(40):  # the decision loop's last tick stops the stream: start it again after that
             if not self._stream.running:
