@@ -80,6 +80,10 @@ def add_autopilot_options(s, speed: float) -> None:
     s.add_argument("--judge", choices=("truth", "estimate"), default="truth",
                    help="with --autopilot px4: see and referee the vehicle at SIH's ground truth (the default; the "
                         "companion flies on PX4's estimate, as a real vehicle does) or at the estimate")
+    s.add_argument("--position-source", choices=("vision", "gps"), default="vision",
+                   help="with --autopilot px4 (judged at the truth): what PX4's EKF2 flies on; 'vision' (the default, "
+                        "as vehicles fly indoors): drifting visual odometry from the follower, GPS not fused; 'gps': "
+                        "SIH's simulated GPS, 0.9 m p95 off the truth")
 
 
 def require_px4_runner() -> None:
@@ -91,7 +95,7 @@ def require_px4_runner() -> None:
 
 
 def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, timeout_s: float,
-             extra: tuple = (), autopilot: str = "sitl", judge: str = "truth") -> dict:
+             extra: tuple = (), autopilot: str = "sitl", judge: str = "truth", position_source: str = "vision") -> dict:
     """One `trilha demo` run; its report, or a failure record when it crashed or hung.
     `autopilot="px4"` boots a fresh PX4 SITL (at speed factor `speed`) for the run and flies
     it through the follower."""
@@ -99,35 +103,64 @@ def fly_once(world: str, planner: str, seed: int, speed: float, report: Path, ti
            "--seed", str(seed), "--report", str(report), "--png", "", *extra]
     if autopilot != "px4":
         return _run_demo([*cmd, "--speed", str(speed)], report, timeout_s)
-    return fly_on_px4(cmd, speed, report, timeout_s, judge)
+    return fly_on_px4(cmd, speed, report, timeout_s, judge, position_source)
 
 
-def fly_on_px4(cmd: list[str], speed: float, report: Path, timeout_s: float, judge: str = "truth") -> dict:
+def fly_on_px4(cmd: list[str], speed: float, report: Path, timeout_s: float, judge: str = "truth",
+               position_source: str = "vision") -> dict:
     """`cmd` (a `trilha demo` given no autopilot) flown against a fresh PX4 SITL, booted at
     speed factor `speed` for this run, through the follower; judged at SIH's ground truth or
-    at the estimate (`judge`)."""
+    at the estimate (`judge`). Judged at the truth, PX4 flies on the follower's visual
+    odometry or on SIH's GPS (`position_source`)."""
     from companion import px4_sitl
 
+    vision = judge == "truth" and position_source == "vision"
+    truth = ("--truth", px4_sitl.TRUTH_URL) if judge == "truth" else ()
+    cmd = [*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL, *truth,
+           *(("--vision-odometry",) if vision else ())]
+    if not vision:
+        try:
+            px4 = px4_sitl.start(speed_factor=speed)
+        except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
+            return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
+        try:
+            return _run_demo(cmd, report, timeout_s)
+        finally:
+            px4.stop()
+    # On vision PX4 is ready for take-off only once the odometry flows, and the follower that
+    # sends it listens before PX4 boots: the demo first, then PX4.
+    demo = _start_demo(cmd)
     try:
-        px4 = px4_sitl.start(speed_factor=speed)
+        px4 = px4_sitl.start(speed_factor=speed, vision=True)
     except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
+        demo.kill()
+        demo.communicate()
         return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
     try:
-        truth = ("--truth", px4_sitl.TRUTH_URL) if judge == "truth" else ()
-        return _run_demo([*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL, *truth], report,
-                         timeout_s)
+        return _demo_result(demo, report, timeout_s)
     finally:
         px4.stop()
 
 
+def _start_demo(cmd: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONWARNINGS="ignore"))
+
+
 def _run_demo(cmd: list[str], report: Path, timeout_s: float) -> dict:
+    return _demo_result(_start_demo(cmd), report, timeout_s)
+
+
+def _demo_result(demo: subprocess.Popen, report: Path, timeout_s: float) -> dict:
+    """The report of a demo run that was started, or a failure record when it crashed or hung."""
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                              env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        _, stderr = demo.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        demo.kill()
+        demo.communicate()
         return {"success": False, "error": f"timed out after {timeout_s:.0f} s", "collisions": []}
     if not report.exists():
-        tail = proc.stderr.strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+        tail = stderr.strip().splitlines()[-1:] or [f"exit code {demo.returncode}"]
         return {"success": False, "error": f"crashed: {tail[0]}", "collisions": []}
     return json.loads(report.read_text())
 
@@ -277,13 +310,13 @@ def run_flights(args) -> int:
     t0 = time.monotonic()
     flown = _fly_all(out, jobs, lambda j: (f"{j[0]} {j[1]} seed {j[2]}", "-".join(map(str, j))),
                      lambda j, report: fly_once(*j, args.speed, report, args.timeout, autopilot=args.autopilot,
-                                                judge=args.judge,
+                                                judge=args.judge, position_source=args.position_source,
                                                 extra=(() if args.autopilot == "px4" else
                                                        ("--response", args.response,
                                                         "--estimate-error", args.estimate_error))
                                                 + (("--config", args.config) if args.config else ())))
     rows = [dict(_row(*job, r), report=report) for job, report, r in flown]
-    summary = summarise(rows, args.speed, "PX4 SITL (SIH)" if args.autopilot == "px4"
+    summary = summarise(rows, args.speed, _px4_flown(args) if args.autopilot == "px4"
                         else f"Trilha's SITL ({args.response} response"
                         + (", PX4's estimate error)" if args.estimate_error == "px4" else ")"))
     figs = write_tracks(out, *_first_tracks(rows, lambda r: f"{r['world']} {r['planner']}", lambda r: r["world"]))
@@ -291,6 +324,13 @@ def run_flights(args) -> int:
     _write(out, rows, summary, fields=[k for k in rows[0] if k != "latencies"])
     print(f"{len(jobs)} flights in {time.monotonic() - t0:.0f} s")
     return 0 if all(r["success"] for r in rows) else 1
+
+
+def _px4_flown(args) -> str:
+    if args.judge != "truth":
+        return "PX4 SITL (SIH), judged at its estimate"
+    return ("PX4 SITL (SIH) on visual odometry (the follower's, drifting; GPS not fused)"
+            if args.position_source == "vision" else "PX4 SITL (SIH) on its simulated GPS")
 
 
 def _fly_all(out: Path, jobs: list, describe, fly) -> list[tuple]:

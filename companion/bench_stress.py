@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.bench_cli import _progress, _select
-from companion.bench_flights import _fmt, _run_demo, _write, add_autopilot_options, fly_on_px4, \
+from companion.bench_flights import _fmt, _px4_flown, _run_demo, _write, add_autopilot_options, fly_on_px4, \
     require_px4_runner
 from companion.cli import UserError
 
@@ -69,8 +69,8 @@ def summarise(rows: list[dict], args) -> str:
     extra = (f" --first-seed {args.first_seed}" if args.first_seed else "") + \
         (f" --config {Path(args.config).name}" if args.config else "")
     if args.autopilot == "px4":
-        how = f"--autopilot px4 --judge {args.judge}"
-        flown = f"PX4 SITL (SIH) at speed factor {args.speed:g}, judged at its {args.judge}"
+        how = f"--autopilot px4 --judge {args.judge} --position-source {args.position_source}"
+        flown = f"{_px4_flown(args)} at speed factor {args.speed:g}"
     else:
         how = f"--response {args.response}"
         flown = f"Trilha's SITL ({args.response} response) at x{args.speed:g}"
@@ -153,7 +153,7 @@ def run_stress(args) -> int:
             continue
         report.unlink(missing_ok=True)
         command = demo_command(args, world_path, seed, report, picture)
-        result = fly_on_px4(command, args.speed, report, args.timeout, args.judge) if args.autopilot == "px4" \
+        result = fly_on_px4(command, args.speed, report, args.timeout, args.judge, args.position_source) if args.autopilot == "px4" \
             else _run_demo(command, report, args.timeout)
         row = _row(family, seed, FAMILIES[family].reachable, result, str(report) if report.exists() else "")
         rows.append(row)

@@ -58,6 +58,10 @@ def register(sub) -> None:
                    help="with --follow: the autopilot's simulated ground truth (PX4 SIH: udpin:127.0.0.1:19410); "
                         "the camera then sees from the truth and the referee judges it, while the companion flies "
                         "on the estimate, as a real vehicle does")
+    p.add_argument("--vision-odometry", action="store_true",
+                   help="with --follow and --truth: the follower is also the vehicle's tracking camera, sending the "
+                        "autopilot drifting visual odometry made from the truth, as indoor vehicles fly; boot PX4 to "
+                        "fuse it (PX4_PARAM_EKF2_EV_CTRL=7 PX4_PARAM_EKF2_HGT_REF=3 PX4_PARAM_EKF2_GPS_CTRL=0)")
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
@@ -152,6 +156,8 @@ def run(args) -> int:
         raise UserError("--origin is for --follow: Trilha's own SITL flies in the world's frame")
     if args.truth is not None and not args.follow:
         raise UserError("--truth is for --follow: Trilha's own SITL referees its own physics, which is the truth")
+    if args.vision_odometry and args.truth is None:
+        raise UserError("--vision-odometry is made from the autopilot's ground truth: give --follow and --truth too")
     mission = None
     if args.mission:
         from companion.mission import MissionError, load_mission
@@ -185,6 +191,8 @@ def run(args) -> int:
         command = ["--follow", args.follow, "--origin", ",".join(f"{v:g}" for v in origin)]
         if args.truth is not None:
             command += ["--truth", args.truth]
+        if args.vision_odometry:
+            command += ["--vision-odometry"]
     else:
         mav_url = f"udpin://127.0.0.1:{mav_port}"
         command = ["--mavlink", f"udpout:127.0.0.1:{mav_port}", "--gcs", "none", "--speed", str(args.speed),

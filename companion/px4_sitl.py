@@ -20,6 +20,11 @@ ENV_RUNNER = "TRILHA_PX4_RUNNER"
 GCS_URL = "udpin:127.0.0.1:14550"  # PX4 instance 0 sends its ground-station stream here
 OFFBOARD_URL = "udpin://127.0.0.1:14540"  # ... and its onboard/offboard-API stream here (MAVSDK)
 TRUTH_URL = "udpin:127.0.0.1:19410"  # ... and SIH its ground truth (HIL_STATE_QUATERNION, 25 Hz)
+# EKF2 on external vision instead of GPS, as a vehicle flies indoors (the follower's
+# `--vision-odometry` is its tracking camera): horizontal and vertical position and
+# velocity from vision (yaw stays on the magnetometer, which agrees with north-aligned
+# odometry), height referenced to vision, GPS not fused.
+VISION_PARAMETERS = {"EKF2_EV_CTRL": 7, "EKF2_HGT_REF": 3, "EKF2_GPS_CTRL": 0}
 
 
 def find_runner() -> Path | None:
@@ -65,13 +70,16 @@ class Px4:
 
 
 def start(speed_factor: float = 1.0, workdir: str | Path | None = None, runner: Path | None = None,
-          extra_env: dict | None = None, timeout_s: float = 90.0) -> Px4:
-    """Boot a fresh PX4 SITL (instance 0) and return once it is ready for take-off."""
+          extra_env: dict | None = None, timeout_s: float = 90.0, vision: bool = False) -> Px4:
+    """Boot a fresh PX4 SITL (instance 0) and return once it is ready for take-off; with
+    `vision`, its EKF2 fuses external vision (`VISION_PARAMETERS`) instead of GPS."""
     runner = runner or find_runner()
     if runner is None:
         raise FileNotFoundError(how_to_enable())
     workdir = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="trilha-px4-"))
     env = dict(os.environ, **(extra_env or {}))
+    if vision:
+        env.update({f"PX4_PARAM_{name}": str(value) for name, value in VISION_PARAMETERS.items()})
     if speed_factor != 1.0:
         env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
     proc = subprocess.run(["bash", str(runner), str(workdir)], capture_output=True, text=True, env=env,

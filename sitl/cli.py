@@ -20,6 +20,10 @@ def register(sub) -> None:
                    help="with --follow: where the autopilot's simulated ground truth arrives (PX4 SIH sends "
                         "HIL_STATE_QUATERNION to udpin:127.0.0.1:19410): the camera renders from the truth, its frames "
                         "are placed at the estimate, and the referee judges the truth")
+    p.add_argument("--vision-odometry", action="store_true",
+                   help="with --follow and --truth: also be the vehicle's tracking camera, sending the autopilot "
+                        "drifting visual odometry (MAVLink ODOMETRY) made from the truth; boot PX4 to fuse it "
+                        "instead of GPS (PX4_PARAM_EKF2_EV_CTRL=7 PX4_PARAM_EKF2_HGT_REF=3 PX4_PARAM_EKF2_GPS_CTRL=0)")
     p.add_argument("--stale-after", type=float, default=0.5, metavar="S",
                    help="with --follow: wall seconds without a position before the autopilot counts as silent")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="companion link (PX4's offboard port)")
@@ -85,8 +89,9 @@ def run(args) -> int:
         return _fail(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
     if args.follow:
         return _follow(world, args)
-    if args.truth is not None:
-        return _fail("--truth is for --follow: Trilha's own SITL referees its own physics, which is the truth")
+    if args.truth is not None or args.vision_odometry:
+        return _fail("--truth and --vision-odometry are for --follow: Trilha's own SITL referees its own physics, "
+                     "which is the truth")
     try:
         home = tuple(float(v) for v in args.home.split(","))
         if len(home) != 3 or not all(math.isfinite(v) for v in home) or abs(home[0]) > 90 or abs(home[1]) > 180:
@@ -146,6 +151,8 @@ def _follow(world, args) -> int:
         parse_udp(args.follow)
         if args.truth is not None:
             parse_udp(args.truth)
+        elif args.vision_odometry:
+            raise ValueError("--vision-odometry is made from the autopilot's ground truth: give --truth too")
         origin = world.ground_below_start() if args.origin is None else parse_origin(args.origin)
         if args.sensors.lower() == "none":
             raise ValueError("--follow renders for a sensor client: --sensors cannot be 'none'")
@@ -156,7 +163,7 @@ def _follow(world, args) -> int:
         return _fail(f"--stale-after must be positive, got {args.stale_after}")
     config = FollowConfig(follow=args.follow, origin_enu=tuple(origin), sensors=args.sensors, report=args.report,
                           renderer=args.renderer, stale_after_s=args.stale_after, seed=args.seed,
-                          truth=args.truth)
+                          truth=args.truth, vision_odometry=args.vision_odometry)
     try:
         report = asyncio.run(Follower(world, config).run())
     except OSError as exc:

@@ -18,17 +18,20 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mapping.frames import ned_to_enu
 from mapping.world import World
 from sitl.follower import FollowedVehicle
 from sitl.referee import Referee
 from sitl.server import handle_signals, write_report
 from sitl.truth import GroundTruth, TruthTrack, TruthVehicle, capture_at_estimate
 from sitl.udp_link import UdpLink
+from sitl.visual_odometry import VisualOdometry, odometry_message
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
 LANDED_STATE_RATE_HZ = 10.0  # ... for EXTENDED_SYS_STATE
 TARGET_RATE_HZ = 10.0  # ... and for POSITION_TARGET_LOCAL_NED
+ODOMETRY_SETTLE_SAMPLES = 25  # a second of odometry (SIH's truth comes at 25 Hz) before the global origin
 TRUTH_FRESH_S = 0.2  # wall seconds: an older ground truth is not rendered from (the estimate is)
 
 
@@ -47,6 +50,10 @@ class FollowConfig:
     # udpin:127.0.0.1:19410). Given, the camera renders from the truth, its frames are placed
     # at the estimate (as the vehicle would place them), and the referee judges the truth.
     truth: str | None = None
+    # With `truth`: also be the vehicle's visual odometry camera, sending PX4 drifting
+    # ODOMETRY made from the truth (`sitl.visual_odometry`), as a tracking camera would.
+    # PX4 must be booted to fuse it (`PX4_VISION_PARAMETERS`).
+    vision_odometry: bool = False
 
 
 class Follower:
@@ -67,6 +74,12 @@ class Follower:
         self.truth_parser.robust_parsing = True
         self._truth_wall: float | None = None
         self.truth_track = TruthTrack()
+        if config.vision_odometry and not config.truth:
+            raise ValueError("visual odometry is made from the autopilot's ground truth: give the truth's URL too")
+        self.odometry = (VisualOdometry(np.random.default_rng(config.seed + 7919)) if config.vision_odometry
+                         else None)
+        self.odometry_sent = 0
+        self._origin_sent = False
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
         self.link: UdpLink | None = None
@@ -153,13 +166,52 @@ class Follower:
     def receive_truth(self, data: bytes) -> None:
         """Ground-truth datagrams: the referee judges the vehicle where it really is."""
         for msg in self._decoded(self.truth_parser, data):
-            if not self._taken(self.truth.on_message, msg, "ground truth ") or not self.vehicle.has_pose:
+            if not self._taken(self.truth.on_message, msg, "ground truth "):
+                continue
+            if self.odometry is not None:
+                self._send_odometry()
+            if not self.vehicle.has_pose:
                 continue  # judged from the first estimate on, as without the truth
             self._truth_wall = time.monotonic()
             if self.referee is None:
                 self.referee = Referee(self.world, TruthVehicle(self.truth, self.vehicle))
             self.referee.check(self.vehicle.world_time_s)
             self.truth_track.add(self.vehicle.world_time_s, self.truth.state, self.vehicle.state)
+
+    def _send_odometry(self) -> None:
+        """What the vehicle's tracking camera tells the autopilot at this truth sample."""
+        if self.link is None or self.link.remote is None or self.vehicle.autopilot_id is None:
+            return  # the autopilot is not heard yet
+        truth = self.truth
+        # The truth's local frame has its origin at the boot spot, as the autopilot's has.
+        sample = self.odometry.sample(truth.state.position_m - truth.origin_enu, truth.state.velocity_m_s,
+                                      truth.quaternion_wxyz)
+        # Stamped on the autopilot's clock (SIH leaves the truth's own stamp at 0). PX4 stamps
+        # it on arrival anyway while no TIMESYNC converges on this link (the follower answers none).
+        self._send(odometry_message(self.parser, int(self.vehicle.time_s * 1e6), sample))
+        self.odometry_sent += 1
+        if not self._origin_sent and self._estimate_follows_odometry(sample):
+            self._send_global_origin()
+
+    def _estimate_follows_odometry(self, sample) -> bool:
+        """Whether PX4's estimate has taken up the odometry: a second of it sent, and the
+        estimate within 0.5 m of it."""
+        if self.odometry_sent < ODOMETRY_SETTLE_SAMPLES or not self.vehicle.has_pose:
+            return False
+        estimate_local_enu = self.vehicle.state.position_m - self.vehicle.origin_enu
+        return float(np.linalg.norm(estimate_local_enu - ned_to_enu(sample.position_ned_m))) < 0.5
+
+    def _send_global_origin(self) -> None:
+        """Without GPS, EKF2 has a global position (which PX4's hold, take-off and landing need)
+        only once told where its local origin is on the Earth, as a ground station does
+        indoors: the boot spot. Once, and only after the estimate has taken up the odometry:
+        set with the first odometry, before EKF2 had aligned, the estimate's height jumped by
+        the home altitude (489 m; measured 2 of 2 boots), the vehicle's truth climbed into the
+        ceiling; set a second later, never (4 of 4, 3 flights and a boot on the ground)."""
+        lat, lon, alt = self.truth.anchor
+        self._send(self.parser.set_gps_global_origin_encode(self.vehicle.autopilot_id[0], round(lat * 1e7),
+                                                            round(lon * 1e7), round(alt * 1000)))
+        self._origin_sent = True
 
     def _truth_is_fresh(self) -> bool:
         return self._truth_wall is not None and time.monotonic() - self._truth_wall < TRUTH_FRESH_S
@@ -272,6 +324,9 @@ class Follower:
                 out["events"] = self.vehicle.events + self.referee.ap.events
             out["estimate_error_m"] = self.truth_track.error_summary()
             out["truth_track"] = self.truth_track.rows
+        if self.odometry is not None:  # what the tracking camera told the autopilot
+            out["visual_odometry"] = {"sent": self.odometry_sent, "distance_m": round(self.odometry.distance_m, 2),
+                                      "drift_m": round(float(np.linalg.norm(self.odometry.drift_enu_m)), 3)}
         return out
 
     def _write_report(self) -> dict:

@@ -36,6 +36,7 @@ class GroundTruth:
         self.origin_enu = np.asarray(origin_enu, dtype=float)
         self.state = VehicleState(position_m=self.origin_enu.copy())
         self.anchor: tuple[float, float, float] | None = None  # lat, lon, alt of the first sample: the boot spot
+        self.quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # body FRD to NED
         self.samples = 0
 
     @property
@@ -54,6 +55,7 @@ class GroundTruth:
             self.anchor = (lat, lon, alt)
         self.state.position_m = self.origin_enu + geodetic_to_enu(lat, lon, alt, self.anchor)
         self.state.velocity_m_s = np.array([msg.vy, msg.vx, -msg.vz], dtype=float) / 100.0  # cm/s NED -> m/s ENU
+        self.quaternion_wxyz = (w, x, y, z)
         roll, pitch, yaw = euler_from_quaternion(w, x, y, z)
         # FRD/NED to the SITL's FLU/ENU convention (see VehicleState), as the follower does for ATTITUDE.
         self.state.roll_rad, self.state.pitch_rad, self.state.yaw_rad = roll, -pitch, yaw_ned_to_enu(yaw)

@@ -1,11 +1,13 @@
 """The companion flies PX4's own SITL (SIH physics) through the follower, and the referee finds no collision.
 
-Judged at PX4's estimate (the follower renders and referees there, as a vehicle whose
-estimate is right). Judged at SIH's ground truth (`trilha bench flights --autopilot px4`,
-its default `--judge truth`), where the estimate the companion flies on is 0.8-1.2 m (p95)
-off the truth, 8 flights at a4497da hit no obstacle but 2 touched a face of the operating
-area, which no camera sees (docs/results/flights-px4-truth-keyframes-a4497da/, issue 17):
-not yet a gate.
+Judged where the vehicle really is (SIH's ground truth), as a vehicle flies indoors: PX4's
+EKF2 on the visual odometry that the follower makes from the truth, drifting with the
+distance flown (`sitl.visual_odometry`), GPS not fused. The camera sees from the truth and
+the companion places what it sees at PX4's estimate. On SIH's simulated GPS instead, the
+estimate stands 0.9-1.1 m (p95) off the truth, more than the room beside
+indoor-unstructured-3d's goal, and 9 of 40 flights judged at the truth touched something
+(docs/results/flights-px4-x1-truth-grid-738bf66/): that is measured by `trilha bench flights
+--autopilot px4 --position-source gps`, not gated here.
 
 PX4 is started for each flight through its runner (`tests/integration/px4_runner.py` says
 how it is found, and what happens where there is none).
@@ -14,45 +16,34 @@ how it is found, and what happens where there is none).
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 
 import pytest
 
-from companion import px4_sitl
+from companion.bench_flights import fly_on_px4
 from tests.integration.px4_runner import require_runner
 
 
-@pytest.fixture
-def px4(tmp_path):
-    runner = require_runner("the PX4 flights")
-    vehicle = px4_sitl.start(workdir=tmp_path / "px4", runner=runner)
-    yield vehicle
-    vehicle.stop()
-
-
-# Both worlds are gates. indoor-unstructured-3d was an expected failure while PX4's estimate
-# slid 0.8-0.9 m on landing beside the goal's block (2 landings in 18 flights touched it);
-# since the follower parks a vehicle at touch-down and the companion descends under offboard
-# control, 17 of 17 PX4 flights there had been clean (9aa3410..103ea57). Then a thin shelf
-# by the goal, which the camera never had in view from a turn that climbed under it, was
-# hit in 2 of 9 flights at ffd9bca (an expected failure until the blind sweep,
-# `companion.blind_sweep`: 8 of 8 clean since, 0.13-1.36 m from the shelf).
+# Both worlds are gates. (Judged at PX4's estimate, as this test was until the follower
+# gave PX4 visual odometry, 17 of 17 indoor-unstructured-3d flights had been clean since
+# the blind sweep, `companion.blind_sweep`.)
 @pytest.mark.parametrize("world", ["indoor-unstructured-3d", "forest-3d"])
-def test_companion_flies_px4_without_collision(tmp_path, px4, world):
+def test_companion_flies_px4_on_visual_odometry_without_collision_at_the_truth(tmp_path, world):
+    require_runner("the PX4 flights")
     report = tmp_path / "report.json"
-    out = subprocess.run([sys.executable, "-m", "companion", "demo", "--world", world, "--follow", px4_sitl.GCS_URL,
-                          "--connect", px4_sitl.OFFBOARD_URL, "--report", str(report), "--png", ""],
-                         capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
-    assert report.exists(), (out.stderr[-3000:], px4.console_tail())
-    data = json.loads(report.read_text())
+    demo = [sys.executable, "-m", "companion", "demo", "--world", world, "--report", str(report), "--png", ""]
+    data = fly_on_px4(demo, 1.0, report, timeout_s=600, judge="truth", position_source="vision")
+    assert report.exists(), data.get("error")
     summary = (data["events"][-15:], data["failsafes"], data["error"], data.get("tracking"))
+    assert data["judged_at"] == "truth", data["judged_at"]
     assert data["collisions"] == [], summary
     assert data["reached_goal"] and data["landed"], summary
     assert data["min_clearance_m"] > 0, summary
+    # PX4 flew on the odometry: its estimate within the camera's drift of the truth, not GPS's metre.
+    assert data["estimate_error_m"]["p95"] < 0.6, data["estimate_error_m"]
     referee = json.loads((tmp_path / "report-referee.json").read_text())
     assert referee["autopilot"] == [1, 1]  # it was PX4 that flew: the follower heard system 1
+    assert referee["visual_odometry"]["sent"] > 500, referee["visual_odometry"]  # 25 Hz over the flight
     assert not referee["telemetry_stale"], referee["telemetry_stale"]
     # The report measured how PX4 tracked its setpoints over the whole flight.
     assert data["tracking"]["samples"] > 200
