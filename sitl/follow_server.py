@@ -6,6 +6,10 @@ detections from its pose on the usual sensor stream, in the autopilot's own loca
 and clock, and referees collisions against the world. A frame is rendered only from a
 pose that just arrived: when the autopilot falls silent the frames stop (and the companion
 holds, as it does whenever its sensors go quiet), and the report says so.
+
+With PX4 SIH's ground truth (`truth`) the camera renders from the truth; with
+`vision_odometry` the follower is also the vehicle's tracking camera, sending PX4 drifting
+visual odometry made from that truth (`sitl.visual_odometry`), as a vehicle flies indoors.
 """
 
 from __future__ import annotations
