@@ -70,16 +70,21 @@ def test_the_odometry_message_is_what_px4s_receiver_takes():
     assert message.pose_covariance[0] > 0 and math.isnan(message.pose_covariance[15])  # angles unknown
 
 
-def test_the_follower_sends_odometry_from_each_truth_sample_to_the_autopilot_over_udp():
-    world = parse_world(WALL_WORLD)
-    with pytest.raises(ValueError, match="ground truth"):
-        Follower(world, FollowConfig(vision_odometry=True))
-    follower = Follower(world, FollowConfig(origin_enu=(2.0, 5.0, 0.0), truth="udpin:127.0.0.1:19410",
-                                            vision_odometry=True))
+def _follower_sending_to_an_autopilot_socket(timeout_s: float):
+    """A follower with visual odometry whose link sends to a real UDP socket standing for PX4."""
+    follower = Follower(parse_world(WALL_WORLD), FollowConfig(origin_enu=(2.0, 5.0, 0.0),
+                                                              truth="udpin:127.0.0.1:19410", vision_odometry=True))
     autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     autopilot.bind(("127.0.0.1", 0))
-    autopilot.settimeout(2.0)
+    autopilot.settimeout(timeout_s)
     follower.link = UdpLink(f"udpout:127.0.0.1:{autopilot.getsockname()[1]}", lambda data, addr: None)
+    return follower, autopilot
+
+
+def test_the_follower_sends_odometry_from_each_truth_sample_to_the_autopilot_over_udp():
+    with pytest.raises(ValueError, match="ground truth"):
+        Follower(parse_world(WALL_WORLD), FollowConfig(vision_odometry=True))
+    follower, autopilot = _follower_sending_to_an_autopilot_socket(2.0)
     try:
         follower.receive(_heartbeat().pack(PX4))
         follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))  # the boot spot
@@ -96,13 +101,7 @@ def test_the_follower_sends_odometry_from_each_truth_sample_to_the_autopilot_ove
 
 def test_the_global_origin_is_set_once_and_only_after_the_estimate_has_taken_up_the_odometry():
     """Set before EKF2 aligned, the estimate's height jumped by the home altitude on PX4."""
-    world = parse_world(WALL_WORLD)
-    follower = Follower(world, FollowConfig(origin_enu=(2.0, 5.0, 0.0), truth="udpin:127.0.0.1:19410",
-                                            vision_odometry=True))
-    autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    autopilot.bind(("127.0.0.1", 0))
-    autopilot.settimeout(0.2)
-    follower.link = UdpLink(f"udpout:127.0.0.1:{autopilot.getsockname()[1]}", lambda data, addr: None)
+    follower, autopilot = _follower_sending_to_an_autopilot_socket(0.2)
     parser = mavlink.MAVLink(None)
 
     def origins_sent():
