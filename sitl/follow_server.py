@@ -56,7 +56,7 @@ class FollowConfig:
     truth: str | None = None
     # With `truth`: also be the vehicle's visual odometry camera, sending PX4 drifting
     # ODOMETRY made from the truth (`sitl.visual_odometry`), as a tracking camera would.
-    # PX4 must be booted to fuse it (`PX4_VISION_PARAMETERS`).
+    # PX4 must be booted to fuse it (`companion.px4_sitl.VISION_PARAMETERS`).
     vision_odometry: bool = False
 
 
@@ -210,8 +210,8 @@ class Follower:
         only once told where its local origin is on the Earth, as a ground station does
         indoors: the boot spot. Once, and only after the estimate has taken up the odometry:
         set with the first odometry, before EKF2 had aligned, the estimate's height jumped by
-        the home altitude (489 m; measured 2 of 2 boots), the vehicle's truth climbed into the
-        ceiling; set a second later, never (4 of 4, 3 flights and a boot on the ground)."""
+        the home altitude (489 m, in 2 flights and a boot; the vehicle's truth climbed into the
+        ceiling); set once aligned, it has not (48 flights and 2 boots)."""
         lat, lon, alt = self.truth.anchor
         self._send(self.parser.set_gps_global_origin_encode(self.vehicle.autopilot_id[0], round(lat * 1e7),
                                                             round(lon * 1e7), round(alt * 1000)))
