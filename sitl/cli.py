@@ -89,9 +89,11 @@ def run(args) -> int:
         return _fail(f"{world.name} is a 2D world; the SITL flies in 3D worlds")
     if args.follow:
         return _follow(world, args)
-    if args.truth is not None or args.vision_odometry:
-        return _fail("--truth and --vision-odometry are for --follow: Trilha's own SITL referees its own physics, "
-                     "which is the truth")
+    if args.truth is not None:
+        return _fail("--truth is for --follow: Trilha's own SITL referees its own physics, which is the truth")
+    if args.vision_odometry:
+        return _fail("--vision-odometry is for --follow with --truth: Trilha's own SITL has no external estimator "
+                     "to feed")
     try:
         home = tuple(float(v) for v in args.home.split(","))
         if len(home) != 3 or not all(math.isfinite(v) for v in home) or abs(home[0]) > 90 or abs(home[1]) > 180:

@@ -29,7 +29,7 @@ from sitl.referee import Referee
 from sitl.server import handle_signals, write_report
 from sitl.truth import GroundTruth, TruthTrack, TruthVehicle, capture_at_estimate
 from sitl.udp_link import UdpLink
-from sitl.visual_odometry import VisualOdometry, odometry_message
+from sitl.visual_odometry import OdometrySample, VisualOdometry
 
 FOLLOWER_SYSTEM_ID, FOLLOWER_COMPONENT_ID = 254, mavlink.MAV_COMP_ID_MISSIONPLANNER
 TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and ATTITUDE
@@ -58,6 +58,27 @@ class FollowConfig:
     # ODOMETRY made from the truth (`sitl.visual_odometry`), as a tracking camera would.
     # PX4 must be booted to fuse it (`companion.px4_sitl.VISION_PARAMETERS`).
     vision_odometry: bool = False
+
+
+def odometry_message(parser, time_usec: int, sample: OdometrySample, reset_counter: int = 0):
+    """The MAVLink ODOMETRY message PX4's receiver turns into vehicle_visual_odometry."""
+    nan = float("nan")
+    pose_cov = [nan] * 21
+    vel_cov = [nan] * 21
+    # Upper-right triangle, row-major: x, y, z variances are entries 0, 6, 11; the angles unknown.
+    pose_cov[0] = pose_cov[6] = pose_cov[11] = sample.position_variance_m2
+    vel_cov[0] = vel_cov[6] = vel_cov[11] = sample.velocity_variance_m2_s2
+    # The velocity goes in the body frame (child_frame_id BODY_FRD), which PX4 requires.
+    w, x, y, z = sample.quaternion_wxyz
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    v_body = R.T @ sample.velocity_ned_m_s
+    px, py, pz = (float(v) for v in sample.position_ned_m)
+    return parser.odometry_encode(int(time_usec), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                  px, py, pz, [float(w), float(x), float(y), float(z)],
+                                  float(v_body[0]), float(v_body[1]), float(v_body[2]), nan, nan, nan,
+                                  pose_cov, vel_cov, reset_counter, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)
 
 
 class Follower:

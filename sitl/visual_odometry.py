@@ -14,7 +14,8 @@ distance; published VIO drifts on drones run 0.1-1 %), 0.01 m and 0.03 m/s of no
 
 The odometry is in the autopilot's local NED frame (its origin where it booted, north
 aligned), so EKF2 takes it without a frame rotation (MAV_FRAME_LOCAL_NED). PX4 fuses it
-once booted with `companion.px4_sitl.VISION_PARAMETERS`.
+once booted with `companion.px4_sitl.VISION_PARAMETERS`; `sitl.follow_server` puts it on
+the wire as MAVLink ODOMETRY.
 """
 
 from __future__ import annotations
@@ -67,26 +68,3 @@ class VisualOdometry:
         return OdometrySample(enu_to_ned(position), enu_to_ned(velocity), tuple(float(q) for q in quaternion_wxyz),
                               position_variance_m2=max(p.position_noise_m, 0.01) ** 2 + drift_sigma_m ** 2,
                               velocity_variance_m2_s2=max(p.velocity_noise_m_s, 0.01) ** 2)
-
-
-def odometry_message(parser, time_usec: int, sample: OdometrySample, reset_counter: int = 0):
-    """The MAVLink ODOMETRY message PX4's receiver turns into vehicle_visual_odometry."""
-    from pymavlink.dialects.v20 import common as mavlink
-
-    nan = float("nan")
-    pose_cov = [nan] * 21
-    vel_cov = [nan] * 21
-    # Upper-right triangle, row-major: x, y, z variances are entries 0, 6, 11; the angles unknown.
-    pose_cov[0] = pose_cov[6] = pose_cov[11] = sample.position_variance_m2
-    vel_cov[0] = vel_cov[6] = vel_cov[11] = sample.velocity_variance_m2_s2
-    # The velocity goes in the body frame (child_frame_id BODY_FRD), which PX4 requires.
-    w, x, y, z = sample.quaternion_wxyz
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-    v_body = R.T @ sample.velocity_ned_m_s
-    px, py, pz = (float(v) for v in sample.position_ned_m)
-    return parser.odometry_encode(int(time_usec), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                                  px, py, pz, [float(w), float(x), float(y), float(z)],
-                                  float(v_body[0]), float(v_body[1]), float(v_body[2]), nan, nan, nan,
-                                  pose_cov, vel_cov, reset_counter, mavlink.MAV_ESTIMATOR_TYPE_VIO, 100)

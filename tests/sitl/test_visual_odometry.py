@@ -11,9 +11,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mapping.world import parse_world
-from sitl.follow_server import FollowConfig, Follower
+from sitl.follow_server import FollowConfig, Follower, odometry_message
 from sitl.udp_link import UdpLink
-from sitl.visual_odometry import OdometryErrorParams, VisualOdometry, odometry_message
+from sitl.visual_odometry import OdometryErrorParams, VisualOdometry
 from tests.sitl.test_truth import PX4, WALL_WORLD, _heartbeat, _truth
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
