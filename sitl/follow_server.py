@@ -230,9 +230,9 @@ class Follower:
         """Without GPS, EKF2 has a global position (which PX4's hold, take-off and landing need)
         only once told where its local origin is on the Earth, as a ground station does
         indoors: the boot spot. Once, and only after the estimate has taken up the odometry:
-        set with the first odometry, before EKF2 had aligned, the estimate's height jumped by
-        the home altitude (489 m, in 2 flights and a boot; the vehicle's truth climbed into the
-        ceiling); set once aligned, it has not (48 flights and 2 boots)."""
+        set before EKF2 had aligned, the estimate's height jumped by the home altitude (489 m,
+        in 3 flights and a boot; the vehicle's truth climbed into the ceiling); set once
+        aligned, it has not (50 flights and a boot)."""
         lat, lon, alt = self.truth.anchor
         self._send(self.parser.set_gps_global_origin_encode(self.vehicle.autopilot_id[0], round(lat * 1e7),
                                                             round(lon * 1e7), round(alt * 1000)))
