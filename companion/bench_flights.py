@@ -118,26 +118,18 @@ def fly_on_px4(cmd: list[str], speed: float, report: Path, timeout_s: float, jud
     truth = ("--truth", px4_sitl.TRUTH_URL) if judge == "truth" else ()
     cmd = [*cmd, "--follow", px4_sitl.GCS_URL, "--connect", px4_sitl.OFFBOARD_URL, *truth,
            *(("--vision-odometry",) if vision else ())]
-    if not vision:
-        try:
-            px4 = px4_sitl.start(speed_factor=speed)
-        except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
-            return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
-        try:
-            return _run_demo(cmd, report, timeout_s)
-        finally:
-            px4.stop()
     # On vision PX4 is ready for take-off only once the odometry flows, and the follower that
-    # sends it listens before PX4 boots: the demo first, then PX4.
-    demo = _start_demo(cmd)
+    # sends it listens before PX4 boots: the demo first, then PX4. On GPS, PX4 first.
+    demo = _start_demo(cmd) if vision else None
     try:
-        px4 = px4_sitl.start(speed_factor=speed, vision=True)
+        px4 = px4_sitl.start(speed_factor=speed, vision=vision)
     except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
-        demo.kill()
-        demo.communicate()
+        if demo is not None:
+            demo.kill()
+            demo.communicate()
         return {"success": False, "error": f"PX4 did not start: {exc}", "collisions": []}
     try:
-        return _demo_result(demo, report, timeout_s)
+        return _demo_result(demo or _start_demo(cmd), report, timeout_s)
     finally:
         px4.stop()
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion import px4_sitl
 from companion.cli import UserError, parse_numbers
 
 
@@ -61,7 +62,8 @@ def register(sub) -> None:
     p.add_argument("--vision-odometry", action="store_true",
                    help="with --follow and --truth: the follower is also the vehicle's tracking camera, sending the "
                         "autopilot drifting visual odometry made from the truth, as indoor vehicles fly; boot PX4 to "
-                        "fuse it (PX4_PARAM_EKF2_EV_CTRL=7 PX4_PARAM_EKF2_HGT_REF=3 PX4_PARAM_EKF2_GPS_CTRL=0)")
+                        "fuse it (" + " ".join(f"PX4_PARAM_{k}={v}" for k, v in px4_sitl.VISION_PARAMETERS.items())
+                        + ")")
     p.add_argument("--report", default="out/demo-report.json", metavar="FILE")
     p.add_argument("--png", default="out/demo-flight.png", metavar="FILE")
     p.set_defaults(handler=run)
