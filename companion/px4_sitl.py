@@ -9,6 +9,7 @@ PX4 needs its ROMFS and module links laid out around it, which the runner does.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -46,27 +47,39 @@ def how_to_enable() -> str:
 class Px4:
     pid: int
     workdir: Path
+    temporary: bool = False  # `workdir` was made by `start`: `stop` removes it
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGTERM, then SIGKILL if it has not gone after `timeout_s`."""
-        for sig, wait_s in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 2.0)):
-            try:
-                os.kill(self.pid, sig)
-            except ProcessLookupError:
-                return
-            deadline = time.monotonic() + wait_s
-            while time.monotonic() < deadline:
-                try:
-                    os.kill(self.pid, 0)
-                except ProcessLookupError:
-                    return
-                time.sleep(0.1)
+        """SIGTERM, then SIGKILL if it has not gone after `timeout_s`; then remove a
+        temporary working directory (its console log and PX4's .ulg go with it: pass
+        `start(workdir=...)` to keep them)."""
+        try:
+            _end(self.pid, timeout_s)
+        finally:
+            if self.temporary:
+                shutil.rmtree(self.workdir, ignore_errors=True)
 
     def console_tail(self, lines: int = 20) -> str:
         try:
             return "\n".join((self.workdir / "px4-console.log").read_text(errors="replace").splitlines()[-lines:])
         except OSError:
             return ""
+
+
+def _end(pid: int, timeout_s: float) -> None:
+    """SIGTERM `pid`, then SIGKILL if it has not gone after `timeout_s`."""
+    for sig, wait_s in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 2.0)):
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
 
 
 def start(speed_factor: float = 1.0, workdir: str | Path | None = None, runner: Path | None = None,
@@ -76,16 +89,23 @@ def start(speed_factor: float = 1.0, workdir: str | Path | None = None, runner: 
     runner = runner or find_runner()
     if runner is None:
         raise FileNotFoundError(how_to_enable())
+    temporary = workdir is None
     workdir = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="trilha-px4-"))
+    workdir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, **(extra_env or {}))
     if vision:
         env.update({f"PX4_PARAM_{name}": str(value) for name, value in VISION_PARAMETERS.items()})
     if speed_factor != 1.0:
         env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
-    proc = subprocess.run(["bash", str(runner), str(workdir)], capture_output=True, text=True, env=env,
-                          timeout=timeout_s)
-    pid_text = proc.stdout.strip().splitlines()[-1:] if proc.stdout.strip() else []
-    if proc.returncode != 0 or not pid_text or not pid_text[0].isdigit():
-        raise RuntimeError(f"PX4 did not start (runner {runner}, exit {proc.returncode}): "
-                           f"{proc.stderr.strip()[-800:]}")
-    return Px4(int(pid_text[0]), workdir)
+    try:
+        proc = subprocess.run(["bash", str(runner), str(workdir)], capture_output=True, text=True, env=env,
+                              timeout=timeout_s)
+        pid_text = proc.stdout.strip().splitlines()[-1:] if proc.stdout.strip() else []
+        if proc.returncode != 0 or not pid_text or not pid_text[0].isdigit():
+            raise RuntimeError(f"PX4 did not start (runner {runner}, exit {proc.returncode}): "
+                               f"{proc.stderr.strip()[-800:]}")
+    except BaseException:
+        if temporary:
+            shutil.rmtree(workdir, ignore_errors=True)
+        raise
+    return Px4(int(pid_text[0]), workdir, temporary)
