@@ -2,7 +2,7 @@
 SITL and the companion, one process per flight.
 
 Worlds nobody wrote down (`mapping.generate`): forests, switchbacks, mazes, windows,
-rooms with doors, overhangs, clutter with movers, and sealed goals. Per family it
+rooms with doors, overhangs, ledges over a climb, clutter with movers, and sealed goals. Per family it
 reports what issue 18 asks: success, collisions (the SITL's referee, which counts the
 bounds too), minimum clearance, reachable goals given up, sealed goals ended as
 unreachable, the busiest minute's replans and the flight-time ratio; and a picture of

@@ -239,3 +239,30 @@ def blind_zone_cost(cells: np.ndarray, shape, origin_m, resolution_m: float, zon
     if np.all(g_hi > g_lo):
         cost[tuple(slice(a, b) for a, b in zip(g_lo, g_hi))] = window[tuple(slice(a - l, b - l) for a, b, l in zip(g_lo, g_hi, lo))]
     return cost
+
+
+def blind_climb_mask(unseen: np.ndarray, start_cell, top_cells: int, near_cells: float) -> np.ndarray:
+    """Robot-centre cells (bool, `unseen`'s shape) where the body's top would rise into
+    space that nobody has seen: within `near_cells` (horizontally) of `start_cell`, above
+    its layer, and with the cell `top_cells` above the centre `unseen` (unknown to the map
+    and seen clear by no recent frame). Cells above the grid count as seen: the area's
+    ceiling is an obstacle of its own.
+
+    Why: a forward camera with a +-29 degree view cannot see what is just above the body:
+    0.45 m above it, nothing nearer than 0.8 m ahead. A plan that climbs steeply near where
+    the vehicle is raises its top into space the camera never looked at, and on PX4 it hit
+    the underside of blocks hanging there (indoor-unstructured-3d and generated ledges, 3
+    flights). Space within the camera's view from where the vehicle is, or seen earlier from
+    afar, is known or seen clear: a climb there stays open. Level flight is never blocked.
+    A mask on the centre (not an obstacle to inflate), so that the start stays open."""
+    unseen = np.asarray(unseen, dtype=bool)
+    top = np.zeros_like(unseen)
+    k = int(max(top_cells, 0))
+    if k < unseen.shape[2]:
+        top[:, :, :unseen.shape[2] - k] = unseen[:, :, k:]
+    sx, sy, sz = (int(v) for v in start_cell)
+    x = np.arange(unseen.shape[0]) - sx
+    y = np.arange(unseen.shape[1]) - sy
+    near = np.hypot(x[:, None], y[None, :]) <= near_cells
+    above = np.arange(unseen.shape[2]) > sz
+    return top & near[:, :, None] & above[None, None, :]

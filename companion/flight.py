@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from companion import gap_look, guard, landing, lane_look
-from companion.blind_sweep import Camera, blind_cells, blind_zone_cost, seen_clear
+from companion.blind_sweep import Camera, blind_climb_mask, blind_cells, blind_zone_cost, seen_clear
 from companion.clearance_push import push_clear
 from companion.drift import DriftConfig, EstimateDrift, MapFrameLink
 from companion.outlier_process import OutlierFilterProcess
@@ -93,6 +93,18 @@ BLIND_FOLLOW_UPS = 1
 BLIND_SWEEP_MARGIN_M = 0.15
 BLIND_FRAMES = 15  # the last second of frames counts as having looked (`companion.blind_sweep.blind_cells`)
 BLIND_COST_RAMP_M = 0.1  # the blind zone's cost grows over this depth from its edge
+# Blind cells this near a plan's start are obstacles to it, not a cost (`Flight._near_blind_cells`):
+# beyond the planning radius at its widest (robot 0.3 + tracking margin 0.5), where the cost
+# leaves them out so as to keep the start free.
+BLIND_NEAR_M = 1.0
+# Within this (horizontally) of a plan's start, its body's top may not climb into space that
+# no one has seen (`Flight._blind_climb`): the camera sees 0.45 m above the body from 0.8 m
+# on, so this leaves it a climb of about 14 degrees to what it sees from where it is.
+BLIND_CLIMB_NEAR_M = 1.5
+# Of the frames kept (SEEN_FRAMES_KEPT, 3 s), every fifth counts as having looked: a climb's
+# top is seen from 0.8 m back and more, so one second of frames (at 1 m/s) missed most of it.
+BLIND_CLIMB_FRAME_STRIDE = 5
+BLIND_CLIMB_REPLAN_S = 3.0  # a climb ahead into unseen space asks for a plan at most this often
 JOIN_BRAKED_M = 0.05  # a late plan that passes this close to where braking stopped the setpoint goes on from there
 
 
@@ -642,6 +654,11 @@ class Flight:
         self._blind = np.zeros(0, dtype=np.int64)
         self._blind_shape: tuple | None = None
         self._blind_follow_ups = 0  # plans in a row made again for blind cells (at most BLIND_FOLLOW_UPS)
+        self._blind_climb_cached = None  # (snapshot, start, mask) of `_blind_climb`
+        self._climb_rule_applied = False  # whether the last `_plan_once` blocked blind climbs
+        self._climb_checked_for = None  # the trajectory a blind climb ahead was last replanned for
+        self._climb_asked_s = -math.inf  # when (vehicle s)
+        self._blocked_by = "obstacle"  # what the last blockage check found ("obstacle" or "blind climb")
         # Inflation kept between plans, updated where the map changed: one cache for the grids
         # with unseen shadows and wander growth (`_planning_grid`, shadowed), one for the map as
         # it is. Through one cache, each switch between the two recomputed what they differ in
@@ -728,7 +745,9 @@ class Flight:
                 self.log.events.append(f"t={self.clock.now():.1f}s: {helper.failure}")
             if blocked is not None and self.trajectory is not None and self._replan_asked is None:
                 now = self.clock.now()
-                self.log.events.append(f"t={now:.1f}s: obstacle on the path ahead: replanning")
+                what = ("the path ahead climbs where the camera has not looked" if self._blocked_by == "blind climb"
+                        else "obstacle on the path ahead")
+                self.log.events.append(f"t={now:.1f}s: {what}: replanning")
                 self._replan_asked = (now, arrived_wall, self._plan_lead_s(now, blocked))
                 self._need_plan.set()
 
@@ -751,7 +770,38 @@ class Flight:
         self._mark_seen(frame)
         if not check or self.trajectory is None:
             return None
-        return self._blocked_ahead_m(movers)
+        self._blocked_by = "obstacle"
+        blocked = self._blocked_ahead_m(movers)
+        now = self.clock.now()
+        if blocked is None and self._shadows_apply() and self._climb_checked_for is not self.trajectory \
+                and now - self._climb_asked_s >= BLIND_CLIMB_REPLAN_S:
+            blocked = self._blind_climb_ahead_m()
+            if blocked is not None:
+                self._blocked_by, self._climb_checked_for, self._climb_asked_s = "blind climb", self.trajectory, now
+        return blocked
+
+    def _blind_climb_ahead_m(self) -> float | None:
+        """How far along the trajectory, within `BLIND_CLIMB_NEAR_M` of the vehicle, the
+        path first climbs so that the body's top rises into space nobody has seen (unknown
+        to the map, and seen clear by no recent frame); None where it does not. A plan keeps
+        to that near its start (`_blind_climb`); a climb further on comes near as the
+        vehicle flies, and is then planned again under the same rule."""
+        c = self.config
+        pts, s, _ = self.trajectory.ahead(self.clock.now() - self.trajectory_t0)
+        here = np.asarray(self.link.position_m, dtype=float)
+        res = self.map.resolution_m
+        near = (np.hypot(*(pts[:, :2] - here[:2]).T) <= BLIND_CLIMB_NEAR_M) & (s <= c.horizon_m) \
+            & (pts[:, 2] > here[2] + res) & (np.linalg.norm(pts - here, axis=1) > c.robot_radius_m)
+        if not near.any():
+            return None
+        tops = pts[near] + [0.0, 0.0, c.robot_radius_m + BLIND_SWEEP_MARGIN_M]
+        top_of_map = self.map.origin_m[2] + self.map.shape[2] * res  # (above: the area's ceiling, an obstacle)
+        unseen = (self.map.state(tops) == UNKNOWN) & (tops[:, 2] < top_of_map)
+        with self._frames_lock:
+            frames = list(self._recent_frames)[::-BLIND_CLIMB_FRAME_STRIDE]
+        for frame in frames:
+            unseen &= ~seen_clear(frame, tops)
+        return float(s[near][unseen][0]) if unseen.any() else None
 
     def _plan_lead_s(self, now: float, blocked_m: float | None = None) -> float:
         """How long (vehicle s) the replan for a blockage may take while the vehicle flies
@@ -857,6 +907,8 @@ class Flight:
         occupied = grid.occupied.copy()
         if shadows:
             occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)
+            near = self._near_blind_cells(view, start)
+            occupied[tuple(near.T)] = True
         if wander:
             occupied[window] = self._grown_for_wander(grid.occupied[window], view.last_hit_frames()[window],
                                                       occupied[window], grid.resolution_m)
@@ -1150,7 +1202,7 @@ class Flight:
         c = self.config
         known, occupied = view.known_grid(), view.occupied_grid().occupied
         cells = blind_cells(path, self._yaw, known, occupied, view.origin_m, view.resolution_m,
-                            Camera.of_frame(frames[-1]), sweep_m, runway_needed_m(c.speed_m_s, c.accel_m_s2),
+                            Camera.of_frame(frames[-1]), sweep_m, self._committed_m(),
                             c.speed_m_s * YAW_LOOKAHEAD_S, c.horizon_m, frames[-BLIND_FRAMES:])
         if self._blind_shape != known.shape:
             self._blind, self._blind_shape = np.zeros(0, dtype=np.int64), known.shape
@@ -1161,6 +1213,75 @@ class Flight:
             self._blind = np.union1d(self._blind, flat[new])
             self.log.blind_cells += len(cells)
         return cells
+
+    def _committed_m(self) -> float:
+        """How far along a new plan the vehicle goes whatever the plan: its stopping distance
+        at the speed it flies now (not the cruise speed). A plan made as the vehicle turns
+        back, nearly stopped, is not committed to the cells beside its start: on PX4 the
+        cruise speed's 0.63 m left out the corner of a block hanging beside such a turn, and
+        the climb under it hit the block (indoor-unstructured-3d, RRT-Connect 2, d9e1872)."""
+        speed = float(np.linalg.norm(self.link.velocity_m_s))
+        if not math.isfinite(speed):
+            speed = self.config.speed_m_s
+        return runway_needed_m(min(speed, self.config.speed_m_s), self.config.accel_m_s2)
+
+    def _near_blind_cells(self, view, start: np.ndarray) -> np.ndarray:
+        """The blind cells found so far (`companion.blind_sweep`), still unknown, within
+        `BLIND_NEAR_M` of `start` but beyond the body's own place there: obstacles to a
+        plan from `start`, as unseen shadows are (the margin ladder's last rung takes both
+        as free).
+
+        Why not a cost: the cost must leave the start free (`blind_zone_cost`), so it left
+        out every blind cell within the planning radius of it, and a plan made as the
+        vehicle turned back beside a block it had seen only in part climbed under that
+        block's corner there (PX4, indoor-unstructured-3d, RRT-Connect 2, d9e1872). Near
+        the start the camera cannot be made to look in time."""
+        known = view.known_grid()
+        if not len(self._blind) or self._blind_shape != known.shape or self.config.blind_sweep_cost_per_m <= 0:
+            return np.zeros((0, 3), dtype=np.int64)
+        cells = np.stack(np.unravel_index(self._blind, known.shape), axis=1)
+        centres = view.origin_m + (cells + 0.5) * view.resolution_m
+        distance = np.linalg.norm(centres - np.asarray(start, dtype=float), axis=1)
+        near = (distance <= BLIND_NEAR_M) & (distance > self.config.robot_radius_m + view.resolution_m)
+        cells = cells[near]
+        return cells[~known[tuple(cells.T)]]
+
+    def _blind_climb(self, view, start: np.ndarray) -> np.ndarray | None:
+        """The robot-centre cells near `start` where the body's top would climb into space
+        nobody has seen (`companion.blind_sweep.blind_climb_mask`), blocked for a plan from
+        there (the margin ladder's last rung takes them as free, with the shadows); None
+        when there are none. Worked out once per map snapshot and start."""
+        cached = self._blind_climb_cached
+        if cached is not None and cached[0] is view and np.array_equal(cached[1], start):
+            return cached[2]
+        c = self.config
+        known = view.known_grid()
+        res = view.resolution_m
+        pad = np.array([BLIND_CLIMB_NEAR_M, BLIND_CLIMB_NEAR_M, 0.0])
+        lo, hi = cell_window(view.origin_m, res, known.shape, np.asarray(start) - pad, np.asarray(start) + pad)
+        hi[2] = known.shape[2]
+        start_cell = np.floor((np.asarray(start) - view.origin_m) / res).astype(np.int64)
+        mask = None
+        if np.all(hi > lo) and 0 <= start_cell[2] < known.shape[2]:
+            lo[2] = max(int(start_cell[2]), 0)
+            window = tuple(slice(a, b) for a, b in zip(lo, hi))
+            unseen = ~known[window]
+            with self._frames_lock:
+                frames = list(self._recent_frames)[::-BLIND_CLIMB_FRAME_STRIDE]
+            if unseen.any() and frames:
+                cells = np.argwhere(unseen)
+                centres = view.origin_m + (cells + lo + 0.5) * res
+                seen = np.zeros(len(cells), dtype=bool)
+                for frame in frames:
+                    seen |= seen_clear(frame, centres)
+                unseen[tuple(cells[seen].T)] = False
+            top_cells = int(math.ceil((c.robot_radius_m + BLIND_SWEEP_MARGIN_M) / res - 1e-9))
+            local = blind_climb_mask(unseen, start_cell - lo, top_cells, BLIND_CLIMB_NEAR_M / res)
+            if local.any():
+                mask = np.zeros(known.shape, dtype=bool)
+                mask[window] = local
+        self._blind_climb_cached = (view, np.asarray(start, dtype=float).copy(), mask)
+        return mask
 
     def _blind_sweep_cost(self, view, radius_m: float, start: np.ndarray) -> np.ndarray | None:
         """The planning cost of the blind cells found so far that the map does not know yet
@@ -1184,6 +1305,23 @@ class Flight:
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
                    view=None, margin_m: float | None = None, shadowed: bool = True,
                    goal_m: np.ndarray | None = None, en_route: bool | None = None) -> "PlannedPath":
+        """`_plan_once` with the blind-climb rule (`_blind_climb`) and, where that finds no
+        path, without it: the rule chooses among routes, and must not box the vehicle in (on
+        PX4, hovering low between blocks and columns, 20 plans failed in a row with it)."""
+        args = (start, planner_name, swept, evade, movers, heading, runout, view, margin_m, shadowed, goal_m, en_route)
+        self._climb_rule_applied = False
+        try:
+            return self._plan_once(*args, climb_rule=True)
+        except PlanningError:
+            if not self._climb_rule_applied:
+                raise
+            return self._plan_once(*args, climb_rule=False)
+
+    def _plan_once(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
+                   heading: np.ndarray | None = None, runout: np.ndarray | None = None,
+                   view=None, margin_m: float | None = None, shadowed: bool = True,
+                   goal_m: np.ndarray | None = None, en_route: bool | None = None,
+                   climb_rule: bool = True) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -1226,11 +1364,20 @@ class Flight:
         goal = self._goal_m() if goal_m is None else goal_m
         inset = self._walls_inset_m(en_route=shadowed if en_route is None else en_route)
 
+        # (Not for a goal near and above the start: the way there has to climb.)
+        goal_near = np.hypot(*(np.asarray(goal)[:2] - np.asarray(start)[:2])) <= BLIND_CLIMB_NEAR_M + 0.5
+        climb_blocked = self._blind_climb(view, start) \
+            if climb_rule and shadowed and self._shadows_apply() and not goal_near else None
+        self._climb_rule_applied = climb_blocked is not None
+
         def make(g, at):
-            return problem_from_grid(g, at, goal, radius, c.risk_zone_m,
+            made = problem_from_grid(g, at, goal, radius, c.risk_zone_m,
                                      seed=c.seed * 1000 + len(self.log.plan_times_s), time_limit_s=c.plan_time_limit_s,
                                      extra_cost=blind_cost, clearance_cache=self._cache_for(shadowed),
                                      walls_inset_m=inset)
+            if climb_blocked is None:
+                return made
+            return dataclasses.replace(made, occupied=made.occupied | climb_blocked)
 
         problem = make(with_moving_obstacles(grid, swept) if swept else grid, start)
         if not problem.points_free(goal)[0]:  # end within the goal tolerance rather than not at all

@@ -217,6 +217,36 @@ def _overhang(seed, rng, size, density):
                   f"{sz:g} m ceiling", size, start, goal, obstacles)
 
 
+def _ledges(seed, rng, size, density):
+    """A climb among blocks hanging at the heights it climbs through: `density` blocks per
+    100 m^2, 0.4-1.5 m across, their bottoms 1.6-3.0 m up, four of them within 0.8-2.2 m
+    of the start; and two columns (floor to ceiling) 2-4 m ahead of the start, so that the
+    way on turns aside while it climbs. The goal is 1.5-2.5 m above the start. A forward
+    camera (+-29 degrees) sees such blocks late, or only in part: the block hanging over
+    indoor-unstructured-3d's start area, in general."""
+    sx, sy, sz = size
+    start = (1.5, float(rng.uniform(0.35, 0.65) * sy), 1.0)
+    goal = (sx - 1.5, float(rng.uniform(0.25, 0.75) * sy), float(min(start[2] + rng.uniform(1.5, 2.5), sz - 1.0)))
+    obstacles = []
+    for _ in range(2):
+        x, y = start[0] + float(rng.uniform(2.0, 4.0)), start[1] + float(rng.uniform(-1.5, 1.5))
+        obstacles.append({"type": "cylinder", "center": [x, y], "radius": float(rng.uniform(0.3, 0.6)),
+                          "z": [0.0, sz], "tag": "column"})
+    count = max(4, int(round(density * sx * sy / 100.0)))
+    for i in range(count):
+        if i < 4:  # round the start, where the vehicle begins its climb
+            angle, reach = float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(0.8, 2.2))
+            x, y = start[0] + reach * np.cos(angle), start[1] + reach * np.sin(angle)
+        else:
+            x, y = float(rng.uniform(2.0, sx - 2.0)), float(rng.uniform(0.5, sy - 0.5))
+        a, b = rng.uniform(0.4, 1.5, 2).tolist()
+        bottom = float(rng.uniform(1.6, 3.0))
+        top = float(min(bottom + rng.uniform(0.5, 2.0), sz))
+        obstacles.append(_box((x - a / 2, y - b / 2, bottom), (x + a / 2, y + b / 2, top), "hanging"))
+    return _world(f"ledges-{seed}", f"{count} blocks hanging over a climb of {goal[2] - start[2]:.1f} m, "
+                  f"and 2 columns", size, start, goal, obstacles)
+
+
 def _movers(seed, rng, size, density):
     """Clutter (boxes and columns, `density` per 100 m^2) and three obstacles that move
     across the way at 0.4-0.9 m/s, bouncing off the bounds."""
@@ -284,6 +314,7 @@ FAMILIES: dict[str, Family] = {
     "window": Family(_window, (16.0, 8.0, 4.0), 0.0, True, "a wall with one window at a random place and height"),
     "rooms": Family(_rooms, (21.0, 8.0, 3.0), 3.0, True, "rooms in a row joined by doors (rooms)"),
     "overhang": Family(_overhang, (24.0, 6.0, 4.0), 0.0, True, "blocks to pass under and over"),
+    "ledges": Family(_ledges, (16.0, 8.0, 5.0), 10.0, True, "hanging blocks per 100 m^2 over a climb"),
     "movers": Family(_movers, (24.0, 10.0, 4.0), 4.0, True, "clutter per 100 m^2 and three moving spheres"),
     "sealed": Family(_sealed, (20.0, 10.0, 4.0), 0.0, False, "no route: a closed room or a wall across"),
 }

@@ -5,6 +5,7 @@ import asyncio
 import math
 
 import numpy as np
+import pytest
 
 from companion.blind_sweep import Camera, blind_cells, blind_zone_cost, seen_clear
 from companion.flight import BLIND_SWEEP_MARGIN_M
@@ -12,7 +13,7 @@ from companion.planning import problem_from_grid
 from mapping import OccupancyGrid
 from mapping.depth import look_at
 from mapping.sensor_wire import DepthFrame
-from planners import create
+from planners import PlanningError, create
 from tests.companion.test_failsafes import make_flight
 
 RES = 0.1
@@ -143,3 +144,121 @@ def test_a_flight_records_blind_cells_costs_them_and_plans_again_once():
     f._need_plan.clear()
     asked = asyncio.run(f._plan_again_if_blind(path - [0.0, 0.0, 0.3], f.map, now=1.0, may_ask=False))
     assert f.log.blind_cells > found and not asked and not f._need_plan.is_set() and f.log.blind_sweep_replans == 1
+
+
+# The PX4 flight that hit indoor-unstructured-3d's hanging block (RRT-Connect 2, d9e1872):
+# the vehicle, nearly stopped under the block's north-east corner, is sent back south and up
+# beside it; moved by (+2, +1, 0) m into this flight's map, the block is [1.5, 2.0, 2.5]..[2.0, 2.5, 3.0].
+BLOCK_LO, BLOCK_HI = np.array([1.5, 2.0, 2.5]), np.array([2.0, 2.5, 3.0])
+TURN_BACK = np.array([[0.11, 1.81, 2.0], [0.3, 1.7, 2.4], [0.21, 1.57, 2.4], [0.06, 1.06, 2.39], [0.25, 0.52, 2.48],
+                      [0.48, 0.04, 2.26], [2.0, -0.4, 2.0]]) + [2.0, 1.0, 0.0]
+
+
+def _flight_with_blind_block_corner():
+    f, link = make_flight()
+    f._yaw = 90.0
+    link.velocity_m_s = np.array([0.0, 0.2, 0.0])
+    f._recent_frames.append(_frame(TURN_BACK[0], TURN_BACK[0] + [0.0, 1.0, 0.0]))
+    cells = f._new_blind_cells(TURN_BACK, f.map, f.config.robot_radius_m + BLIND_SWEEP_MARGIN_M)
+    corner = _box_distance_m((cells + 0.5) * RES, BLOCK_LO, BLOCK_HI) < RES
+    assert corner.sum() >= 20  # the block's corner is blind on that path
+    return f
+
+
+def test_a_slow_vehicle_is_committed_only_to_its_own_stopping_distance():
+    f, link = make_flight()
+    link.velocity_m_s = np.array([0.0, 0.2, 0.0])
+    slow = f._committed_m()
+    link.velocity_m_s = np.array([1.0, 0.0, 0.0])
+    assert slow < 0.2 < f._committed_m()
+    link.velocity_m_s = np.array([np.nan, 0.0, 0.0])
+    assert f._committed_m() == f._committed_m() > 0.5  # an unknown speed counts as the cruise speed
+
+
+def test_blind_cells_near_the_start_are_obstacles_to_the_next_plan_and_it_keeps_clear_of_them():
+    """The cost leaves out the blind cells whose zone covers the start; near it they are
+    obstacles instead, beyond the body's own place, and only while shadows count."""
+    f = _flight_with_blind_block_corner()
+    start = TURN_BACK[0]
+    near = f._near_blind_cells(f.map, start)
+    centres = (near + 0.5) * RES
+    distance = np.linalg.norm(centres - start, axis=1)
+    assert len(near) >= 20 and distance.max() <= 1.0 + 1e-9 and distance.min() > f.config.robot_radius_m
+    shadowed = f._planning_grid(f.map, None, True, start)
+    assert shadowed.occupied[tuple(near.T)].all()
+    bare = f._planning_grid(f.map, None, False, start)
+    assert not bare.occupied[tuple(near.T)].any()
+    # To the south, down the block's east side (where the flight's plan went): the path keeps
+    # its planning radius from them once off its start (without them: 0.38 m of 0.4 m).
+    path = f._plan_sync(start, "astar", view=f.map, goal_m=np.array([2.6, 0.6, 2.5])).path
+    dense = np.concatenate([np.linspace(a, b, 20) for a, b in zip(path[:-1], path[1:])])
+    gap = np.linalg.norm(dense[:, None, :] - centres[None], axis=2).min(axis=1)
+    leaving = np.linalg.norm(dense - start, axis=1) > 0.5  # (the plan may step off its start first)
+    assert gap[leaving].min() >= f._planning_radius_m()
+    assert _box_distance_m(dense, BLOCK_LO, BLOCK_HI).min() >= f._planning_radius_m() + 0.1
+
+
+def test_the_climb_mask_blocks_centres_whose_top_rises_into_unseen_space_near_the_start_only():
+    from companion.blind_sweep import blind_climb_mask
+
+    unseen = np.ones((40, 20, 30), dtype=bool)
+    unseen[25:, :, :] = False  # seen from afar, further on
+    mask = blind_climb_mask(unseen, (10, 10, 5), top_cells=5, near_cells=15)
+    assert not mask[:, :, :6].any()  # the start's layer and below: level flight is never blocked
+    assert mask[10, 10, 6] and mask[20, 10, 20]  # a climb straight up, and one 1 m ahead
+    assert not mask[26, 10, 12]  # the top where it was seen
+    assert not mask[10, 10, 25:].any()  # a top above the grid counts as seen (the ceiling's business)
+    assert not mask[10 + 16, 10, 10] and mask[10 + 14, 10, 10]  # near the start only
+
+
+def test_a_plan_from_a_hover_climbs_only_where_the_camera_sees_its_top():
+    """Nothing seen yet: the plan's first 1.5 m stay level; with the camera's view ahead
+    seen clear, it may climb within that view, which a steep climb leaves."""
+    start, goal = np.array([1.0, 2.5, 1.0]), np.array([5.0, 2.5, 2.2])
+
+    def highest_near_start(frames):
+        f, _ = make_flight()
+        for frame in frames:
+            f._recent_frames.append(frame)
+        path = f._plan_sync(start, "astar", view=f.map, goal_m=goal).path
+        dense = np.concatenate([np.linspace(a, b, 20) for a, b in zip(path[:-1], path[1:])])
+        near = np.hypot(*(dense[:, :2] - start[:2]).T) <= 1.4
+        return float(dense[near, 2].max()), f
+
+    blind, f = highest_near_start([])
+    assert blind <= start[2] + RES
+    looking, f = highest_near_start([_frame(start, start + [1.0, 0.0, 0.0])])
+    assert looking > start[2] + RES
+    # and the planning ladder's last rung (no shadows) climbs as it likes
+    assert f._plan_sync(start, "astar", view=f.map, goal_m=goal, shadowed=False).path is not None
+
+
+def test_a_flight_replans_once_for_a_climb_ahead_into_unseen_space():
+    from planners.trajectory import time_parametrise
+
+    f, link = make_flight()
+    link.position_m = np.array([1.0, 2.5, 1.0])
+    f.trajectory = time_parametrise(np.array([[1.0, 2.5, 1.0], [1.8, 2.5, 1.0], [2.4, 2.5, 2.0], [5.0, 2.5, 2.0]]),
+                                    speed_m_s=1.0)
+    f.trajectory_t0 = 0.0
+    along = f._blind_climb_ahead_m()
+    assert along is not None and 0.8 <= along <= 1.5
+    level = time_parametrise(np.array([[1.0, 2.5, 1.0], [5.0, 2.5, 1.0]]), speed_m_s=1.0)
+    f.trajectory = level
+    assert f._blind_climb_ahead_m() is None
+
+
+def test_a_plan_boxed_in_by_the_climb_rule_is_made_without_it():
+    """In a pit (walls 1 m round the start, up to 1.45 m, their tops unseen) the only way
+    on climbs at once: the plan drops the rule rather than fail."""
+    f, _ = make_flight()
+    start, goal = np.array([2.0, 2.5, 1.0]), np.array([6.0, 2.5, 1.0])
+    ring = np.arange(-1.0, 1.01, 0.1)
+    xy = [(2.0 + d, 2.5 + side) for d in ring for side in (-1.0, 1.0)] + \
+        [(2.0 + side, 2.5 + d) for d in ring for side in (-1.0, 1.0)]
+    f.map.insert_points(np.array([[x, y, z] for x, y in xy for z in np.arange(0.05, 1.45, 0.1)]),
+                        origin_world=start)
+    with pytest.raises(PlanningError):
+        f._plan_once(start, "astar", view=f.map, goal_m=goal, climb_rule=True)
+    path = f._plan_sync(start, "astar", view=f.map, goal_m=goal).path
+    assert path[:, 2].max() > 1.5 and np.linalg.norm(path[-1] - goal) < 0.2

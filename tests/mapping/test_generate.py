@@ -35,6 +35,21 @@ def test_switchback_goal_is_behind_the_walls():
     assert ceiling["min"][2] == 3.0
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_ledges_hang_over_the_climb_round_the_start(seed):
+    from mapping.generate import generate
+
+    w = generate("ledges", seed)
+    start, goal = np.array(w["start"]), np.array(w["goal"])
+    assert goal[2] - start[2] >= 1.5 - 1e-9  # the vehicle has to climb
+    hanging = [o for o in w["obstacles"] if o.get("tag") == "hanging"]
+    assert all(start[2] < o["min"][2] < goal[2] + 1.0 for o in hanging)
+    # at least one block hangs within 2.5 m (sideways) of the start, above it
+    near = [o for o in hanging
+            if np.hypot(*(np.clip(start[:2], o["min"][:2], o["max"][:2]) - start[:2])) <= 2.5]
+    assert near
+
+
 @pytest.mark.parametrize("make", [switchback, dense_forest])
 def test_generated_worlds_have_a_way_through(tmp_path, make):
     path = tmp_path / "w.json"
