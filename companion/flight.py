@@ -104,7 +104,6 @@ BLIND_CLIMB_NEAR_M = 1.5
 # Of the frames kept (SEEN_FRAMES_KEPT, 3 s), every fifth counts as having looked: a climb's
 # top is seen from 0.8 m back and more, so one second of frames (at 1 m/s) missed most of it.
 BLIND_CLIMB_FRAME_STRIDE = 5
-BLIND_CLIMB_REPLAN_S = 3.0  # a climb ahead into unseen space asks for a plan at most this often
 JOIN_BRAKED_M = 0.05  # a late plan that passes this close to where braking stopped the setpoint goes on from there
 
 
@@ -656,9 +655,6 @@ class Flight:
         self._blind_follow_ups = 0  # plans in a row made again for blind cells (at most BLIND_FOLLOW_UPS)
         self._blind_climb_cached = None  # (snapshot, start, mask) of `_blind_climb`
         self._climb_rule_applied = False  # whether the last `_plan_once` blocked blind climbs
-        self._climb_checked_for = None  # the trajectory a blind climb ahead was last replanned for
-        self._climb_asked_s = -math.inf  # when (vehicle s)
-        self._blocked_by = "obstacle"  # what the last blockage check found ("obstacle" or "blind climb")
         # Inflation kept between plans, updated where the map changed: one cache for the grids
         # with unseen shadows and wander growth (`_planning_grid`, shadowed), one for the map as
         # it is. Through one cache, each switch between the two recomputed what they differ in
@@ -745,9 +741,7 @@ class Flight:
                 self.log.events.append(f"t={self.clock.now():.1f}s: {helper.failure}")
             if blocked is not None and self.trajectory is not None and self._replan_asked is None:
                 now = self.clock.now()
-                what = ("the path ahead climbs where the camera has not looked" if self._blocked_by == "blind climb"
-                        else "obstacle on the path ahead")
-                self.log.events.append(f"t={now:.1f}s: {what}: replanning")
+                self.log.events.append(f"t={now:.1f}s: obstacle on the path ahead: replanning")
                 self._replan_asked = (now, arrived_wall, self._plan_lead_s(now, blocked))
                 self._need_plan.set()
 
@@ -770,38 +764,7 @@ class Flight:
         self._mark_seen(frame)
         if not check or self.trajectory is None:
             return None
-        self._blocked_by = "obstacle"
-        blocked = self._blocked_ahead_m(movers)
-        now = self.clock.now()
-        if blocked is None and self._shadows_apply() and self._climb_checked_for is not self.trajectory \
-                and now - self._climb_asked_s >= BLIND_CLIMB_REPLAN_S:
-            blocked = self._blind_climb_ahead_m()
-            if blocked is not None:
-                self._blocked_by, self._climb_checked_for, self._climb_asked_s = "blind climb", self.trajectory, now
-        return blocked
-
-    def _blind_climb_ahead_m(self) -> float | None:
-        """How far along the trajectory, within `BLIND_CLIMB_NEAR_M` of the vehicle, the
-        path first climbs so that the body's top rises into space nobody has seen (unknown
-        to the map, and seen clear by no recent frame); None where it does not. A plan keeps
-        to that near its start (`_blind_climb`); a climb further on comes near as the
-        vehicle flies, and is then planned again under the same rule."""
-        c = self.config
-        pts, s, _ = self.trajectory.ahead(self.clock.now() - self.trajectory_t0)
-        here = np.asarray(self.link.position_m, dtype=float)
-        res = self.map.resolution_m
-        near = (np.hypot(*(pts[:, :2] - here[:2]).T) <= BLIND_CLIMB_NEAR_M) & (s <= c.horizon_m) \
-            & (pts[:, 2] > here[2] + res) & (np.linalg.norm(pts - here, axis=1) > c.robot_radius_m)
-        if not near.any():
-            return None
-        tops = pts[near] + [0.0, 0.0, c.robot_radius_m + BLIND_SWEEP_MARGIN_M]
-        top_of_map = self.map.origin_m[2] + self.map.shape[2] * res  # (above: the area's ceiling, an obstacle)
-        unseen = (self.map.state(tops) == UNKNOWN) & (tops[:, 2] < top_of_map)
-        with self._frames_lock:
-            frames = list(self._recent_frames)[::-BLIND_CLIMB_FRAME_STRIDE]
-        for frame in frames:
-            unseen &= ~seen_clear(frame, tops)
-        return float(s[near][unseen][0]) if unseen.any() else None
+        return self._blocked_ahead_m(movers)
 
     def _plan_lead_s(self, now: float, blocked_m: float | None = None) -> float:
         """How long (vehicle s) the replan for a blockage may take while the vehicle flies

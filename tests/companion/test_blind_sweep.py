@@ -233,21 +233,6 @@ def test_a_plan_from_a_hover_climbs_only_where_the_camera_sees_its_top():
     assert f._plan_sync(start, "astar", view=f.map, goal_m=goal, shadowed=False).path is not None
 
 
-def test_a_flight_replans_once_for_a_climb_ahead_into_unseen_space():
-    from planners.trajectory import time_parametrise
-
-    f, link = make_flight()
-    link.position_m = np.array([1.0, 2.5, 1.0])
-    f.trajectory = time_parametrise(np.array([[1.0, 2.5, 1.0], [1.8, 2.5, 1.0], [2.4, 2.5, 2.0], [5.0, 2.5, 2.0]]),
-                                    speed_m_s=1.0)
-    f.trajectory_t0 = 0.0
-    along = f._blind_climb_ahead_m()
-    assert along is not None and 0.8 <= along <= 1.5
-    level = time_parametrise(np.array([[1.0, 2.5, 1.0], [5.0, 2.5, 1.0]]), speed_m_s=1.0)
-    f.trajectory = level
-    assert f._blind_climb_ahead_m() is None
-
-
 def test_a_plan_boxed_in_by_the_climb_rule_is_made_without_it():
     """In a pit (walls 1 m round the start, up to 1.45 m, their tops unseen) the only way
     on climbs at once: the plan drops the rule rather than fail."""
