@@ -654,7 +654,7 @@ class Flight:
         self._blind_shape: tuple | None = None
         self._blind_follow_ups = 0  # plans in a row made again for blind cells (at most BLIND_FOLLOW_UPS)
         self._blind_climb_cached = None  # (snapshot, start, mask) of `_blind_climb`
-        self._climb_rule_applied = False  # whether the last `_plan_once` blocked blind climbs
+        self._near_rules_applied = False  # whether the last `_plan_once` applied `_near_blind_cells` or `_blind_climb`
         # Inflation kept between plans, updated where the map changed: one cache for the grids
         # with unseen shadows and wander growth (`_planning_grid`, shadowed), one for the map as
         # it is. Through one cache, each switch between the two recomputed what they differ in
@@ -844,7 +844,8 @@ class Flight:
         """Unseen shadows count (`unseen_shadow_m`): on, and no prior map (taken as complete)."""
         return self.config.unseen_shadow_m > 0 and not self.map.has_prior
 
-    def _planning_grid(self, view, movers: Movers | None, shadowed: bool, start: np.ndarray) -> OccupancyGrid:
+    def _planning_grid(self, view, movers: Movers | None, shadowed: bool, start: np.ndarray,
+                       near_blind: bool = True) -> OccupancyGrid:
         """The occupancy a plan from `start` sees: the map (`view`) without tracked movers
         (time handles them, not walls where they were seen), and with unseen shadows when
         `shadowed`, within `horizon_m` of `start` (further on, the camera will see the
@@ -861,22 +862,28 @@ class Flight:
         # each rung of the margin ladder): the shadows are worked out once for it.
         cached = self._shadowed_grid
         if view is not self.map and cached is not None and cached[0] is view and cached[1] is movers \
-                and np.array_equal(cached[2], start):
+                and np.array_equal(cached[2], start) and cached[4] == near_blind:
+            self._near_rules_applied |= cached[5]
             return cached[3]
         pad = self.config.horizon_m + self.config.unseen_shadow_m
         lo, hi = cell_window(grid.origin_m, grid.resolution_m, grid.shape, np.asarray(start) - pad,
                              np.asarray(start) + pad)
         window = tuple(slice(a, b) for a, b in zip(lo, hi))
         occupied = grid.occupied.copy()
+        near_applied = False
         if shadows:
             occupied[window] |= unseen_shadows(grid.occupied[window], view.known_grid()[window], reach)
-            near = self._near_blind_cells(view, start)
-            occupied[tuple(near.T)] = True
+            if near_blind:
+                near = self._near_blind_cells(view, start)
+                occupied[tuple(near.T)] = True
+                near_applied = len(near) > 0
         if wander:
             occupied[window] = self._grown_for_wander(grid.occupied[window], view.last_hit_frames()[window],
                                                       occupied[window], grid.resolution_m)
         shadowed_grid = OccupancyGrid(occupied, grid.origin_m, grid.resolution_m)
-        self._shadowed_grid = (view, movers, np.asarray(start, dtype=float).copy(), shadowed_grid)
+        self._shadowed_grid = (view, movers, np.asarray(start, dtype=float).copy(), shadowed_grid, near_blind,
+                               near_applied)
+        self._near_rules_applied |= near_applied
         return shadowed_grid
 
     def _cache_for(self, shadowed: bool) -> ClearanceCache:
@@ -1268,23 +1275,25 @@ class Flight:
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
                    view=None, margin_m: float | None = None, shadowed: bool = True,
                    goal_m: np.ndarray | None = None, en_route: bool | None = None) -> "PlannedPath":
-        """`_plan_once` with the blind-climb rule (`_blind_climb`) and, where that finds no
-        path, without it: the rule chooses among routes, and must not box the vehicle in (on
-        PX4, hovering low between blocks and columns, 20 plans failed in a row with it)."""
+        """`_plan_once` with the rules for what the camera cannot look at near the start (the
+        blind-climb mask, `_blind_climb`, and blind cells as obstacles, `_near_blind_cells`)
+        and, where they leave no path, without them: they choose among routes, and must not
+        box the vehicle in (on PX4, hovering under indoor-unstructured-3d's hanging block, 21
+        plans failed with them, the vehicle "boxed in by what it has seen")."""
         args = (start, planner_name, swept, evade, movers, heading, runout, view, margin_m, shadowed, goal_m, en_route)
-        self._climb_rule_applied = False
+        self._near_rules_applied = False
         try:
-            return self._plan_once(*args, climb_rule=True)
+            return self._plan_once(*args, near_rules=True)
         except PlanningError:
-            if not self._climb_rule_applied:
+            if not self._near_rules_applied:
                 raise
-            return self._plan_once(*args, climb_rule=False)
+            return self._plan_once(*args, near_rules=False)
 
     def _plan_once(self, start: np.ndarray, planner_name: str, swept=(), evade=(), movers: Movers | None = None,
                    heading: np.ndarray | None = None, runout: np.ndarray | None = None,
                    view=None, margin_m: float | None = None, shadowed: bool = True,
                    goal_m: np.ndarray | None = None, en_route: bool | None = None,
-                   climb_rule: bool = True) -> "PlannedPath":
+                   near_rules: bool = True) -> "PlannedPath":
         """A path from `start` to the current goal in the map as it is now.
 
         `heading`: the velocity the vehicle will have at `start` (a replan in flight); the
@@ -1309,7 +1318,7 @@ class Flight:
         """
         c = self.config
         view = view or self.map
-        grid = self._planning_grid(view, movers, shadowed, start)
+        grid = self._planning_grid(view, movers, shadowed, start, near_blind=near_rules)
         blind_cost = self._unseen_climb_cost(start, view)
         lanes = mover_lane_cost(grid.shape, grid.origin_m, grid.resolution_m, movers.trail if movers else (),
                                 c.robot_radius_m, c.mover_lane_cost_per_m, start)
@@ -1330,8 +1339,8 @@ class Flight:
         # (Not for a goal near and above the start: the way there has to climb.)
         goal_near = np.hypot(*(np.asarray(goal)[:2] - np.asarray(start)[:2])) <= BLIND_CLIMB_NEAR_M + 0.5
         climb_blocked = self._blind_climb(view, start) \
-            if climb_rule and shadowed and self._shadows_apply() and not goal_near else None
-        self._climb_rule_applied = climb_blocked is not None
+            if near_rules and shadowed and self._shadows_apply() and not goal_near else None
+        self._near_rules_applied |= climb_blocked is not None
 
         def make(g, at):
             made = problem_from_grid(g, at, goal, radius, c.risk_zone_m,

@@ -233,9 +233,9 @@ def test_a_plan_from_a_hover_climbs_only_where_the_camera_sees_its_top():
     assert f._plan_sync(start, "astar", view=f.map, goal_m=goal, shadowed=False).path is not None
 
 
-def test_a_plan_boxed_in_by_the_climb_rule_is_made_without_it():
+def test_a_plan_boxed_in_by_the_near_rules_is_made_without_them():
     """In a pit (walls 1 m round the start, up to 1.45 m, their tops unseen) the only way
-    on climbs at once: the plan drops the rule rather than fail."""
+    on climbs at once: the plan drops the blind-climb rule rather than fail."""
     f, _ = make_flight()
     start, goal = np.array([2.0, 2.5, 1.0]), np.array([6.0, 2.5, 1.0])
     ring = np.arange(-1.0, 1.01, 0.1)
@@ -244,6 +244,23 @@ def test_a_plan_boxed_in_by_the_climb_rule_is_made_without_it():
     f.map.insert_points(np.array([[x, y, z] for x, y in xy for z in np.arange(0.05, 1.45, 0.1)]),
                         origin_world=start)
     with pytest.raises(PlanningError):
-        f._plan_once(start, "astar", view=f.map, goal_m=goal, climb_rule=True)
+        f._plan_once(start, "astar", view=f.map, goal_m=goal, near_rules=True)
     path = f._plan_sync(start, "astar", view=f.map, goal_m=goal).path
     assert path[:, 2].max() > 1.5 and np.linalg.norm(path[-1] - goal) < 0.2
+
+
+def test_a_start_boxed_in_by_near_blind_cells_plans_without_them():
+    """Blind cells all round the start, within 1 m (as under indoor-unstructured-3d's
+    hanging block on PX4): with them as obstacles the start is boxed in; the plan is made
+    without them rather than hold."""
+    f, _ = make_flight()
+    start, goal = np.array([2.0, 2.5, 1.2]), np.array([6.0, 2.5, 1.2])
+    ring = [start + 0.55 * np.array([math.cos(a) * math.cos(e), math.sin(a) * math.cos(e), math.sin(e)])
+            for a in np.linspace(0, 2 * math.pi, 48, endpoint=False) for e in np.linspace(-1.2, 1.2, 9)]
+    cells = np.unique(np.floor(np.array(ring) / RES).astype(np.int64), axis=0)
+    f._blind, f._blind_shape = np.ravel_multi_index(cells.T, f.map.shape), f.map.shape
+    assert len(f._near_blind_cells(f.map, start)) == len(cells)
+    with pytest.raises(PlanningError):
+        f._plan_once(start, "astar", view=f.map, goal_m=goal, near_rules=True)
+    path = f._plan_sync(start, "astar", view=f.map, goal_m=goal).path
+    assert np.linalg.norm(path[-1] - goal) < 0.2
