@@ -36,6 +36,10 @@ TELEMETRY_RATE_HZ = 50.0  # asked of the autopilot for LOCAL_POSITION_NED and AT
 LANDED_STATE_RATE_HZ = 10.0  # ... for EXTENDED_SYS_STATE
 TARGET_RATE_HZ = 10.0  # ... and for POSITION_TARGET_LOCAL_NED
 ODOMETRY_SETTLE_SAMPLES = 25  # a second of odometry (SIH's truth comes at 25 Hz) before the global origin
+ODOMETRY_SETTLE_NO_STATUS_SAMPLES = 250  # ten seconds, from an autopilot that sends no ESTIMATOR_STATUS
+ESTIMATOR_STATUS_RATE_HZ = 5.0
+# The estimator's flags that say it has a horizontal velocity and a relative horizontal position.
+ESTIMATOR_AIDED = mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL
 TRUTH_FRESH_S = 0.2  # wall seconds: an older ground truth is not rendered from (the estimate is)
 
 
@@ -105,6 +109,8 @@ class Follower:
                          else None)
         self.odometry_sent = 0
         self._origin_sent = False
+        self._aided_from: int | None = None  # odometry samples sent when the estimator first said it was aided
+        self._origin_after: int | None = None  # odometry samples sent when the origin went out
         self.parser = mavlink.MAVLink(None, srcSystem=FOLLOWER_SYSTEM_ID, srcComponent=FOLLOWER_COMPONENT_ID)
         self.parser.robust_parsing = True
         self.link: UdpLink | None = None
@@ -219,10 +225,26 @@ class Follower:
             self._send_global_origin()
 
     def _estimate_follows_odometry(self, sample) -> bool:
-        """Whether PX4's estimate has taken up the odometry: a second of it sent, and the
-        estimate within 0.5 m of it."""
-        if self.odometry_sent < ODOMETRY_SETTLE_SAMPLES or not self.vehicle.has_pose:
+        """Whether PX4's estimate has taken up the odometry: a second of it sent since the
+        estimator said it has a horizontal position and velocity (ESTIMATOR_STATUS; without
+        GPS, only the odometry gives them), and the estimate within 0.5 m of it. (The 0.5 m
+        alone proves nothing at the boot spot, where both are near zero: on PX4, with the
+        follower slow to start, the origin went out before EKF2 fused the odometry, and the
+        estimate's height jumped by the home altitude, 489 m, 1 flight in 13.) An autopilot
+        that never sends ESTIMATOR_STATUS gets the origin after `ODOMETRY_SETTLE_NO_STATUS_SAMPLES`."""
+        if not self.vehicle.has_pose:
             return False
+        if self.vehicle.estimator_flags is None:
+            if self.odometry_sent < ODOMETRY_SETTLE_NO_STATUS_SAMPLES:
+                return False
+        elif self.vehicle.estimator_flags & ESTIMATOR_AIDED != ESTIMATOR_AIDED:
+            self._aided_from = None
+            return False
+        else:
+            if self._aided_from is None:
+                self._aided_from = self.odometry_sent
+            if self.odometry_sent - self._aided_from < ODOMETRY_SETTLE_SAMPLES:
+                return False
         estimate_local_enu = self.vehicle.state.position_m - self.vehicle.origin_enu
         return float(np.linalg.norm(estimate_local_enu - ned_to_enu(sample.position_ned_m))) < 0.5
 
@@ -237,6 +259,7 @@ class Follower:
         self._send(self.parser.set_gps_global_origin_encode(self.vehicle.autopilot_id[0], round(lat * 1e7),
                                                             round(lon * 1e7), round(alt * 1000)))
         self._origin_sent = True
+        self._origin_after = self.odometry_sent
 
     def _truth_is_fresh(self) -> bool:
         return self._truth_wall is not None and time.monotonic() - self._truth_wall < TRUTH_FRESH_S
@@ -262,7 +285,8 @@ class Follower:
         for message_id, rate_hz in ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, TELEMETRY_RATE_HZ),
                                     (mavlink.MAVLINK_MSG_ID_ATTITUDE, TELEMETRY_RATE_HZ),
                                     (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, LANDED_STATE_RATE_HZ),
-                                    (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ)):
+                                    (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, TARGET_RATE_HZ),
+                                    (mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, ESTIMATOR_STATUS_RATE_HZ)):
             self._send(self.parser.command_long_encode(system, component, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                        message_id, 1e6 / rate_hz, 0, 0, 0, 0, 0))
 
@@ -351,7 +375,10 @@ class Follower:
             out["truth_track"] = self.truth_track.rows
         if self.odometry is not None:  # what the tracking camera told the autopilot
             out["visual_odometry"] = {"sent": self.odometry_sent, "distance_m": round(self.odometry.distance_m, 2),
-                                      "drift_m": round(float(np.linalg.norm(self.odometry.drift_enu_m)), 3)}
+                                      "drift_m": round(float(np.linalg.norm(self.odometry.drift_enu_m)), 3),
+                                      # when the global origin went out (samples sent), and on what
+                                      "origin_after": self._origin_after,
+                                      "estimator_status_heard": self.vehicle.estimator_flags is not None}
         return out
 
     def _write_report(self) -> dict:

@@ -64,6 +64,7 @@ class FollowedVehicle:
         self.events: list[str] = []
         self.autopilot_id: tuple[int, int] | None = None  # (system, component) of the autopilot
         self.poses = 0
+        self.estimator_flags: int | None = None  # ESTIMATOR_STATUS flags, once heard
         self._landed_state: int | None = None
         self._parked_at: np.ndarray | None = None  # where the autopilot said it is on the ground
         # What the autopilot's controller is flying to (POSITION_TARGET_LOCAL_NED): autopilot
@@ -125,6 +126,8 @@ class FollowedVehicle:
                 # on PX4: the floor "hit" at 0.29 m, 16 ms before AUTO.LAND was heard of).
                 self.mode = FollowedMode("AUTO.LAND")
             self._update_on_ground()
+        elif kind == "ESTIMATOR_STATUS":
+            self.estimator_flags = int(msg.flags)
         elif kind == "SYS_STATUS" and msg.battery_remaining >= 0:
             self.battery.remaining = msg.battery_remaining / 100.0
         elif kind == "BATTERY_STATUS" and msg.current_consumed >= 0:

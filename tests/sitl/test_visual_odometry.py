@@ -99,8 +99,14 @@ def test_the_follower_sends_odometry_from_each_truth_sample_to_the_autopilot_ove
     assert (received[1].x, received[1].y, received[1].z) == pytest.approx((2.0, 1.0, -1.5), abs=0.1)
 
 
-def test_the_global_origin_is_set_once_and_only_after_the_estimate_has_taken_up_the_odometry():
-    """Set before EKF2 aligned, the estimate's height jumped by the home altitude on PX4."""
+def _estimator_status(flags: int):
+    return PX4.estimator_status_encode(0, flags, 0, 0, 0, 0, 0, 0, 0.1, 0.1)
+
+
+def test_the_global_origin_is_set_once_and_only_after_the_estimator_has_taken_up_the_odometry():
+    """Set before EKF2 fused the odometry, the estimate's height jumped by the home altitude
+    on PX4. An estimate that merely agrees at the boot spot (both near zero) is not enough:
+    the estimator must say it has a horizontal position and velocity, for a second."""
     follower, autopilot = _follower_sending_to_an_autopilot_socket(0.2)
     parser = mavlink.MAVLink(None)
 
@@ -113,20 +119,53 @@ def test_the_global_origin_is_set_once_and_only_after_the_estimate_has_taken_up_
             except socket.timeout:
                 return found
 
+    def truth_samples(n):
+        for _ in range(n):
+            follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+
     try:
         follower.receive(_heartbeat().pack(PX4))
-        for _ in range(40):  # no estimate yet: no origin
-            follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+        truth_samples(40)  # no estimate yet: no origin
         assert origins_sent() == []
-        follower.receive(PX4.local_position_ned_encode(1_000, 0.0, 0.0, -3.0, 0, 0, 0).pack(PX4))  # 3 m off
-        follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+        follower.receive(PX4.local_position_ned_encode(1_000, 0.0, 0.0, 0.0, 0, 0, 0).pack(PX4))  # agrees ...
+        follower.receive(_estimator_status(mavlink.ESTIMATOR_ATTITUDE).pack(PX4))  # ... but not aided yet
+        truth_samples(40)
         assert origins_sent() == []
-        follower.receive(PX4.local_position_ned_encode(1_040, 0.0, 0.0, 0.0, 0, 0, 0).pack(PX4))  # aligned
-        for _ in range(5):
-            follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+        aided = mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_POS_HORIZ_REL
+        follower.receive(_estimator_status(aided).pack(PX4))
+        follower.receive(PX4.local_position_ned_encode(1_040, 0.0, 0.0, -3.0, 0, 0, 0).pack(PX4))  # 3 m off
+        truth_samples(40)
+        assert origins_sent() == []
+        follower.receive(PX4.local_position_ned_encode(1_080, 0.0, 0.0, 0.0, 0, 0, 0).pack(PX4))  # aligned
+        truth_samples(5)
         sent = origins_sent()
     finally:
         follower.link.close()
         autopilot.close()
     assert len(sent) == 1
     assert sent[0].altitude == pytest.approx(488_000, abs=1)  # the boot spot, in mm
+    said = follower.report()["visual_odometry"]
+    assert 80 + 25 <= said["origin_after"] <= 125 and said["estimator_status_heard"]  # (a second after aided)
+
+
+def test_an_autopilot_without_estimator_status_gets_the_origin_after_ten_seconds_of_agreement():
+    follower, autopilot = _follower_sending_to_an_autopilot_socket(0.2)
+    parser = mavlink.MAVLink(None)
+    try:
+        follower.receive(_heartbeat().pack(PX4))
+        follower.receive(PX4.local_position_ned_encode(1_000, 0.0, 0.0, 0.0, 0, 0, 0).pack(PX4))
+        counts = []
+        for n in (200, 60):
+            for _ in range(n):
+                follower.receive_truth(_truth([0.0, 0.0, 0.0]).pack(PX4))
+            found = []
+            try:
+                while True:
+                    found += [m for m in parser.parse_buffer(autopilot.recv(65535)) or []
+                              if m.get_type() == "SET_GPS_GLOBAL_ORIGIN"]
+            except socket.timeout:
+                counts.append(len(found))
+    finally:
+        follower.link.close()
+        autopilot.close()
+    assert counts == [0, 1]
