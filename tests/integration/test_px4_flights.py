@@ -30,10 +30,13 @@ from tests.integration.px4_runner import require_runner
 # indoor-unstructured-3d is an expected failure, reported as such (never a silent pass):
 # the hanging block over its start area, which the camera below it has not fully seen when
 # the vehicle climbs beside it, was hit in 2 of 16 flights on visual odometry (d9e1872..,
-# the estimate within 0.1-0.3 m; issue 17). forest-3d is a gate.
+# the estimate within 0.1-0.3 m; issue 17). Since the blind-climb rule (f9adfad) it was not
+# hit in 9 flights, but the shelf by the goal was hit once in 4 flights of an earlier form
+# of the rule (b65a2a0): too few flights to make it a gate. forest-3d is a gate.
 @pytest.mark.parametrize("world", [
     pytest.param("indoor-unstructured-3d", marks=pytest.mark.xfail(
-        reason="the hanging block over the start area: 2 of 16 PX4 flights on visual odometry hit it", strict=False)),
+        reason="overhangs the camera sees late: the hanging block hit in 2 of 16 PX4 flights at d9e1872, "
+               "0 of 9 at f9adfad; the shelf by the goal once in 4 at b65a2a0", strict=False)),
     "forest-3d"])
 def test_companion_flies_px4_on_visual_odometry_without_collision_at_the_truth(tmp_path, world):
     require_runner("the PX4 flights")
