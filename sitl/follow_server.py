@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from scipy.spatial.transform import Rotation
 
 from mapping.frames import ned_to_enu
 from mapping.world import World
@@ -74,10 +75,7 @@ def odometry_message(parser, time_usec: int, sample: OdometrySample, reset_count
     vel_cov[0] = vel_cov[6] = vel_cov[11] = sample.velocity_variance_m2_s2
     # The velocity goes in the body frame (child_frame_id BODY_FRD), which PX4 requires.
     w, x, y, z = sample.quaternion_wxyz
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-    v_body = R.T @ sample.velocity_ned_m_s
+    v_body = Rotation.from_quat([x, y, z, w]).inv().apply(np.asarray(sample.velocity_ned_m_s, dtype=float))
     px, py, pz = (float(v) for v in sample.position_ned_m)
     return parser.odometry_encode(int(time_usec), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
                                   px, py, pz, [float(w), float(x), float(y), float(z)],
